@@ -1,0 +1,177 @@
+"""TOML configuration: typed, validated, overridable from the command line.
+
+Each command describes its options as a frozen dataclass (the *schema*). A run's configuration
+is resolved in three layers, later ones winning:
+
+1. the dataclass defaults (the embedded default),
+2. the TOML file given with ``--config`` (unknown keys and wrong types are errors naming the key),
+3. the command-line options that were given explicitly (``None`` means "not given").
+
+The resolved configuration is saved in the run directory (``summary.json``) and hashed, so a
+stage can tell whether an existing output was made with the same settings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration value or key is invalid; the message names the key."""
+
+
+def _check_value(key: str, value: Any, hint: Any) -> Any:
+    """Validate and normalise ``value`` against the type ``hint``; return the clean value."""
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if hint is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _check_value(key, value, arg)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(errors[0] if errors else f"{key}: invalid value {value!r}")
+    if origin is typing.Literal:
+        if value not in args:
+            allowed = ", ".join(repr(a) for a in args)
+            raise ConfigError(f"{key}: {value!r} is not one of {allowed}")
+        return value
+    if origin in (list, tuple):
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{key}: expected a list, got {type(value).__name__}")
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(value) != len(args):
+                raise ConfigError(f"{key}: expected {len(args)} values, got {len(value)}")
+            return tuple(
+                _check_value(f"{key}[{i}]", v, a)
+                for i, (v, a) in enumerate(zip(value, args, strict=True))
+            )
+        item = args[0] if args else Any
+        clean = [_check_value(f"{key}[{i}]", v, item) for i, v in enumerate(value)]
+        return tuple(clean) if origin is tuple else clean
+    if dataclasses.is_dataclass(hint):
+        if isinstance(value, hint):
+            return value
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{key}: expected a table, got {type(value).__name__}")
+        return build(hint, value, prefix=f"{key}.")
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{key}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key}: must be finite, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {value!r}")
+        return value
+    if hint is Path:
+        if not isinstance(value, str | Path):
+            raise ConfigError(f"{key}: expected a path string, got {value!r}")
+        return Path(value)
+    raise ConfigError(f"{key}: unsupported option type {hint!r}")
+
+
+def build(schema: type[T], values: Mapping[str, Any], prefix: str = "") -> T:
+    """Build a ``schema`` instance from a mapping, validating every key and value.
+
+    Parameters
+    ----------
+    schema
+        A dataclass type whose field annotations are the option types.
+    values
+        Raw values (from TOML or the command line). Missing keys take the dataclass default.
+    prefix
+        Key prefix used in error messages for nested tables.
+
+    Raises
+    ------
+    ConfigError
+        On an unknown key, a wrong type, a non-finite number, or a value that the schema's
+        ``__post_init__`` rejects.
+    """
+    hints = typing.get_type_hints(schema)
+    fields = {f.name: f for f in dataclasses.fields(schema) if f.init}
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        known = ", ".join(sorted(fields))
+        raise ConfigError(f"unknown config key '{prefix}{unknown[0]}' (known keys: {known})")
+    clean = {k: _check_value(prefix + k, v, hints[k]) for k, v in values.items()}
+    try:
+        return schema(**clean)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{prefix.rstrip('.') or schema.__name__}: {exc}") from exc
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """Read a TOML file; raise ``ConfigError`` with the file name when it is missing or bad."""
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError as exc:
+        raise ConfigError(f"config file not found: {path}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {path} is not valid TOML: {exc}") from exc
+
+
+def resolve(
+    schema: type[T], path: Path | None = None, overrides: Mapping[str, Any] | None = None
+) -> T:
+    """Resolve a configuration: defaults, then the TOML file, then explicit overrides.
+
+    ``overrides`` entries whose value is ``None`` are ignored (option not given).
+    """
+    values: dict[str, Any] = read_toml(Path(path)) if path is not None else {}
+    for key, value in (overrides or {}).items():
+        if value is not None:
+            values[key] = value
+    return build(schema, values)
+
+
+def to_dict(config: Any) -> dict[str, Any]:
+    """JSON-ready dictionary of a (possibly nested) config dataclass."""
+
+    def convert(value: Any) -> Any:
+        if dataclasses.is_dataclass(value):
+            return {f.name: convert(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        if isinstance(value, list | tuple):
+            return [convert(v) for v in value]
+        if isinstance(value, Path):
+            return str(value)
+        return value
+
+    return convert(config)
+
+
+def config_hash(config: Any) -> str:
+    """Stable SHA-256 hex digest of a config (canonical JSON of ``to_dict``)."""
+    text = json.dumps(to_dict(config), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()

@@ -1,0 +1,127 @@
+"""Run directories: all-or-nothing writing of a command's results.
+
+A command opens a :class:`RunWriter` on its ``--out`` directory and writes every result file
+through it. Files go to a hidden staging directory inside ``--out``; when the ``with`` block
+ends without an exception they are moved into place (one ``os.replace`` each, atomic per file),
+and when it raises, the staging directory is removed, so a failed command leaves no partial
+results and does not touch files a previous run wrote there.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+from importlib import metadata
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+
+def package_version() -> str:
+    """Installed version of the ``eatraj`` distribution."""
+    try:
+        return metadata.version("eatraj")
+    except metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"cannot write {type(value).__name__} to JSON")
+
+
+def _finite_or_none(value: Any) -> Any:
+    """Replace non-finite floats by None so that the JSON stays standard."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite_or_none(v) for v in value]
+    return value
+
+
+def dumps_json(data: Any) -> str:
+    """Indented, standard JSON (NaN/inf become null; numpy values become plain numbers)."""
+    plain = json.loads(json.dumps(data, default=_json_default))
+    return json.dumps(_finite_or_none(plain), indent=2, allow_nan=False) + "\n"
+
+
+class RunWriter:
+    """Stage result files and move them into ``out`` only when the whole command succeeds.
+
+    Parameters
+    ----------
+    out
+        The run directory (created if needed; must be writable).
+
+    Examples
+    --------
+    >>> with RunWriter(Path("data/runs/x")) as run:            # doctest: +SKIP
+    ...     run.write_json("summary.json", {"ok": True})
+    ...     fig.savefig(run.path("errors.png"))
+    """
+
+    def __init__(self, out: Path) -> None:
+        self.out = Path(out)
+        self._staging: Path | None = None
+
+    def __enter__(self) -> RunWriter:
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+            self._staging = Path(tempfile.mkdtemp(prefix=".staging-", dir=self.out))
+        except OSError as exc:
+            raise OSError(f"cannot write to output directory {self.out}: {exc.strerror}") from exc
+        return self
+
+    def path(self, name: str) -> Path:
+        """Staging path for the result file ``name`` (relative to the run directory)."""
+        if self._staging is None:
+            raise RuntimeError("RunWriter used outside its with-block")
+        target = self._staging / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        return target
+
+    def write_json(self, name: str, data: Any) -> Path:
+        """Write ``data`` as JSON to the result file ``name``."""
+        target = self.path(name)
+        target.write_text(dumps_json(data))
+        return target
+
+    def write_text(self, name: str, text: str) -> Path:
+        """Write ``text`` to the result file ``name``."""
+        target = self.path(name)
+        target.write_text(text)
+        return target
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        staging, self._staging = self._staging, None
+        if staging is None:
+            return
+        try:
+            if exc_type is None:
+                for src in sorted(p for p in staging.rglob("*") if p.is_file()):
+                    dst = self.out / src.relative_to(staging)
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(src, dst)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)

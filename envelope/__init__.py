@@ -1,0 +1,1 @@
+"""Per-state error statistics and convex quadratic envelopes of the measurement-set size."""

@@ -1,0 +1,1 @@
+"""Keypoint CNN, PnP pose and the perception map ``y = p(x)``."""

@@ -1,0 +1,1 @@
+"""Dynamics, the set-valued observability metric, BTR and SCvx planners, observer Monte Carlo."""

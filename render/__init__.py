@@ -1,0 +1,1 @@
+"""PyBullet rendering of the target satellite and reproducible dataset generation jobs."""
