@@ -1,0 +1,1 @@
+"""Scenarios of ``eatraj plan``: each module here defines ``register(subparsers)``."""
