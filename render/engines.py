@@ -1,0 +1,154 @@
+"""Execution engines for dataset jobs: an in-process loop, a spawn process pool, Dask.
+
+Every engine maps a picklable top-level function over argument tuples and yields results as
+they complete; the job writes each one as it arrives, so the order does not matter.
+
+- ``local`` with ``workers = 0``: in the calling process (no start-up cost; small jobs, tests).
+- ``local`` with ``workers >= 1``: ``concurrent.futures.ProcessPoolExecutor`` with the *spawn*
+  start method (a PyBullet client never crosses a fork), OpenMP/BLAS threads pinned to 1 in the
+  workers' environment from their start.
+- ``dask``: a ``dask.distributed.Client`` on ``scheduler`` (``tcp://host:port``) or, when none
+  is given, on a ``LocalCluster`` of ``workers`` single-threaded worker processes; each task is
+  retried ``RETRIES`` times (a lost worker re-runs its shard elsewhere). With a remote scheduler
+  the workers must be able to import this package; results travel back to the caller, so no
+  shared file system is needed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import multiprocessing
+import os
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from types import TracebackType
+from typing import Any
+
+RETRIES = 2
+THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+
+
+class Engine:
+    """Base engine: runs tasks in this process; a context manager owning its workers."""
+
+    def __enter__(self) -> Engine:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        return None
+
+    def map_unordered(self, fn: Callable[..., Any], args: Sequence[tuple]) -> Iterator[Any]:
+        """Yield ``fn(*a)`` for every ``a`` in ``args``, in completion order."""
+        for a in args:
+            yield fn(*a)
+
+
+@contextlib.contextmanager
+def _environment(values: dict[str, str]) -> Iterator[None]:
+    """Set environment variables for the duration of the block (children inherit them)."""
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+class LocalEngine(Engine):
+    """A spawn process pool of ``workers`` processes."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self._stack = contextlib.ExitStack()
+        self._pool: ProcessPoolExecutor | None = None
+
+    def __enter__(self) -> LocalEngine:
+        self._stack.enter_context(_environment(THREAD_ENV))
+        ctx = multiprocessing.get_context("spawn")
+        self._pool = self._stack.enter_context(ProcessPoolExecutor(self.workers, mp_context=ctx))
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None and self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+        self._stack.close()
+
+    def map_unordered(self, fn: Callable[..., Any], args: Sequence[tuple]) -> Iterator[Any]:
+        assert self._pool is not None, "LocalEngine used outside its with-block"
+        futures = [self._pool.submit(fn, *a) for a in args]
+        for future in as_completed(futures):
+            yield future.result()
+
+
+class DaskEngine(Engine):
+    """``dask.distributed`` on ``scheduler``, or on a ``LocalCluster`` of ``workers`` processes."""
+
+    def __init__(self, workers: int, scheduler: str | None) -> None:
+        self.workers = max(workers, 1)
+        self.scheduler = scheduler
+        self._stack = contextlib.ExitStack()
+        self._client = None
+
+    def __enter__(self) -> DaskEngine:
+        from dask.distributed import Client, LocalCluster
+
+        logging.getLogger("distributed").setLevel(logging.WARNING)
+        if self.scheduler is None:
+            cluster = self._stack.enter_context(
+                LocalCluster(
+                    n_workers=self.workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    env=THREAD_ENV,
+                )
+            )
+            self._client = self._stack.enter_context(Client(cluster))
+        else:
+            try:
+                self._client = self._stack.enter_context(Client(self.scheduler, timeout=30))
+            except (OSError, TimeoutError) as exc:
+                raise OSError(
+                    f"cannot reach the Dask scheduler at {self.scheduler}: {exc}"
+                ) from exc
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self._stack.close()
+
+    def map_unordered(self, fn: Callable[..., Any], args: Sequence[tuple]) -> Iterator[Any]:
+        from dask.distributed import as_completed as dask_completed
+
+        assert self._client is not None, "DaskEngine used outside its with-block"
+        futures = [self._client.submit(fn, *a, retries=RETRIES, pure=False) for a in args]
+        for future in dask_completed(futures):
+            yield future.result()
+
+
+def make_engine(kind: str, workers: int, scheduler: str | None = None) -> Engine:
+    """The engine ``kind`` (``"local"`` or ``"dask"``) with ``workers`` workers.
+
+    Raises
+    ------
+    ValueError
+        Unknown kind, negative worker count, or a scheduler address with the local engine.
+    """
+    if workers < 0:
+        raise ValueError("workers must be non-negative")
+    if kind == "local":
+        if scheduler is not None:
+            raise ValueError("--scheduler needs --engine dask")
+        return Engine() if workers == 0 else LocalEngine(workers)
+    if kind == "dask":
+        return DaskEngine(workers, scheduler)
+    raise ValueError(f"unknown engine {kind!r} (use 'local' or 'dask')")

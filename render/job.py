@@ -1,0 +1,399 @@
+"""Dataset jobs: a pluggable per-shard task over a deterministic list of work items.
+
+A job is the pair (:class:`JobSpec`, :class:`Task`):
+
+- :class:`JobSpec` fixes the work: states ``X: [S, 6]`` (a grid or any list, e.g. trajectory
+  nodes), ``N`` samples per state and a root seed. Work item ``i`` is state ``i // N``, sample
+  ``i % N``, with seed ``sample_seed(root_seed, state, sample)``
+  (``SeedSequence([root_seed, state_index, sample_index])``). Shard ``k`` is items
+  ``[k * shard_size, (k + 1) * shard_size)``, so the content of every shard is fixed by the spec,
+  whatever the engine, worker count or order of completion.
+- :class:`Task` turns a shard's items into rows (and optionally images). Its instance is pickled
+  to the workers (keep only settings in ``__init__``); :meth:`Task.setup` runs once per worker
+  process before its first shard (create the PyBullet client, load a network, ...).
+
+:func:`run_job` writes the dataset directory described in conventions.md (``manifest.json``,
+``shard-00000.parquet``, ... and ``shard-00000.images.npz`` when the task returns images),
+resuming an interrupted job (see :mod:`render.manifest`). Workers encode the shard files; the
+calling process only writes bytes and the manifest, so it never becomes the bottleneck.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import logging
+import os
+import sys
+import time
+import zipfile
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import pandas as pd
+
+from render.engines import make_engine
+from render.manifest import Dataset, images_name, shard_name
+from render.randomization import sample_seed
+
+log = logging.getLogger(__name__)
+
+STATE_COLUMNS = tuple(f"x{i}" for i in range(6))
+BASE_COLUMNS = ("state_index", "sample_index", *STATE_COLUMNS, "seed")
+
+
+@dataclass(frozen=True)
+class WorkItem:
+    """One sample to produce: state ``x: [6]`` (Hill frame) and its seed."""
+
+    state_index: int
+    sample_index: int
+    x: tuple[float, float, float, float, float, float]
+    seed: int
+
+
+@dataclass(frozen=True)
+class JobSpec:
+    """The work of a job: ``states: [S, 6]``, samples per state, root seed, shard size."""
+
+    states: np.ndarray
+    samples_per_state: int
+    root_seed: int
+    shard_size: int = 64
+
+    def __post_init__(self) -> None:
+        states = np.asarray(self.states, dtype=float)
+        if states.ndim != 2 or states.shape[1] != 6:
+            raise ValueError(f"states must have shape [S, 6], got {list(states.shape)}")
+        if states.shape[0] == 0:
+            raise ValueError("the job has zero states (empty grid or state list)")
+        if not np.isfinite(states).all():
+            raise ValueError("states must be finite")
+        if self.samples_per_state < 1:
+            raise ValueError("samples_per_state must be at least 1")
+        if self.shard_size < 1:
+            raise ValueError("shard_size must be at least 1")
+        states = states.copy()
+        states.setflags(write=False)
+        object.__setattr__(self, "states", states)
+
+    @property
+    def n_items(self) -> int:
+        """Total number of samples (rows) of the job."""
+        return self.states.shape[0] * self.samples_per_state
+
+    @property
+    def n_shards(self) -> int:
+        """Number of shards (the last one may be short)."""
+        return -(-self.n_items // self.shard_size)
+
+    def items(self, shard: int) -> list[WorkItem]:
+        """The work items of shard ``shard``, in row order."""
+        start = shard * self.shard_size
+        stop = min(start + self.shard_size, self.n_items)
+        n = self.samples_per_state
+        return [
+            WorkItem(
+                state_index=i // n,
+                sample_index=i % n,
+                x=tuple(float(v) for v in self.states[i // n]),
+                seed=sample_seed(self.root_seed, i // n, i % n),
+            )
+            for i in range(start, stop)
+        ]
+
+    def describe(self) -> dict[str, Any]:
+        """What defines the work (hashed into the manifest): sizes, seed and a states digest."""
+        return {
+            "n_states": int(self.states.shape[0]),
+            "samples_per_state": self.samples_per_state,
+            "root_seed": self.root_seed,
+            "shard_size": self.shard_size,
+            "states_sha256": hashlib.sha256(self.states.astype("<f8").tobytes()).hexdigest(),
+        }
+
+
+@dataclass
+class ShardOutput:
+    """What a task returns for a shard: ``rows`` (one per item, in item order) and images.
+
+    ``images`` is ``[N, H, W, 3]`` uint8 or ``None``. The job adds the columns
+    ``state_index, sample_index, x0..x5, seed`` (and ``image_file, image_index`` with images)
+    in front of ``rows``; the task must not return them.
+    """
+
+    rows: pd.DataFrame
+    images: np.ndarray | None = None
+
+
+class Task(ABC):
+    """Per-shard work of a job; subclass it in an importable module.
+
+    ``__init__`` keeps only settings (the instance is pickled to every worker); build heavy
+    state in :meth:`setup`, which runs once per worker process.
+    """
+
+    name: ClassVar[str]
+
+    @abstractmethod
+    def describe(self) -> dict[str, Any]:
+        """Settings that define the output (JSON-ready); hashed into the manifest."""
+
+    def setup(self) -> None:  # noqa: B027 (optional hook)
+        """Create per-process state (a PyBullet client, a network); default: nothing."""
+
+    @abstractmethod
+    def process(self, items: Sequence[WorkItem]) -> ShardOutput:
+        """Rows (and optionally images) for ``items``, in the same order."""
+
+    def check_states(self, states: np.ndarray) -> None:  # noqa: B027 (optional hook)
+        """Raise ``ValueError`` for states ``[S, 6]`` the task cannot process; default: none."""
+
+    def manifest_info(self) -> dict[str, Any]:
+        """Extra, non-hashed manifest entries (renderer name, intrinsics, versions)."""
+        return {}
+
+
+@dataclass(frozen=True)
+class ShardFiles:
+    """Encoded files of one finished shard (made in the worker, written by the caller)."""
+
+    index: int
+    n_rows: int
+    table: bytes
+    images: bytes | None
+    seconds: float
+
+
+_WORKER_TASKS: dict[str, Task] = {}
+
+
+def _task_key(task: Task) -> str:
+    cls = type(task)
+    text = f"{cls.__module__}.{cls.__qualname__}:{_canonical(task.describe())}"
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _canonical(data: Any) -> str:
+    return json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
+
+
+def _worker_task(task: Task) -> Task:
+    """This process's set-up instance of ``task`` (``setup()`` runs on first use)."""
+    key = _task_key(task)
+    if key not in _WORKER_TASKS:
+        pin_threads()
+        task.setup()
+        _WORKER_TASKS[key] = task
+    return _WORKER_TASKS[key]
+
+
+def pin_threads() -> None:
+    """One compute thread per worker: OpenMP/BLAS env variables, and torch if it is loaded."""
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[var] = "1"
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
+def encode_images(images: np.ndarray, level: int) -> bytes:
+    """A ``.npz`` holding ``images: [N, H, W, 3]`` uint8, deflate level ``level`` (0 = stored)."""
+    buf = io.BytesIO()
+    method = zipfile.ZIP_DEFLATED if level > 0 else zipfile.ZIP_STORED
+    with zipfile.ZipFile(buf, "w", method, compresslevel=level or None) as zf:
+        info = zipfile.ZipInfo("images.npy", date_time=(1980, 1, 1, 0, 0, 0))
+        info.compress_type = method
+        with zf.open(info, "w", force_zip64=True) as fh:
+            np.lib.format.write_array(fh, np.ascontiguousarray(images), allow_pickle=False)
+    return buf.getvalue()
+
+
+def process_shard(task: Task, spec: JobSpec, shard: int, image_level: int) -> ShardFiles:
+    """Run ``task`` on shard ``shard`` of ``spec`` and encode its files (runs in a worker)."""
+    start = time.perf_counter()
+    items = spec.items(shard)
+    output = _worker_task(task).process(items)
+    if len(output.rows) != len(items):
+        raise RuntimeError(
+            f"task {task.name!r} returned {len(output.rows)} rows for {len(items)} items"
+        )
+    clash = sorted(set(output.rows.columns) & {*BASE_COLUMNS, "image_file", "image_index"})
+    if clash:
+        raise RuntimeError(f"task {task.name!r} returned reserved columns {clash}")
+    base = pd.DataFrame(
+        {
+            "state_index": np.array([it.state_index for it in items], dtype=np.int64),
+            "sample_index": np.array([it.sample_index for it in items], dtype=np.int64),
+            **{c: np.array([it.x[i] for it in items]) for i, c in enumerate(STATE_COLUMNS)},
+            "seed": np.array([it.seed for it in items], dtype=np.int64),
+        }
+    )
+    images = None
+    if output.images is not None:
+        if output.images.shape[0] != len(items) or output.images.dtype != np.uint8:
+            raise RuntimeError(f"task {task.name!r} returned images that do not match its rows")
+        base["image_file"] = images_name(shard)
+        base["image_index"] = np.arange(len(items), dtype=np.int64)
+        images = encode_images(output.images, image_level)
+    frame = pd.concat([base, output.rows.reset_index(drop=True)], axis=1)
+    buf = io.BytesIO()
+    frame.to_parquet(buf, engine="pyarrow", index=False)
+    return ShardFiles(shard, len(items), buf.getvalue(), images, time.perf_counter() - start)
+
+
+@dataclass
+class JobResult:
+    """Outcome of :func:`run_job`."""
+
+    out: Path
+    n_rows: int
+    n_shards: int
+    shards_written: int
+    seconds: float
+    manifest: dict[str, Any] = field(repr=False, default_factory=dict)
+
+
+def run_job(
+    task: Task,
+    spec: JobSpec,
+    out: Path,
+    *,
+    engine: str = "local",
+    workers: int = 1,
+    scheduler: str | None = None,
+    config: dict[str, Any] | None = None,
+    image_compression: int = 1,
+    progress: bool | None = None,
+) -> JobResult:
+    """Run (or resume) a dataset job into ``out``.
+
+    Parameters
+    ----------
+    task, spec
+        What to compute per item, and the items.
+    out
+        Dataset directory. A directory holding the same job is resumed (complete shards are
+        kept); one holding a different job, or other files, is refused.
+    engine, workers, scheduler
+        ``"local"``: a spawn process pool of ``workers`` processes (``workers = 0`` runs in this
+        process); ``"dask"``: ``dask.distributed`` at ``scheduler``, or a ``LocalCluster`` of
+        ``workers`` single-threaded processes when it is ``None``. None of these change the data.
+    config
+        The resolved configuration to record in the manifest (hashed with the task and spec).
+    image_compression
+        Deflate level 0-9 of the per-shard image files.
+    progress
+        tqdm bar (``True``), periodic log lines (``False``); ``None``: a bar on a terminal.
+
+    Raises
+    ------
+    ValueError
+        ``out`` holds a different job or unrelated files.
+    OSError
+        ``out`` cannot be written.
+    """
+    start = time.perf_counter()
+    task.check_states(spec.states)
+    header = {
+        "task": task.name,
+        "task_config": task.describe(),
+        "job": spec.describe(),
+        "config": config or {},
+        "image_compression": image_compression,
+    }
+    dataset = Dataset.open_or_create(Path(out), header, task.manifest_info(), spec.n_shards)
+    pending = dataset.pending_shards()
+    meter = ProgressMeter(len(pending), spec.shard_size, task.name, progress)
+    if pending:
+        with make_engine(engine, workers, scheduler) as pool:
+            args = [(task, spec, k, image_compression) for k in pending]
+            for files in pool.map_unordered(process_shard, args):
+                dataset.write_shard(files)
+                meter.update(files.n_rows)
+    meter.close()
+    manifest = dataset.finish()
+    return JobResult(
+        out=Path(out),
+        n_rows=spec.n_items,
+        n_shards=spec.n_shards,
+        shards_written=len(pending),
+        seconds=time.perf_counter() - start,
+        manifest=manifest,
+    )
+
+
+class ProgressMeter:
+    """A tqdm bar on a terminal; otherwise a log line (shards, samples/s, ETA) every 10 s."""
+
+    interval_s = 10.0
+
+    def __init__(self, total: int, shard_size: int, name: str, bar: bool | None) -> None:
+        self.total, self.done, self.samples = total, 0, 0
+        self.name = name
+        self.start = self.last = time.perf_counter()
+        use_bar = sys.stderr.isatty() if bar is None else bar
+        self.bar = None
+        if use_bar and total:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total * shard_size, unit="sample", desc=name, file=sys.stderr)
+
+    def update(self, n_rows: int) -> None:
+        """Record one finished shard of ``n_rows`` samples."""
+        self.done += 1
+        self.samples += n_rows
+        if self.bar is not None:
+            self.bar.update(n_rows)
+            return
+        now = time.perf_counter()
+        if now - self.last >= self.interval_s or self.done == self.total:
+            self.last = now
+            rate = self.samples / max(now - self.start, 1e-9)
+            eta = (self.total - self.done) * (now - self.start) / self.done
+            log.info(
+                "%s: %d/%d shards, %d samples, %.1f samples/s, ETA %.0f s",
+                self.name,
+                self.done,
+                self.total,
+                self.samples,
+                rate,
+                eta,
+            )
+
+    def close(self) -> None:
+        """Close the bar, if any."""
+        if self.bar is not None:
+            self.bar.close()
+
+
+def read_rows(out: Path) -> pd.DataFrame:
+    """All rows of a complete dataset directory, in row order (shard by shard).
+
+    Raises
+    ------
+    ValueError
+        If the directory holds no manifest or the job is not complete.
+    """
+    manifest = Dataset.read_manifest(Path(out))
+    if not manifest.get("complete"):
+        raise ValueError(f"dataset {out} is not complete; re-run the job to finish it")
+    frames = [pd.read_parquet(Path(out) / shard_name(k)) for k in range(manifest["n_shards"])]
+    return pd.concat(frames, ignore_index=True)
+
+
+def load_images(out: Path, rows: pd.DataFrame) -> np.ndarray:
+    """Images ``[len(rows), H, W, 3]`` uint8 referenced by ``rows`` of the dataset ``out``."""
+    cache: dict[str, np.ndarray] = {}
+    images = []
+    for name, index in zip(rows["image_file"], rows["image_index"], strict=True):
+        if name not in cache:
+            with np.load(Path(out) / name, allow_pickle=False) as data:
+                cache[name] = data["images"]
+        images.append(cache[name][index])
+    return np.stack(images)

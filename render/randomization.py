@@ -1,0 +1,153 @@
+"""Per-sample randomization: target attitude, the Earth in the background, camera noise.
+
+Each sample has one integer ``seed``; :func:`sample_streams` splits it into independent
+generators (attitude, background, noise), so changing one randomizer does not shift the others.
+In a dataset the seed comes from ``SeedSequence([root_seed, state_index, sample_index])``
+(:func:`sample_seed`), so results do not depend on worker count or work order.
+
+- Attitude: uniform on SO(3) (a normalised 4D Gaussian is uniform on the unit quaternions).
+- Earth: with probability ``probability`` a sphere of apparent angular radius in
+  ``radius_deg`` is drawn behind the target (only where the target mask is empty), centred at a
+  random direction that keeps its limb in or near the frame, with a random spin of a procedural
+  ocean / land / cloud texture, lit by the same Sun (Lambert, plus ``ambient``).
+- Noise: image intensities ``I`` in ``[0, 1]`` are scaled by an exposure gain drawn uniformly in
+  ``exposure``, then get shot noise ``Poisson(I * full_well) / full_well`` and Gaussian read
+  noise of standard deviation ``read_noise`` (fraction of full scale), then are quantized to 8
+  bits. Defaults: ``full_well = 1000`` electrons (about 8 DN standard deviation at full white)
+  and ``read_noise = 0.01`` (about 2.5 DN).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from render.rotations import quaternion_matrix
+
+STREAMS = ("attitude", "background", "noise")
+
+
+def sample_seed(root_seed: int, state_index: int, sample_index: int) -> int:
+    """The integer seed of one sample, from ``SeedSequence([root_seed, state, sample])``."""
+    ss = np.random.SeedSequence([root_seed, state_index, sample_index])
+    return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1))  # fits an int64 column
+
+
+def sample_streams(seed: int) -> dict[str, np.random.Generator]:
+    """Independent generators for each randomizer of the sample with this ``seed``."""
+    children = np.random.SeedSequence(seed).spawn(len(STREAMS))
+    return {
+        name: np.random.default_rng(child) for name, child in zip(STREAMS, children, strict=True)
+    }
+
+
+def random_attitude(rng: np.random.Generator) -> np.ndarray:
+    """A rotation uniform on SO(3), as a unit quaternion ``[x, y, z, w]`` with ``w >= 0``."""
+    q = rng.standard_normal(4)
+    q /= np.linalg.norm(q)
+    return q if q[3] >= 0 else -q
+
+
+@functools.cache
+def _earth_texture(height: int = 64, width: int = 128, seed: int = 7) -> np.ndarray:
+    """Procedural lat-lon albedo map ``[height, width, 3]`` (fixed seed: the same planet)."""
+    rng = np.random.default_rng(seed)
+    lat = np.linspace(-np.pi / 2, np.pi / 2, height)[:, None]
+    lon = np.linspace(-np.pi, np.pi, width, endpoint=False)[None, :]
+
+    def field(n_terms: int, max_freq: int) -> np.ndarray:
+        total = np.zeros((height, width))
+        for _ in range(n_terms):
+            k_lon, k_lat = rng.integers(1, max_freq + 1, size=2)
+            phase = rng.uniform(0, 2 * np.pi, size=2)
+            total += np.sin(k_lon * lon + phase[0]) * np.cos(k_lat * lat + phase[1]) / k_lon
+        return (total - total.mean()) / total.std()
+
+    land = field(12, 5) > 0.4
+    clouds = np.clip(field(16, 9) - 0.3, 0.0, 1.0)
+    albedo = np.where(land[..., None], [0.35, 0.33, 0.2], [0.05, 0.15, 0.4])
+    return albedo * (1 - clouds[..., None]) + 0.9 * clouds[..., None]
+
+
+@dataclass(frozen=True)
+class EarthBackground:
+    """The Earth as a background sphere; see the module docstring for the distribution."""
+
+    probability: float = 0.5
+    radius_deg: tuple[float, float] = (20.0, 70.0)
+    ambient: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.probability <= 1.0:
+            raise ValueError("earth.probability must be in [0, 1]")
+        lo, hi = self.radius_deg
+        if not 0.0 < lo <= hi < 90.0:
+            raise ValueError("earth.radius_deg must satisfy 0 < min <= max < 90")
+
+    def draw(
+        self,
+        image: np.ndarray,
+        background: np.ndarray,
+        rays_C: np.ndarray,
+        s_C: np.ndarray,
+        half_diagonal_rad: float,
+        rng: np.random.Generator,
+    ) -> bool:
+        """Paint the Earth into ``image: [H, W, 3]`` (float, in place) where ``background``.
+
+        ``rays_C: [H, W, 3]`` are the unit pixel rays and ``s_C: [3]`` the Sun direction, both
+        in the camera frame. Returns whether the Earth is present in this sample.
+        """
+        present = rng.random() < self.probability
+        alpha = math.radians(rng.uniform(*self.radius_deg))
+        theta = rng.uniform(max(0.0, alpha - half_diagonal_rad), alpha + 0.8 * half_diagonal_rad)
+        phi = rng.uniform(0.0, 2.0 * math.pi)
+        spin = random_attitude(rng)
+        if not present:
+            return False
+        e = np.array(
+            [math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), math.cos(theta)]
+        )
+        d_e = rays_C @ e
+        hit = background & (d_e > math.cos(alpha))
+        d = rays_C[hit]
+        de = d_e[hit]
+        # Ray t d meets the sphere |x - e| = sin(alpha) at the nearer root.
+        t = de - np.sqrt(np.maximum(de**2 - math.cos(alpha) ** 2, 0.0))
+        normal = (t[:, None] * d - e) / math.sin(alpha)
+        body = normal @ quaternion_matrix(spin)  # Earth-fixed coordinates
+        lat = np.arcsin(np.clip(body[:, 2], -1.0, 1.0))
+        lon = np.arctan2(body[:, 1], body[:, 0])
+        tex = _earth_texture()
+        rows = ((lat / np.pi + 0.5) * (tex.shape[0] - 1)).round().astype(int)
+        cols = ((lon / (2 * np.pi) + 0.5) * tex.shape[1]).astype(int) % tex.shape[1]
+        shade = self.ambient + np.maximum(normal @ s_C, 0.0)
+        image[hit] = tex[rows, cols] * shade[:, None]
+        return True
+
+
+@dataclass(frozen=True)
+class CameraNoise:
+    """Exposure gain, shot noise and read noise; see the module docstring for the levels."""
+
+    full_well: float = 1000.0
+    read_noise: float = 0.01
+    exposure: tuple[float, float] = (0.9, 1.1)
+
+    def __post_init__(self) -> None:
+        if not self.full_well > 0:
+            raise ValueError("noise.full_well must be positive")
+        if not self.read_noise >= 0:
+            raise ValueError("noise.read_noise must be non-negative")
+        if not 0 < self.exposure[0] <= self.exposure[1]:
+            raise ValueError("noise.exposure must satisfy 0 < min <= max")
+
+    def apply(self, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Noisy 8-bit image ``[H, W, 3]`` from intensities ``image: [H, W, 3]`` in [0, 1]."""
+        gain = rng.uniform(*self.exposure)
+        electrons = rng.poisson(np.clip(image * gain, 0.0, 1.0) * self.full_well)
+        signal = electrons / self.full_well + rng.normal(0.0, self.read_noise, size=image.shape)
+        return np.clip(np.rint(signal * 255.0), 0, 255).astype(np.uint8)

@@ -1,0 +1,196 @@
+"""The rendered scene: target bodies in a TinyRenderer client, the Ego camera, the Sun, the Earth.
+
+:class:`Scene` renders one sample of a relative state ``x = [p, v]`` (Hill frame; ``v`` does
+not change the image) with an integer ``seed``: the target's attitude, the Earth background and
+the camera noise are drawn from the seed's streams (:mod:`render.randomization`), so the same
+``(x, seed)`` always gives the same pixels. The result holds what training and PnP need: the
+image, the ground-truth keypoint pixels and their visibility, the target quaternion, the
+intrinsics and the camera pose.
+
+Visibility of a keypoint: it projects inside the image, in front of the camera, and a ray from
+the camera to it (stopped ``keypoint_margin_m`` short of the point) hits no part of the target
+(PyBullet ``rayTestBatch`` on the parts' collision shapes, so self-occlusion is exact).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as pb
+
+from render.camera import Intrinsics, look_at, project, view_matrix
+from render.lights import Sun
+from render.randomization import CameraNoise, EarthBackground, random_attitude, sample_streams
+from render.renderer import TinyRenderer
+from render.rotations import quaternion_matrix
+from render.target import Target, load_target
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Everything that defines the rendered images (the ``[scene]`` table of a render config)."""
+
+    camera: Intrinsics = field(default_factory=Intrinsics)
+    sun: Sun = field(default_factory=Sun)
+    earth: EarthBackground = field(default_factory=EarthBackground)
+    noise: CameraNoise = field(default_factory=CameraNoise)
+    keypoint_margin_m: float = 0.03
+
+    def __post_init__(self) -> None:
+        if not self.keypoint_margin_m >= 0:
+            raise ValueError("keypoint_margin_m must be non-negative")
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One rendered sample.
+
+    Attributes
+    ----------
+    image : [H, W, 3] uint8, the noisy camera image.
+    keypoints_px : [K, 2], ground-truth keypoint pixels (OpenCV convention, may be out of frame).
+    visible : [K] bool, in frame and not self-occluded.
+    q_target : [4], target attitude ``[x, y, z, w]`` rotating body vectors into the Hill frame.
+    K : [3, 3], camera intrinsics.
+    R_CH : [3, 3], camera rotation (``X_C = R_CH (X_H - p)``); ``p : [3]`` camera position.
+    mask : [H, W] bool, target pixels.
+    earth : bool, whether the Earth is in the background.
+    """
+
+    image: np.ndarray
+    keypoints_px: np.ndarray
+    visible: np.ndarray
+    q_target: np.ndarray
+    K: np.ndarray
+    R_CH: np.ndarray
+    p: np.ndarray
+    mask: np.ndarray
+    earth: bool
+
+
+class Scene:
+    """The target, camera, Sun and background in one PyBullet client (create one per process)."""
+
+    def __init__(self, config: SceneConfig | None = None, target: Target | None = None) -> None:
+        self.config = config or SceneConfig()
+        self.target = target or load_target()
+        self.renderer = TinyRenderer()
+        self._bodies = [self._add_part(part) for part in self.target.parts]
+        cam = self.config.camera
+        cols, rows = np.meshgrid(np.arange(cam.width), np.arange(cam.height))
+        pix = np.stack([cols, rows, np.ones_like(cols)], axis=-1).astype(float)
+        rays = pix @ np.linalg.inv(cam.K).T
+        self._rays_C = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+        self._half_diagonal = math.atan(math.hypot(cam.width, cam.height) / 2 / cam.focal_px)
+
+    def _add_part(self, part) -> int:
+        client = self.renderer.client
+        if part.shape == "box":
+            shape = {"shapeType": pb.GEOM_BOX, "halfExtents": list(part.size)}
+            visual = pb.createVisualShape(
+                rgbaColor=part.rgba, specularColor=part.specular, physicsClientId=client, **shape
+            )
+            collision = pb.createCollisionShape(physicsClientId=client, **shape)
+        else:
+            radius, length = part.size
+            visual = pb.createVisualShape(
+                pb.GEOM_CYLINDER,
+                radius=radius,
+                length=length,
+                rgbaColor=part.rgba,
+                specularColor=part.specular,
+                physicsClientId=client,
+            )
+            collision = pb.createCollisionShape(
+                pb.GEOM_CYLINDER, radius=radius, height=length, physicsClientId=client
+            )
+        return pb.createMultiBody(
+            0.0, collision, visual, basePosition=part.position, physicsClientId=client
+        )
+
+    @property
+    def K(self) -> np.ndarray:
+        """Camera intrinsics ``[3, 3]``."""
+        return self.config.camera.K
+
+    def pose_target(self, q: np.ndarray) -> None:
+        """Place every part for the target attitude ``q: [4]`` (centre at the Hill origin)."""
+        R = quaternion_matrix(q)
+        for body, part in zip(self._bodies, self.target.parts, strict=True):
+            pb.resetBasePositionAndOrientation(
+                body,
+                (R @ np.asarray(part.position)).tolist(),
+                list(q),
+                physicsClientId=self.renderer.client,
+            )
+
+    def keypoints(
+        self, q: np.ndarray, p: np.ndarray, R_CH: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels ``[K, 2]`` and visibility ``[K]`` of the keypoints for a posed target."""
+        cam = self.config.camera
+        P_H = self.target.keypoints @ quaternion_matrix(q).T
+        uv, depth = project(P_H, R_CH, p, cam.K)
+        in_frame = ((uv >= -0.5) & (uv <= np.array([cam.width, cam.height]) - 0.5)).all(axis=1)
+        in_frame &= depth > cam.near
+        ray = P_H - p
+        ends = P_H - self.config.keypoint_margin_m * ray / np.linalg.norm(
+            ray, axis=1, keepdims=True
+        )
+        hits = pb.rayTestBatch(
+            [list(p)] * len(P_H), ends.tolist(), physicsClientId=self.renderer.client
+        )
+        unoccluded = np.array([hit[0] < 0 for hit in hits])
+        return uv, in_frame & unoccluded
+
+    def render(self, x: np.ndarray, seed: int, attitude: np.ndarray | None = None) -> Sample:
+        """Render the state ``x: [6]`` (or ``[3]``, the position) with the sample ``seed``.
+
+        ``attitude`` fixes the target quaternion instead of drawing it from the seed.
+
+        Raises
+        ------
+        ValueError
+            If the camera would be inside the target's bounding sphere.
+        """
+        p = np.asarray(x, dtype=float)[:3]
+        radius = self.target.bounding_radius
+        if not np.linalg.norm(p) > radius:
+            raise ValueError(
+                f"camera at range {np.linalg.norm(p):.3g} m is inside the target "
+                f"(bounding radius {radius:.3g} m)"
+            )
+        streams = sample_streams(seed)
+        q = (
+            random_attitude(streams["attitude"])
+            if attitude is None
+            else np.asarray(attitude, float)
+        )
+        self.pose_target(q)
+        R_CH = look_at(p)
+        cfg = self.config
+        rgb, seg = self.renderer.render(cfg.camera, view_matrix(R_CH, p), cfg.sun)
+        mask = seg >= 0
+        image = np.where(mask[..., None], rgb / 255.0, 0.0)
+        earth = cfg.earth.draw(
+            image, ~mask, self._rays_C, R_CH @ cfg.sun.s, self._half_diagonal, streams["background"]
+        )
+        noisy = cfg.noise.apply(image, streams["noise"])
+        uv, visible = self.keypoints(q, p, R_CH)
+        return Sample(
+            image=noisy,
+            keypoints_px=uv,
+            visible=visible,
+            q_target=q,
+            K=cfg.camera.K,
+            R_CH=R_CH,
+            p=p,
+            mask=mask,
+            earth=earth,
+        )
+
+    def close(self) -> None:
+        """Release the PyBullet client."""
+        self.renderer.close()
