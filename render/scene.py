@@ -7,9 +7,11 @@ the camera noise are drawn from the seed's streams (:mod:`render.randomization`)
 image, the ground-truth keypoint pixels and their visibility, the target quaternion, the
 intrinsics and the camera pose.
 
-Visibility of a keypoint: it projects inside the image, in front of the camera, and a ray from
-the camera to it (stopped ``keypoint_margin_m`` short of the point) hits no part of the target
-(PyBullet ``rayTestBatch`` on the parts' collision shapes, so self-occlusion is exact).
+Visibility of a keypoint: it projects inside the image, in front of the camera, a ray from the
+camera to it (stopped ``keypoint_margin_m`` short of the point) hits no part of the target
+(PyBullet ``rayTestBatch`` on the parts' collision shapes, so self-occlusion is exact): that is
+``in_view``; ``visible`` also asks for a rendered target pixel within 1 px of it (a thin array
+seen edge-on at long range can be thinner than a pixel and not rasterized at all).
 """
 
 from __future__ import annotations
@@ -51,7 +53,8 @@ class Sample:
     ----------
     image : [H, W, 3] uint8, the noisy camera image.
     keypoints_px : [K, 2], ground-truth keypoint pixels (OpenCV convention, may be out of frame).
-    visible : [K] bool, in frame and not self-occluded.
+    visible : [K] bool, ``in_view`` and on a rendered target pixel (within 1 px).
+    in_view : [K] bool, in frame and not self-occluded (ray test).
     q_target : [4], target attitude ``[x, y, z, w]`` rotating body vectors into the Hill frame.
     K : [3, 3], camera intrinsics.
     R_CH : [3, 3], camera rotation (``X_C = R_CH (X_H - p)``); ``p : [3]`` camera position.
@@ -62,12 +65,23 @@ class Sample:
     image: np.ndarray
     keypoints_px: np.ndarray
     visible: np.ndarray
+    in_view: np.ndarray
     q_target: np.ndarray
     K: np.ndarray
     R_CH: np.ndarray
     p: np.ndarray
     mask: np.ndarray
     earth: bool
+
+
+def on_mask(uv: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Whether each pixel ``uv: [K, 2]`` has a ``mask: [H, W]`` pixel within 1 px, ``[K]``."""
+    h, w = mask.shape
+    padded = np.pad(mask, 2)  # rounded pixels are clipped to [-1, size], neighbours to +-1 more
+    cols = np.clip(np.rint(uv[:, 0]).astype(int), -1, w) + 2
+    rows = np.clip(np.rint(uv[:, 1]).astype(int), -1, h) + 2
+    offsets = [(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)]
+    return np.any([padded[rows + dr, cols + dc] for dr, dc in offsets], axis=0)
 
 
 class Scene:
@@ -178,11 +192,12 @@ class Scene:
             image, ~mask, self._rays_C, R_CH @ cfg.sun.s, self._half_diagonal, streams["background"]
         )
         noisy = cfg.noise.apply(image, streams["noise"])
-        uv, visible = self.keypoints(q, p, R_CH)
+        uv, in_view = self.keypoints(q, p, R_CH)
         return Sample(
             image=noisy,
             keypoints_px=uv,
-            visible=visible,
+            visible=in_view & on_mask(uv, mask),
+            in_view=in_view,
             q_target=q,
             K=cfg.camera.K,
             R_CH=R_CH,
