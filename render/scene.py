@@ -96,7 +96,7 @@ class Scene:
         cols, rows = np.meshgrid(np.arange(cam.width), np.arange(cam.height))
         pix = np.stack([cols, rows, np.ones_like(cols)], axis=-1).astype(float)
         rays = pix @ np.linalg.inv(cam.K).T
-        self._rays_C = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+        self._rays_C = (rays / np.linalg.norm(rays, axis=-1, keepdims=True)).astype(np.float32)
         self._half_diagonal = math.atan(math.hypot(cam.width, cam.height) / 2 / cam.focal_px)
 
     def _add_part(self, part) -> int:
@@ -187,7 +187,8 @@ class Scene:
         cfg = self.config
         rgb, seg = self.renderer.render(cfg.camera, view_matrix(R_CH, p), cfg.sun)
         mask = seg >= 0
-        image = np.where(mask[..., None], rgb / 255.0, 0.0)
+        # TinyRenderer's background is white; space is black.
+        image = rgb * (mask[..., None] * np.float32(1.0 / 255.0))
         earth = cfg.earth.draw(
             image, ~mask, self._rays_C, R_CH @ cfg.sun.s, self._half_diagonal, streams["background"]
         )

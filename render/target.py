@@ -11,6 +11,7 @@ Notation: body frame ``B`` (origin at the bus centre); points ``P_B: [K, 3]`` in
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,7 +58,7 @@ class Target:
     keypoint_names: tuple[str, ...]
     keypoints: np.ndarray
 
-    @property
+    @functools.cached_property
     def bounding_radius(self) -> float:
         """Radius of the smallest origin-centred sphere holding every part (m)."""
         return float(max(np.linalg.norm(p.vertices(), axis=1).max() for p in self.parts))
