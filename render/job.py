@@ -203,14 +203,17 @@ def pin_threads() -> None:
 
 
 def encode_images(images: np.ndarray, level: int) -> bytes:
-    """A ``.npz`` holding ``images: [N, H, W, 3]`` uint8, deflate level ``level`` (0 = stored)."""
-    buf = io.BytesIO()
+    """A ``.npz`` holding ``images: [N, H, W, 3]`` uint8, deflate level ``level`` (0 = stored).
+
+    The zip entry has a fixed timestamp, so equal images give byte-identical files.
+    """
+    array = io.BytesIO()
+    np.lib.format.write_array(array, np.ascontiguousarray(images), allow_pickle=False)
     method = zipfile.ZIP_DEFLATED if level > 0 else zipfile.ZIP_STORED
-    with zipfile.ZipFile(buf, "w", method, compresslevel=level or None) as zf:
-        info = zipfile.ZipInfo("images.npy", date_time=(1980, 1, 1, 0, 0, 0))
-        info.compress_type = method
-        with zf.open(info, "w", force_zip64=True) as fh:
-            np.lib.format.write_array(fh, np.ascontiguousarray(images), allow_pickle=False)
+    info = zipfile.ZipInfo("images.npy", date_time=(1980, 1, 1, 0, 0, 0))
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", allowZip64=True) as zf:
+        zf.writestr(info, array.getvalue(), compress_type=method, compresslevel=level or None)
     return buf.getvalue()
 
 
@@ -249,13 +252,14 @@ def process_shard(task: Task, spec: JobSpec, shard: int, image_level: int) -> Sh
 
 @dataclass
 class JobResult:
-    """Outcome of :func:`run_job`."""
+    """Outcome of :func:`run_job`; ``worker_seconds`` sums the shards' compute times."""
 
     out: Path
     n_rows: int
     n_shards: int
     shards_written: int
     seconds: float
+    worker_seconds: float = 0.0
     manifest: dict[str, Any] = field(repr=False, default_factory=dict)
 
 
@@ -310,11 +314,13 @@ def run_job(
     dataset = Dataset.open_or_create(Path(out), header, task.manifest_info(), spec.n_shards)
     pending = dataset.pending_shards()
     meter = ProgressMeter(len(pending), spec.shard_size, task.name, progress)
+    worker_seconds = 0.0
     if pending:
         with make_engine(engine, workers, scheduler) as pool:
             args = [(task, spec, k, image_compression) for k in pending]
             for files in pool.map_unordered(process_shard, args):
                 dataset.write_shard(files)
+                worker_seconds += files.seconds
                 meter.update(files.n_rows)
     meter.close()
     manifest = dataset.finish()
@@ -324,6 +330,7 @@ def run_job(
         n_shards=spec.n_shards,
         shards_written=len(pending),
         seconds=time.perf_counter() - start,
+        worker_seconds=worker_seconds,
         manifest=manifest,
     )
 

@@ -131,11 +131,15 @@ class CountingTask(Task):
         return ShardOutput(rows=rows)
 
 
-def test_custom_task_over_an_explicit_state_list(tmp_path: Path) -> None:
+def test_custom_task_over_an_explicit_state_list(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     states = np.array([[7.0, 20.0, 10.0, 0.1, 0.0, 0.0], [-12.0, 3.0, 2.0, 0.0, 0.2, 0.0]])
     spec = JobSpec(states, samples_per_state=3, root_seed=9, shard_size=4)
     assert [len(spec.items(k)) for k in range(spec.n_shards)] == [4, 2]
-    result = run_job(CountingTask(2.0), spec, tmp_path / "d", workers=0, progress=False)
+    with caplog.at_level("INFO", logger="render.job"):
+        result = run_job(CountingTask(2.0), spec, tmp_path / "d", workers=0, progress=False)
+    assert "counting: 2/2 shards, 6 samples" in caplog.text
     rows = read_rows(result.out)
     assert result.n_rows == 6 and "image_file" not in rows.columns
     np.testing.assert_array_equal(rows[[f"x{i}" for i in range(6)]], np.repeat(states, 3, axis=0))
