@@ -47,7 +47,7 @@ def gram_factor(X: np.ndarray, L: np.ndarray, w: np.ndarray) -> tuple[np.ndarray
     return R, r
 
 
-def _vec_to_q_quad(d: int) -> sp.csr_matrix:
+def vec_to_q_quad(d: int) -> sp.csr_matrix:
     """Sparse ``T: [d (d + 1) / 2, d^2]`` with ``q_quad = T vec(Q)`` (column-major vec)."""
     iu, ju = monomial_pairs(d)
     rows = np.concatenate([np.arange(iu.size), np.arange(iu.size)])
@@ -103,7 +103,7 @@ class LsqEnvelopeModel:
         Q = cp.Variable((d, d), PSD=True, name="Q")
         b = cp.Variable(d, name="b")
         c = cp.Variable(1, name="c")
-        self._q = cp.hstack([_vec_to_q_quad(d) @ cp.vec(Q, order="F"), b, c])
+        self._q = cp.hstack([vec_to_q_quad(d) @ cp.vec(Q, order="F"), b, c])
         fit = self._X_ws @ self._q
         constraints = [fit >= self._lo_ws] + ([fit <= self._hi_ws] if self.upper else [])
         self._problem = cp.Problem(

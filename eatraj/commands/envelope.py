@@ -87,9 +87,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Fit Lambda(x) = x'Qx + b'x + c (Q PSD) above the per-state size estimates "
         "of a measurement dataset; write envelope.json, summary.json and figures to --out.",
     )
-    fit.add_argument("--data", type=Path, help="measurement dataset directory")
-    fit.add_argument("--out", type=Path, help="run directory for the results")
-    fit.add_argument("--config", type=Path, help="TOML file with any of these options")
+    fit.add_argument("--data", type=Path, metavar="DIR", help="measurement dataset directory")
+    fit.add_argument("--out", type=Path, metavar="DIR", help="run directory for the results")
+    fit.add_argument(
+        "--config", type=Path, metavar="FILE", help="TOML file with any of these options"
+    )
     fit.add_argument(
         "--form",
         choices=["lp", "lsq"],
@@ -141,10 +143,33 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="write the figures (default: on)",
     )
     fit.add_argument("--seed", type=int, help="seed of the holdout split (default 0)")
-    fit.add_argument("--lsq-solver", dest="lsq_solver", choices=["CLARABEL", "SCS"])
-    fit.add_argument("--quantile-level", dest="quantile_level", type=float)
-    fit.add_argument("--bound-level", dest="bound_level", type=float)
-    fit.add_argument("--bound-confidence", dest="bound_confidence", type=float)
+    fit.add_argument(
+        "--lsq-solver",
+        dest="lsq_solver",
+        choices=["CLARABEL", "SCS"],
+        help="conic solver of the lsq form (default CLARABEL)",
+    )
+    fit.add_argument(
+        "--quantile-level",
+        dest="quantile_level",
+        type=float,
+        metavar="Q",
+        help="level of the quantile estimator (default 0.95)",
+    )
+    fit.add_argument(
+        "--bound-level",
+        dest="bound_level",
+        type=float,
+        metavar="Q",
+        help="quantile level the bound estimator covers (default 0.95)",
+    )
+    fit.add_argument(
+        "--bound-confidence",
+        dest="bound_confidence",
+        type=float,
+        metavar="C",
+        help="probability with which the bound holds (default 0.95)",
+    )
     fit.set_defaults(func=run_fit)
     show = sub.add_parser(
         "show",
