@@ -3,7 +3,8 @@
 Every engine maps a picklable top-level function over argument tuples and yields results as
 they complete; the job writes each one as it arrives, so the order does not matter.
 
-- ``local`` with ``workers = 0``: in the calling process (no start-up cost; small jobs, tests).
+- ``local`` with ``workers = 0``: in the calling process (no start-up cost; small jobs, tests;
+  its thread settings are left alone).
 - ``local`` with ``workers >= 1``: ``concurrent.futures.ProcessPoolExecutor`` with the *spawn*
   start method (a PyBullet client never crosses a fork), OpenMP/BLAS threads pinned to 1 in the
   workers' environment from their start.
@@ -20,6 +21,7 @@ import contextlib
 import logging
 import multiprocessing
 import os
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from types import TracebackType
@@ -27,6 +29,14 @@ from typing import Any
 
 RETRIES = 2
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+
+
+def pin_threads() -> None:
+    """One compute thread in a worker process: OpenMP/BLAS variables, and torch if loaded."""
+    os.environ.update(THREAD_ENV)
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
 
 
 class Engine:
@@ -75,7 +85,9 @@ class LocalEngine(Engine):
     def __enter__(self) -> LocalEngine:
         self._stack.enter_context(_environment(THREAD_ENV))
         ctx = multiprocessing.get_context("spawn")
-        self._pool = self._stack.enter_context(ProcessPoolExecutor(self.workers, mp_context=ctx))
+        self._pool = self._stack.enter_context(
+            ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=pin_threads)
+        )
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:

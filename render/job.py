@@ -24,7 +24,6 @@ import hashlib
 import io
 import json
 import logging
-import os
 import sys
 import time
 import zipfile
@@ -187,19 +186,9 @@ def _worker_task(task: Task) -> Task:
     """This process's set-up instance of ``task`` (``setup()`` runs on first use)."""
     key = _task_key(task)
     if key not in _WORKER_TASKS:
-        pin_threads()
         task.setup()
         _WORKER_TASKS[key] = task
     return _WORKER_TASKS[key]
-
-
-def pin_threads() -> None:
-    """One compute thread per worker: OpenMP/BLAS env variables, and torch if it is loaded."""
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ[var] = "1"
-    torch = sys.modules.get("torch")
-    if torch is not None:
-        torch.set_num_threads(1)
 
 
 def encode_images(images: np.ndarray, level: int) -> bytes:

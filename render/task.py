@@ -12,6 +12,7 @@ objects (the measurement task renders, then estimates from the images).
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -22,7 +23,7 @@ import pandas as pd
 from render.job import ShardOutput, Task, WorkItem
 from render.renderer import RENDERER_NAME
 from render.scene import Sample, Scene, SceneConfig
-from render.target import load_target
+from render.target import DEFAULT_TARGET, load_target
 
 
 def sample_columns(samples: Sequence[Sample], sun_s: np.ndarray) -> pd.DataFrame:
@@ -72,6 +73,7 @@ class RenderTask(Task):
             "scene": asdict(self.scene_config),
             "keep_images": self.keep_images,
             "target": target.name,
+            "target_sha256": hashlib.sha256(DEFAULT_TARGET.read_bytes()).hexdigest(),
             "keypoints": target.keypoints.tolist(),
         }
 
