@@ -6,7 +6,8 @@ sample. The envelope needs the columns :data:`REQUIRED_COLUMNS`: the grid state 
 ``z_norm``, the PnP acceptance flag ``ok``, and ``range_m`` and ``sun_angle_rad`` (for figures).
 
 Every problem is reported as a ``ValueError`` with one line naming it: a missing directory or
-manifest, no shards or no rows, missing columns, non-finite states, NaN or inf errors in
+manifest, a job that has not finished (``complete: false``), a listed shard that is missing or
+does not match its row count or checksum, no shards or no rows, missing columns, non-finite states, NaN or inf errors in
 accepted samples, a ``z_norm`` that is not the norm of ``z``, rows of one state with different
 ``x``, and states without any accepted sample. Rejected samples (``ok`` false) may carry NaN
 errors; they only count towards the rejection rate.
@@ -58,36 +59,66 @@ class MeasurementDataset:
     frame: pd.DataFrame
 
 
-def _listed_shards(manifest: dict[str, Any]) -> list[tuple[str, int | None]]:
-    """``(file name, row count)`` of the shards the manifest lists (empty if it lists none)."""
+def _shard_name(k: int) -> str:
+    return f"shard-{k:05d}.parquet"
+
+
+def _listed_shards(manifest: dict[str, Any]) -> list[tuple[str, int | None, str | None]]:
+    """``(file name, row count, sha256)`` of the shards the manifest lists (empty: none listed).
+
+    Two layouts are understood: the render job's ``{"n_shards": n, "shards": {"0": {"rows": ..,
+    "sha256": ..}, ...}}`` and a list of ``{"file": .., "rows": .., "sha256": ..}``.
+    """
     shards = manifest.get("shards")
-    listed = []
-    if isinstance(shards, list):
+    listed: list[tuple[str, int | None, str | None]] = []
+    if isinstance(shards, dict):
+        n = manifest.get("n_shards")
+        keys = [str(k) for k in range(n)] if isinstance(n, int) else sorted(shards, key=int)
+        for key in keys:
+            entry = shards.get(key)
+            if not isinstance(entry, dict):
+                raise ValueError(f"shard {key} is not recorded in manifest.json")
+            listed.append((_shard_name(int(key)), entry.get("rows"), entry.get("sha256")))
+    elif isinstance(shards, list):
         for entry in shards:
-            if isinstance(entry, str):
-                listed.append((entry, None))
-            elif isinstance(entry, dict):
-                name = entry.get("file") or entry.get("name") or entry.get("path")
-                rows = entry.get("rows", entry.get("num_rows"))
-                if isinstance(name, str):
-                    listed.append((Path(name).name, rows if isinstance(rows, int) else None))
+            name = entry.get("file") if isinstance(entry, dict) else entry
+            if isinstance(name, str):
+                info = entry if isinstance(entry, dict) else {}
+                listed.append((Path(name).name, info.get("rows"), info.get("sha256")))
     return listed
 
 
 def _read_shards(path: Path, manifest: dict[str, Any]) -> pd.DataFrame:
-    files = sorted(path.glob("shard-*.parquet"))
+    if manifest.get("complete") is False:
+        raise ValueError(
+            f"dataset {path} is incomplete (manifest.json says complete: false; re-run its job "
+            "to resume)"
+        )
+    try:
+        listed = _listed_shards(manifest)
+    except ValueError as exc:
+        raise ValueError(f"dataset {path} is incomplete: {exc}") from exc
+    if listed:
+        files = []
+        for name, rows, sha in listed:
+            file = path / name
+            if not file.is_file():
+                raise ValueError(
+                    f"dataset {path} is incomplete: {name} listed in manifest.json is missing"
+                )
+            if sha is not None and file_sha256(file) != sha:
+                raise ValueError(
+                    f"dataset {path}: {name} does not match its checksum in manifest.json"
+                )
+            if rows is not None and pq.read_metadata(file).num_rows != rows:
+                raise ValueError(
+                    f"dataset {path}: {name} does not have the {rows} rows the manifest lists"
+                )
+            files.append(file)
+    else:
+        files = sorted(path.glob("shard-*.parquet"))
     if not files:
         raise ValueError(f"dataset {path} is empty: no shard-*.parquet files")
-    names = {f.name for f in files}
-    for name, rows in _listed_shards(manifest):
-        if name not in names:
-            raise ValueError(
-                f"dataset {path} is incomplete: {name} listed in manifest.json is missing"
-            )
-        if rows is not None and pq.read_metadata(path / name).num_rows != rows:
-            raise ValueError(
-                f"dataset {path}: {name} does not have the {rows} rows the manifest lists"
-            )
     tables = []
     for file in files:
         try:
@@ -100,8 +131,7 @@ def _read_shards(path: Path, manifest: dict[str, Any]) -> pd.DataFrame:
                 f"dataset {path}: {file.name} lacks the column(s) {', '.join(missing)}"
             )
         tables.append(pq.read_table(file, columns=list(REQUIRED_COLUMNS)))
-    frame = pa.concat_tables(tables, promote_options="permissive").to_pandas()
-    return frame
+    return pa.concat_tables(tables, promote_options="permissive").to_pandas()
 
 
 def _check_frame(path: Path, frame: pd.DataFrame) -> pd.DataFrame:

@@ -94,7 +94,6 @@ class LpEnvelopeModel:
                     vals.append(-1.0)
             r += 1
         self._add_csr(r, np.array(rows), np.array(cols), np.array(vals), np.zeros(r), None)
-        self.box = box
         self.n_points = 0
 
     def _add_csr(

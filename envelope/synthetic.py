@@ -160,17 +160,21 @@ def synthetic_frame(
 
 
 def write_dataset(out: Path, frame: pd.DataFrame, config: dict, shard_rows: int = 5000) -> Path:
-    """Write ``frame`` as a dataset directory: shards (temporary name, then rename) + manifest."""
+    """Write ``frame`` as a dataset directory: shards (temporary name, then rename) + manifest.
+
+    The manifest has the render job's layout (``n_shards``, ``shards: {"k": {"rows",
+    "sha256"}}``, ``complete``).
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    shards = []
+    shards = {}
     for k, start in enumerate(range(0, max(len(frame), 1), shard_rows)):
         part = frame.iloc[start : start + shard_rows]
         name = f"shard-{k:05d}.parquet"
         tmp = out / f".{name}.tmp"
         pq.write_table(pa.Table.from_pandas(part, preserve_index=False), tmp)
         os.replace(tmp, out / name)
-        shards.append({"file": name, "rows": len(part), "sha256": file_sha256(out / name)})
+        shards[str(k)] = {"rows": len(part), "sha256": file_sha256(out / name)}
     text = json.dumps(config, sort_keys=True)
     manifest = {
         "kind": "measurements",
@@ -179,7 +183,10 @@ def write_dataset(out: Path, frame: pd.DataFrame, config: dict, shard_rows: int 
         "config_hash": hashlib.sha256(text.encode()).hexdigest(),
         "root_seed": config.get("seed", 0),
         "versions": {"numpy": np.__version__, "pandas": pd.__version__, "pyarrow": pa.__version__},
+        "n_shards": len(shards),
         "shards": shards,
+        "n_rows": len(frame),
+        "complete": True,
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return out

@@ -142,6 +142,18 @@ def test_bad_inputs_fail_with_one_line(
         [],
         "lacks the column(s) z_norm",
     )
+    incomplete = _write(tmp_path / "incomplete", good)
+    manifest = json.loads((incomplete / "manifest.json").read_text())
+    (incomplete / "manifest.json").write_text(json.dumps({**manifest, "complete": False}))
+    cases["incomplete"] = (incomplete, [], "is incomplete (manifest.json says complete: false")
+    lost = _write(tmp_path / "lost", good)
+    (lost / "shard-00000.parquet").unlink()
+    cases["lost shard"] = (lost, [], "shard-00000.parquet listed in manifest.json is missing")
+    altered = _write(tmp_path / "altered", good)
+    frame = pd.read_parquet(altered / "shard-00000.parquet")
+    frame.loc[0, "z0"] += 1.0
+    frame.to_parquet(altered / "shard-00000.parquet", index=False)
+    cases["checksum"] = (altered, [], "does not match its checksum")
     data = _write(tmp_path / "good", good)
     cases["gap cap"] = (
         data,
@@ -160,3 +172,19 @@ def test_bad_inputs_fail_with_one_line(
             out,
             message,
         )
+
+
+def test_grid_without_velocities_drops_them(
+    tmp_path: Path, grid: np.ndarray, capsys: pytest.CaptureFixture[str]
+) -> None:
+    still = grid.copy()
+    still[:, 3:] = 0.0  # a render grid of positions only
+    data = write_synthetic_dataset(tmp_path / "still", still, SunRangeSize(), 6, "ball", seed=6)
+    out = tmp_path / "run"
+    argv = ["envelope", "fit", "--data", str(data), "--out", str(out), "--no-figures"]
+    assert main([*argv, "--form", "lsq", "--no-compare", "--weight", "samples"]) == 0
+    diag = json.loads((out / "summary.json").read_text())["estimators"]["max"]["diagnostics"]
+    assert diag["coords"] == ["x0", "x1", "x2"] and diag["dropped_coords"] == ["x3", "x4", "x5"]
+    env = load_envelope(out / "envelope.json", state_dim=6)
+    assert np.all(env.Q[3:] == 0) and np.all(env.b[3:] == 0) and env.fit["form"] == "lsq"
+    assert not any(p.name.endswith(".png") for p in out.iterdir())
