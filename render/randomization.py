@@ -97,7 +97,9 @@ class EarthBackground:
         half_diagonal_rad: float,
         rng: np.random.Generator,
     ) -> bool:
-        """Paint the Earth into ``image: [H, W, 3]`` (float, in place) where ``background``.
+        """Add the Earth to ``image: [H, W, 3]`` (float, in place), weighted by ``background``.
+
+        ``background: [H, W]`` is the uncovered fraction of each pixel (1 for empty space).
 
         ``rays_C: [H, W, 3]`` (float32) are the unit pixel rays and ``s_C: [3]`` the Sun direction, both
         in the camera frame. Returns whether the Earth is present in this sample.
@@ -114,7 +116,7 @@ class EarthBackground:
             dtype=np.float32,
         )
         d_e = rays_C @ e
-        hit = background & (d_e > math.cos(alpha))
+        hit = (background > 0) & (d_e > math.cos(alpha))
         d, de = rays_C[hit], d_e[hit]
         # Ray t d meets the sphere |x - e| = sin(alpha) at the nearer root.
         t = de - np.sqrt(np.maximum(de * de - np.float32(math.cos(alpha) ** 2), 0.0))
@@ -124,7 +126,8 @@ class EarthBackground:
         rows = (np.arcsin(np.clip(body[:, 2], -1.0, 1.0)) / np.pi + 0.5) * (tex.shape[0] - 1)
         cols = (np.arctan2(body[:, 1], body[:, 0]) / (2 * np.pi) + 0.5) * tex.shape[1]
         shade = np.float32(self.ambient) + np.maximum(normal @ s_C.astype(np.float32), 0.0)
-        image[hit] = (
+        shade *= background[hit]
+        image[hit] += (
             tex[np.rint(rows).astype(int), cols.astype(int) % tex.shape[1]] * shade[:, None]
         )
         return True

@@ -12,10 +12,16 @@ camera to it (stopped ``keypoint_margin_m`` short of the point) hits no part of 
 (PyBullet ``rayTestBatch`` on the parts' collision shapes, so self-occlusion is exact): that is
 ``in_view``; ``visible`` also asks for a rendered target pixel within 1 px of it (a thin array
 seen edge-on at long range can be thinner than a pixel and not rasterized at all).
+
+Anti-aliasing: ``supersample = s`` renders ``s x s`` finer and averages blocks (edges get
+fractional coverage, which sub-pixel keypoint regression can use); the intrinsics ``K`` of the
+output image are unchanged (block centres map to pixel centres), at about ``s^2`` times the
+render cost.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -39,10 +45,13 @@ class SceneConfig:
     earth: EarthBackground = field(default_factory=EarthBackground)
     noise: CameraNoise = field(default_factory=CameraNoise)
     keypoint_margin_m: float = 0.03
+    supersample: int = 1
 
     def __post_init__(self) -> None:
         if not self.keypoint_margin_m >= 0:
             raise ValueError("keypoint_margin_m must be non-negative")
+        if not 1 <= self.supersample <= 4:
+            raise ValueError("supersample must be in 1..4")
 
 
 @dataclass(frozen=True)
@@ -58,7 +67,7 @@ class Sample:
     q_target : [4], target attitude ``[x, y, z, w]`` rotating body vectors into the Hill frame.
     K : [3, 3], camera intrinsics.
     R_CH : [3, 3], camera rotation (``X_C = R_CH (X_H - p)``); ``p : [3]`` camera position.
-    mask : [H, W] bool, target pixels.
+    mask : [H, W] bool, target pixels (at least half covered when supersampling).
     earth : bool, whether the Earth is in the background.
     """
 
@@ -159,6 +168,22 @@ class Scene:
         unoccluded = np.array([hit[0] < 0 for hit in hits])
         return uv, in_frame & unoccluded
 
+    def _render_target(self, view: list[float]) -> tuple[np.ndarray, np.ndarray]:
+        """Target intensities ``[H, W, 3]`` (black space) and pixel coverage ``[H, W]``.
+
+        With ``supersample = s`` the render is ``s`` times finer and box-filtered down.
+        """
+        cam, s = self.config.camera, self.config.supersample
+        fine = dataclasses.replace(cam, width=s * cam.width, height=s * cam.height)
+        rgb, seg = self.renderer.render(fine, view, self.config.sun)
+        covered = seg >= 0  # TinyRenderer's background is white; space is black.
+        image = rgb * (covered[..., None] * np.float32(1.0 / 255.0))
+        if s == 1:
+            return image, covered.astype(np.float32)
+        h, w = cam.height, cam.width
+        coverage = covered.reshape(h, s, w, s).mean(axis=(1, 3), dtype=np.float32)
+        return image.reshape(h, s, w, s, 3).mean(axis=(1, 3)), coverage
+
     def render(self, x: np.ndarray, seed: int, attitude: np.ndarray | None = None) -> Sample:
         """Render the state ``x: [6]`` (or ``[3]``, the position) with the sample ``seed``.
 
@@ -185,19 +210,22 @@ class Scene:
         self.pose_target(q)
         R_CH = look_at(p)
         cfg = self.config
-        rgb, seg = self.renderer.render(cfg.camera, view_matrix(R_CH, p), cfg.sun)
-        mask = seg >= 0
-        # TinyRenderer's background is white; space is black.
-        image = rgb * (mask[..., None] * np.float32(1.0 / 255.0))
+        image, coverage = self._render_target(view_matrix(R_CH, p))
         earth = cfg.earth.draw(
-            image, ~mask, self._rays_C, R_CH @ cfg.sun.s, self._half_diagonal, streams["background"]
+            image,
+            1.0 - coverage,
+            self._rays_C,
+            R_CH @ cfg.sun.s,
+            self._half_diagonal,
+            streams["background"],
         )
         noisy = cfg.noise.apply(image, streams["noise"])
         uv, in_view = self.keypoints(q, p, R_CH)
+        mask = coverage >= 0.5
         return Sample(
             image=noisy,
             keypoints_px=uv,
-            visible=in_view & on_mask(uv, mask),
+            visible=in_view & on_mask(uv, coverage > 0),
             in_view=in_view,
             q_target=q,
             K=cfg.camera.K,

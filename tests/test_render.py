@@ -95,8 +95,9 @@ def test_visible_keypoints_land_on_the_target_mask(scene: Scene) -> None:
     assert hits >= 0.9 * n_in_view, (hits, n_in_view)  # misses: sub-pixel slivers at 35 m
 
 
-def test_projection_matches_rendered_pixels_to_subpixel() -> None:
-    """Flat squares facing the camera: the mask centroid is the projected centre (K is exact)."""
+@pytest.mark.parametrize("supersample", [1, 2])
+def test_projection_matches_rendered_pixels_to_subpixel(supersample: int) -> None:
+    """Flat squares facing the camera: the image centroid is the projected centre (K is exact)."""
     rng = np.random.default_rng(1)
     errors = []
     for _ in range(12):
@@ -104,11 +105,13 @@ def test_projection_matches_rendered_pixels_to_subpixel() -> None:
         half = rng.uniform(0.25, 0.5)
         part = Part("plate", "box", (0.0005, half, 0.8 * half), centre, (1, 1, 1, 1), (0, 0, 0))
         target = Target("plate", (part,), ("c",) * 4, np.array([centre] * 4))
-        sc = Scene(SceneConfig(**CLEAN), target)
+        sc = Scene(SceneConfig(**CLEAN, supersample=supersample), target)
         s = sc.render(np.array([-12.0, 0.0, 0.0]), seed=0, attitude=np.array([0, 0, 0, 1.0]))
         sc.close()
-        rows, cols = np.nonzero(s.mask)
-        errors.append([cols.mean() - s.keypoints_px[0, 0], rows.mean() - s.keypoints_px[0, 1]])
+        weight = s.image[..., 0].astype(float)
+        rows, cols = np.mgrid[: weight.shape[0], : weight.shape[1]]
+        centroid = [(weight * cols).sum() / weight.sum(), (weight * rows).sum() / weight.sum()]
+        errors.append(np.array(centroid) - s.keypoints_px[0])
     bias = np.mean(errors, axis=0)
     assert np.all(np.abs(bias) < 0.15), bias
 
