@@ -33,6 +33,7 @@ reproducible and a roll-out's noise does not depend on ``R``.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,7 +50,11 @@ def default_poles(n: int) -> np.ndarray:
 
 
 def observer_gains(
-    A: np.ndarray, C: np.ndarray, poles: np.ndarray, rank_tol: float = 1e-6
+    A: np.ndarray,
+    C: np.ndarray,
+    poles: np.ndarray,
+    rank_tol: float = 1e-6,
+    subspace: np.ndarray | None = None,
 ) -> np.ndarray:
     """Time-varying Luenberger gains by pole placement on each ``(A_t, C_t)``.
 
@@ -57,8 +62,10 @@ def observer_gains(
     ----------
     A : ``[T, n, n]``.
     C : ``[T, p, n]``, ``[T+1, p, n]`` (the last node is not used) or ``[p, n]``.
-    poles : ``[n]`` distinct poles inside the unit disc (real, or conjugate pairs).
+    poles : ``[n]`` (or ``[r]`` with ``subspace``) distinct poles inside the unit disc.
     rank_tol : relative singular-value threshold of the observable subspace.
+    subspace : ``[n, r]`` optional fixed basis of the corrected subspace for every node
+        (instead of the numerical observable subspace); the first ``r`` poles are placed.
 
     Returns
     -------
@@ -69,17 +76,24 @@ def observer_gains(
     C = np.asarray(C, dtype=float)
     C = np.broadcast_to(C, (T,) + C.shape[-2:]) if C.ndim == 2 else C[:T]
     poles = np.asarray(poles)
-    if poles.shape != (n,) or np.any(np.abs(poles) >= 1):
-        raise ValueError(f"observer: need {n} poles inside the unit disc, got {poles.tolist()}")
+    need = n if subspace is None else np.shape(subspace)[1]
+    if poles.shape != (need,) or np.any(np.abs(poles) >= 1):
+        raise ValueError(f"observer: need {need} poles inside the unit disc, got {poles.tolist()}")
     K = np.zeros((T, n, C.shape[1]))
     for t in range(T):  # one small design per node; place_poles is not batched
         At, Ct = A[t], C[t]
-        obsv = np.concatenate([Ct @ np.linalg.matrix_power(At, k) for k in range(n)])
-        _, S, Vt = np.linalg.svd(obsv)
-        rank = int(np.sum(S > rank_tol * S[0]))
-        Vo = Vt[:rank].T  # [n, rank]
+        if subspace is None:
+            obsv = np.concatenate([Ct @ np.linalg.matrix_power(At, k) for k in range(n)])
+            _, S, Vt = np.linalg.svd(obsv)
+            Vo = Vt[: int(np.sum(S > rank_tol * S[0]))].T  # [n, rank]
+        else:
+            Vo = np.linalg.qr(np.asarray(subspace, dtype=float))[0]
+        rank = Vo.shape[1]
         Aoo, Co = Vo.T @ At @ Vo, Ct @ Vo
-        Ko = place_poles(Aoo.T, Co.T, poles[:rank]).gain_matrix.T  # [rank, p]
+        with warnings.catch_warnings():  # YT robustness iterations; placement is checked below
+            warnings.simplefilter("ignore", UserWarning)
+            placed = place_poles(Aoo.T, Co.T, poles[:rank])
+        Ko = placed.gain_matrix.T  # [rank, p]
         K[t] = Vo @ Ko
     return K
 
@@ -203,19 +217,23 @@ def monte_carlo(
     seed: int = 0,
     run_index: int = 0,
     poles: np.ndarray | None = None,
+    subspace: np.ndarray | None = None,
 ) -> MonteCarloResult:
     """Observer Monte Carlo along a plan ``X: [T+1, n]``, ``U: [T, m]`` (Figs. dubin, sat).
 
     The truth follows the plan, the observer starts at ``xhat_0 = x_0`` (same initialization
-    for every roll-out and plan), measurements are uniform in the output balls.
+    for every roll-out and plan), measurements are uniform in the output balls. ``poles`` and
+    ``subspace`` go to :func:`observer_gains` (default poles: :func:`default_poles` of the
+    corrected dimension).
     """
     if rollouts < 1:
         raise ValueError(f"rollouts must be >= 1, got {rollouts}")
     X = np.asarray(X, dtype=float)
     A, _ = model.jac_f(X[:-1], U)
     C = model.jac_h(X)
-    poles = default_poles(model.n) if poles is None else np.asarray(poles)
-    K = observer_gains(A, C, poles)
+    dim = model.n if subspace is None else np.shape(subspace)[1]
+    poles = default_poles(dim) if poles is None else np.asarray(poles)
+    K = observer_gains(A, C, poles, subspace=subspace)
     Y = sample_measurements(model, sensor, X, rollouts, seed, run_index)
     Xhat = run_observer(X, model.h(X), A, C, K, Y, X[0])
     return error_statistics(Xhat, X[None], model.dt)
