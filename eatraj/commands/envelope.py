@@ -319,7 +319,7 @@ def run_fit(args: argparse.Namespace) -> int:
 
 
 def _fmt_row(values: Any) -> str:
-    return "[" + "  ".join(f"{v: .4e}" for v in values) + "]"
+    return "[" + "  ".join(f"{v + 0.0: .4e}" for v in values) + "]"
 
 
 def run_show(args: argparse.Namespace) -> int:
