@@ -5,7 +5,8 @@ Measures, in one run on the same states:
 - ``raw``: re-pose the target and call ``pybullet.getCameraImage`` (TinyRenderer) only;
 - ``scene``: full samples in this process (attitude, render, Earth, noise, keypoints);
 - ``job``: :func:`render.job.run_job` with the render task on 1 and 2 local spawn workers and on
-  a Dask ``LocalCluster`` of 2 workers (wall time including worker start-up; images kept).
+  a Dask ``LocalCluster`` of 2 workers: wall time (including worker start-up; images kept), and
+  the per-worker compute rate (samples over the summed shard times inside the workers).
 
 Prints a Markdown table (samples/s and ratios). Nothing is asserted: machines are noisy.
 
@@ -99,22 +100,25 @@ def main() -> None:
     print(
         f"{spec.n_items} samples at 128x128, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}"
     )
-    print("| measurement | samples/s | vs raw |")
-    print("| --- | --- | --- |")
+    print("| measurement | samples/s (wall) | vs raw | per-worker compute samples/s | vs raw |")
+    print("| --- | --- | --- | --- | --- |")
     rows = [
-        ("raw getCameraImage (1 process)", raw),
-        ("full sample in-process (Scene.render)", results["scene"]),
-        ("job, local, 1 worker (npz deflate 1)", one),
-        ("job, local, 1 worker (npz stored)", results["local-1-stored"]),
-        ("job, local, 2 workers", results["local-2"]),
-        ("job, dask LocalCluster, 2 workers", results["dask-2"]),
+        ("raw getCameraImage, target re-posed (1 process)", "raw"),
+        ("full sample in-process (Scene.render)", "scene"),
+        ("job, local, 1 worker (npz deflate 1)", "local-1"),
+        ("job, local, 1 worker (npz stored)", "local-1-stored"),
+        ("job, local, 2 workers (npz deflate 1)", "local-2"),
+        ("job, dask LocalCluster, 2 workers", "dask-2"),
     ]
-    for label, rate in rows:
-        print(f"| {label} | {rate:.0f} | {rate / raw:.0%} |")
-    print(f"job 1 worker vs in-process samples: {one / results['scene']:.0%}")
-    print(f"scaling, 2 vs 1 local workers: {results['local-2'] / one:.2f}x")
+    for label, key in rows:
+        rate = results[key]
+        compute = results.get(key + "-compute")
+        extra = f"{compute:.0f} | {compute / raw:.0%}" if compute else "- | -"
+        print(f"| {label} | {rate:.0f} | {rate / raw:.0%} | {extra} |")
+    print(f"job, 1 worker, vs in-process samples (wall): {one / results['scene']:.0%}")
+    print(f"scaling, 2 vs 1 local workers (wall): {results['local-2'] / one:.2f}x")
     print(
-        "Dask overhead vs local (2 workers): "
+        "Dask overhead vs local, 2 workers (wall): "
         f"{spec.n_items / results['dask-2'] - spec.n_items / results['local-2']:+.2f} s"
     )
     if args.json is not None:
