@@ -1,0 +1,150 @@
+"""``eatraj measure``: the perception map ``y = p(x)`` over a state grid (render + CNN + PnP).
+
+Runs the measurement task (:mod:`perception.measure`) on the render job machinery: the dataset
+directory ``--out`` gets ``manifest.json`` and ``shard-*.parquet`` with the measurement columns
+of conventions.md (``y0..y2, z0..z2, z_norm, ok, n_inliers, reproj_px``, plus ground truth);
+running the same command again resumes it. Images are kept only with ``keep_images = true``.
+When the job is complete, ``summary.json`` (acceptance and error statistics, rejection reasons)
+and ``per_state.parquet`` (per-state acceptance rate and mean / max ``||z||`` of the accepted
+samples) are written next to the shards.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from eatraj.config import resolve, to_dict
+from eatraj.outputs import RunWriter, package_version
+from perception.options import DetectorConfig, PnPConfig
+from render.grids import GridConfig
+from render.scene import SceneConfig
+
+RUN_OPTIONS = ("workers", "engine", "scheduler")
+DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "data" / "models" / "keypoint_cnn.safetensors"
+
+
+@dataclass(frozen=True)
+class MeasureConfig:
+    """Options of ``eatraj measure`` (TOML keys; see docs/perception.md).
+
+    ``model`` defaults to the shipped ``data/models/keypoint_cnn.safetensors``. ``workers``,
+    ``engine`` and ``scheduler`` choose how the work runs and are not part of the job's
+    identity (a job can be resumed with another engine or worker count).
+    """
+
+    model: Path | None = None
+    grid: GridConfig = field(default_factory=GridConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    samples_per_state: int = 10
+    root_seed: int = 1
+    shard_size: int = 64
+    keep_images: bool = False
+    image_compression: int = 1
+    range_edges_m: list[float] = field(default_factory=lambda: [8.0, 16.0, 24.0, 32.0, 40.0])
+    pnp: PnPConfig = field(default_factory=PnPConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    workers: int = 1
+    engine: Literal["local", "dask"] = "local"
+    scheduler: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.samples_per_state < 1:
+            raise ValueError("samples_per_state must be at least 1")
+        if self.shard_size < 1:
+            raise ValueError("shard_size must be at least 1")
+        if not 0 <= self.image_compression <= 9:
+            raise ValueError("image_compression must be in 0..9")
+        if self.workers < 0:
+            raise ValueError("workers must be non-negative")
+        if self.root_seed < 0:
+            raise ValueError("root_seed must be non-negative")
+        edges = self.range_edges_m
+        if len(edges) < 2 or any(b <= a for a, b in zip(edges, edges[1:], strict=False)):
+            raise ValueError("range_edges_m must be at least two increasing values")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``measure`` command."""
+    parser = subparsers.add_parser(
+        "measure",
+        help="perception map over a state grid: render, keypoint CNN, PnP",
+        description="Render every state of a grid (several randomized samples per state), "
+        "estimate the relative position with the keypoint CNN and PnP, and write the "
+        "measurement errors as a resumable sharded dataset.",
+    )
+    parser.add_argument("--config", type=Path, default=None, help="TOML file (docs/perception.md)")
+    parser.add_argument("--model", type=Path, default=None, help="weights file (default: shipped)")
+    parser.add_argument("--out", type=Path, required=True, help="dataset directory")
+    parser.add_argument("--workers", type=int, default=None, help="worker processes (0: inline)")
+    parser.add_argument("--engine", choices=["local", "dask"], default=None)
+    parser.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://...)")
+    parser.set_defaults(func=handler)
+
+
+def handler(args: argparse.Namespace) -> int:
+    """Resolve the config, check the model, run (or resume) the job, summarise it."""
+    from perception.evaluate import per_state, summarize
+    from perception.measure import MeasureTask
+    from perception.weights import load_weights
+    from render.grids import states_from_grid
+    from render.job import JobSpec, read_rows, run_job
+
+    overrides = {
+        "model": args.model,
+        "workers": args.workers,
+        "engine": args.engine,
+        "scheduler": args.scheduler,
+    }
+    cfg = resolve(MeasureConfig, args.config, overrides)
+    model = cfg.model or DEFAULT_MODEL
+    _, info = load_weights(model)
+    cam = cfg.scene.camera
+    if tuple(info.image_size) != (cam.height, cam.width):
+        raise ValueError(
+            f"model {model} expects {info.image_size[0]} x {info.image_size[1]} images, the "
+            f"camera renders {cam.height} x {cam.width}"
+        )
+    task = MeasureTask(str(model), cfg.scene, cfg.pnp, cfg.detector, cfg.keep_images)
+    spec = JobSpec(states_from_grid(cfg.grid), cfg.samples_per_state, cfg.root_seed, cfg.shard_size)
+    job_config = {k: v for k, v in to_dict(cfg).items() if k not in RUN_OPTIONS}
+    result = run_job(
+        task,
+        spec,
+        args.out,
+        engine=cfg.engine,
+        workers=cfg.workers,
+        scheduler=cfg.scheduler,
+        config=job_config,
+        image_compression=cfg.image_compression,
+    )
+    rows = read_rows(args.out)
+    metrics = summarize(rows, cfg.range_edges_m)
+    states = per_state(rows)
+    with RunWriter(args.out) as run:
+        states.reset_index().to_parquet(run.path("per_state.parquet"), index=False)
+        run.write_json(
+            "summary.json",
+            {
+                "version": package_version(),
+                "config": to_dict(cfg),
+                "model": str(model),
+                "rows": result.n_rows,
+                "states": int(len(states)),
+                "manifest_hash": result.manifest.get("job_hash"),
+                "seconds": result.seconds,
+                "acceptance_per_state": {
+                    "min": float(states["acceptance"].min()),
+                    "median": float(states["acceptance"].median()),
+                    "states_all_rejected": int((states["acceptance"] == 0).sum()),
+                },
+                **metrics,
+            },
+        )
+    print(
+        f"{result.n_rows} samples over {len(states)} states ({result.shards_written} shards "
+        f"written now), acceptance {metrics['all']['acceptance']:.3f} -> {args.out}"
+    )
+    return 0

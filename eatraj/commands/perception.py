@@ -1,0 +1,318 @@
+"""``eatraj perception train`` and ``eatraj perception eval``: the keypoint network.
+
+``train`` fits the keypoint CNN on a render dataset (``eatraj render``) and writes
+``model.safetensors``, ``summary.json`` and ``training.png`` (checkpoints every epoch; running
+the same command again resumes). ``eval`` renders a fresh held-out set (a root seed never used
+for the model's training data), runs the detector and PnP on it with the measurement job, and
+writes ``summary.json`` (keypoint errors, acceptance and relative position errors for well-lit
+and poorly lit states and by range), ``errors.png`` and the measurement rows in
+``measurements/``. See docs/perception.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import shlex
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from eatraj.config import config_hash, resolve, to_dict
+from eatraj.outputs import RunWriter, package_version
+from perception.options import DetectorConfig, PnPConfig, TrainConfig
+from render.grids import GridConfig
+from render.scene import SceneConfig
+
+DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "data" / "models" / "keypoint_cnn.safetensors"
+
+
+def _eval_grid() -> GridConfig:
+    """Held-out states: ranges and directions between those of the training grid."""
+    return GridConfig(
+        kind="spherical",
+        range_m=[9.5, 12.5, 15.5, 18.5, 21.5, 24.5, 27.5, 30.5, 33.5, 36.5, 39.5],
+        azimuth_deg=[float(a) for a in range(10, 360, 30)],
+        elevation_deg=[-70.0, -50.0, -30.0, -10.0, 10.0, 30.0, 50.0, 70.0],
+    )
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Options of ``eatraj perception eval`` (TOML keys; see docs/perception.md)."""
+
+    model: Path | None = None
+    grid: GridConfig = field(default_factory=_eval_grid)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    samples_per_state: int = 2
+    root_seed: int = 7001
+    shard_size: int = 64
+    range_edges_m: list[float] = field(default_factory=lambda: [8.0, 16.0, 24.0, 32.0, 40.0])
+    lit_deg: float = 60.0
+    dark_deg: float = 120.0
+    pnp: PnPConfig = field(default_factory=PnPConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    workers: int = 2
+    engine: Literal["local", "dask"] = "local"
+    scheduler: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.samples_per_state < 1:
+            raise ValueError("samples_per_state must be at least 1")
+        if self.shard_size < 1:
+            raise ValueError("shard_size must be at least 1")
+        if self.root_seed < 0:
+            raise ValueError("root_seed must be non-negative")
+        if self.workers < 0:
+            raise ValueError("workers must be non-negative")
+        edges = self.range_edges_m
+        if len(edges) < 2 or any(b <= a for a, b in zip(edges, edges[1:], strict=False)):
+            raise ValueError("range_edges_m must be at least two increasing values")
+        if not 0 < self.lit_deg <= self.dark_deg < 180:
+            raise ValueError("need 0 < lit_deg <= dark_deg < 180")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``perception train`` and ``perception eval``."""
+    parser = subparsers.add_parser(
+        "perception",
+        help="train and evaluate the keypoint CNN",
+        description="Keypoint CNN for the target satellite: training on render datasets and "
+        "evaluation of the perception map (keypoints + PnP) on a fresh held-out render set.",
+    )
+    sub = parser.add_subparsers(dest="subcommand", metavar="ACTION", required=True)
+    train = sub.add_parser(
+        "train",
+        help="train the keypoint network on a render dataset",
+        description="Train the keypoint CNN on a dataset written by `eatraj render`. Writes "
+        "model.safetensors, summary.json and training.png to --out; a checkpoint after every "
+        "epoch lets the same command resume.",
+    )
+    train.add_argument("--data", type=Path, default=None, help="render dataset directory")
+    train.add_argument("--out", type=Path, required=True, help="run directory")
+    train.add_argument("--config", type=Path, default=None, help="TOML file (train options)")
+    train.add_argument("--epochs", type=int, default=None, help="training epochs")
+    train.add_argument("--seed", type=int, default=None, help="training seed")
+    train.set_defaults(func=train_handler)
+    evaluate = sub.add_parser(
+        "eval",
+        help="evaluate a model on a fresh held-out render set",
+        description="Render a held-out set (a seed never used in the model's training), run "
+        "keypoints + PnP and write summary.json with keypoint errors, PnP acceptance and "
+        "relative position errors for well-lit and poorly lit states and by range.",
+    )
+    evaluate.add_argument("--model", type=Path, default=None, help="weights file")
+    evaluate.add_argument("--out", type=Path, required=True, help="run directory")
+    evaluate.add_argument("--config", type=Path, default=None, help="TOML file (eval options)")
+    evaluate.add_argument("--seed", type=int, default=None, help="root seed of the eval set")
+    evaluate.add_argument("--workers", type=int, default=None, help="worker processes")
+    evaluate.add_argument("--engine", choices=["local", "dask"], default=None)
+    evaluate.add_argument("--scheduler", default=None, help="Dask scheduler address")
+    evaluate.set_defaults(func=eval_handler)
+
+
+def _training_figure(history: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    epochs = [h["epoch"] for h in history]
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(9, 3.5))
+    ax0.plot(epochs, [h["train_loss"] for h in history], marker="o")
+    ax0.set(xlabel="epoch", ylabel="training loss", yscale="log")
+    ax1.plot(epochs, [h["holdout_median_px"] for h in history], marker="o", label="median")
+    ax1.plot(epochs, [h["holdout_p90_px"] for h in history], marker="s", label="90th pct")
+    ax1.set(xlabel="epoch", ylabel="held-out keypoint error (px)", yscale="log")
+    ax1.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def train_handler(args: argparse.Namespace) -> int:
+    """Resolve options, load the dataset, train (or resume), write the model and summary."""
+    from perception.dataset import load_render_dataset
+    from perception.network import ARCHITECTURE
+    from perception.train import train
+    from perception.weights import ModelInfo, save_weights
+    from render.manifest import Dataset
+
+    overrides = {"data": args.data, "epochs": args.epochs, "seed": args.seed}
+    cfg = resolve(TrainConfig, args.config, overrides)
+    if cfg.data is None:
+        raise ValueError("no training data: give --data DIR (or data = ... in the config)")
+    data = load_render_dataset(cfg.data)
+    h, w = data.image_size
+    if h != w or h % 16:
+        raise ValueError(f"training images must be square with a side divisible by 16, got {h}x{w}")
+    digest = hashlib.sha256(
+        (config_hash(dataclasses.replace(cfg, data=None)) + data.manifest_hash).encode()
+    ).hexdigest()
+    start = time.perf_counter()
+    net, history = train(data, args.out, cfg, digest)
+    manifest = Dataset.read_manifest(Path(cfg.data))
+    provenance = {
+        "dataset": str(cfg.data),
+        "dataset_manifest_hash": data.manifest_hash,
+        "dataset_root_seed": manifest["job"]["root_seed"],
+        "dataset_rows": len(data.images),
+        "config": to_dict(cfg),
+        "command": shlex.join(["eatraj", *sys.argv[1:]]),
+        "history": history,
+        "version": package_version(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    info = ModelInfo(ARCHITECTURE, data.keypoint_names, data.image_size, provenance)
+    with RunWriter(args.out) as run:
+        save_weights(run.path("model.safetensors"), net, info)
+        _training_figure(history, run.path("training.png"))
+        run.write_json(
+            "summary.json",
+            {
+                "version": package_version(),
+                "config": to_dict(cfg),
+                "architecture": ARCHITECTURE,
+                "parameters": sum(p.numel() for p in net.parameters()),
+                "dataset": provenance["dataset"],
+                "dataset_manifest_hash": data.manifest_hash,
+                "dataset_rows": len(data.images),
+                "epochs": len(history),
+                "holdout_median_px": history[-1]["holdout_median_px"],
+                "holdout_p90_px": history[-1]["holdout_p90_px"],
+                "history": history,
+                "seconds_this_run": time.perf_counter() - start,
+            },
+        )
+    last = history[-1]
+    print(
+        f"trained {len(history)} epochs: held-out keypoint error median "
+        f"{last['holdout_median_px']:.2f} px, p90 {last['holdout_p90_px']:.2f} px -> "
+        f"{Path(args.out) / 'model.safetensors'}"
+    )
+    return 0
+
+
+def _errors_figure(rows, cfg: EvalConfig, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    ok = rows["ok"].to_numpy(bool)
+    rel = rows["z_norm"].to_numpy(float) / rows["range_m"].to_numpy(float)
+    sun = np.degrees(rows["sun_angle_rad"].to_numpy(float))
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4))
+    sc = ax0.scatter(
+        rows["range_m"][ok], 100 * rel[ok], c=sun[ok], s=6, cmap="viridis", vmin=0, vmax=180
+    )
+    ax0.set(xlabel="range (m)", ylabel="||z|| / range (%)", yscale="log", title="accepted")
+    fig.colorbar(sc, ax=ax0, label="Sun angle (deg)")
+    bins = np.linspace(0, 180, 10)
+    idx = np.clip(np.digitize(sun, bins) - 1, 0, len(bins) - 2)
+    centres = 0.5 * (bins[1:] + bins[:-1])
+    acc = [ok[idx == i].mean() if (idx == i).any() else np.nan for i in range(len(centres))]
+    med = [
+        np.median(rel[ok & (idx == i)]) if (ok & (idx == i)).any() else np.nan
+        for i in range(len(centres))
+    ]
+    ax1.plot(centres, acc, marker="o", label="acceptance")
+    ax1.set(xlabel="Sun angle (deg)", ylabel="PnP acceptance", ylim=(0, 1.05))
+    ax2 = ax1.twinx()
+    ax2.plot(centres, 100 * np.asarray(med), marker="s", color="C1", label="median ||z||/range")
+    ax2.set(ylabel="median ||z|| / range (%)")
+    for x in (cfg.lit_deg, cfg.dark_deg):
+        ax1.axvline(x, color="gray", lw=0.8, ls="--")
+    fig.legend(loc="upper center", ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def eval_handler(args: argparse.Namespace) -> int:
+    """Render the held-out set with the measurement job and summarise the errors."""
+    from perception.evaluate import summarize
+    from perception.measure import MeasureTask
+    from perception.weights import load_weights
+    from render.grids import states_from_grid
+    from render.job import JobSpec, read_rows, run_job
+
+    overrides = {
+        "model": args.model,
+        "root_seed": args.seed,
+        "workers": args.workers,
+        "engine": args.engine,
+        "scheduler": args.scheduler,
+    }
+    cfg = resolve(EvalConfig, args.config, overrides)
+    model = cfg.model or DEFAULT_MODEL
+    _, info = load_weights(model)
+    train_seed = info.provenance.get("dataset_root_seed")
+    if train_seed is not None and int(train_seed) == cfg.root_seed:
+        raise ValueError(
+            f"root_seed {cfg.root_seed} is the seed of the model's training set; "
+            "evaluate on a fresh seed"
+        )
+    cam = cfg.scene.camera
+    if tuple(info.image_size) != (cam.height, cam.width):
+        raise ValueError(
+            f"model {model} expects {info.image_size[0]} x {info.image_size[1]} images, the "
+            f"eval camera renders {cam.height} x {cam.width}"
+        )
+    task = MeasureTask(str(model), cfg.scene, cfg.pnp, cfg.detector, keep_images=False)
+    spec = JobSpec(states_from_grid(cfg.grid), cfg.samples_per_state, cfg.root_seed, cfg.shard_size)
+    data_dir = Path(args.out) / "measurements"
+    run_options = {"workers", "engine", "scheduler"}
+    job_config = {k: v for k, v in to_dict(cfg).items() if k not in run_options}
+    result = run_job(
+        task,
+        spec,
+        data_dir,
+        engine=cfg.engine,
+        workers=cfg.workers,
+        scheduler=cfg.scheduler,
+        config=job_config,
+    )
+    rows = read_rows(data_dir)
+    metrics = summarize(rows, cfg.range_edges_m, cfg.lit_deg, cfg.dark_deg)
+    lit = metrics["well_lit"]
+    targets = {
+        "well_lit_acceptance_min": 0.95,
+        "well_lit_rel_median_max": 0.015,
+        "met": bool(lit.get("acceptance", 0) >= 0.95 and (lit.get("rel_median") or 1.0) <= 0.015),
+    }
+    with RunWriter(args.out) as run:
+        _errors_figure(rows, cfg, run.path("errors.png"))
+        run.write_json(
+            "summary.json",
+            {
+                "version": package_version(),
+                "config": to_dict(cfg),
+                "model": str(model),
+                "model_provenance": {
+                    k: info.provenance.get(k)
+                    for k in ("dataset", "dataset_root_seed", "dataset_manifest_hash", "command")
+                },
+                "eval_set": {
+                    "dir": str(data_dir),
+                    "rows": result.n_rows,
+                    "root_seed": cfg.root_seed,
+                    "manifest_hash": result.manifest.get("job_hash"),
+                    "seconds": result.seconds,
+                },
+                **metrics,
+                "targets": targets,
+            },
+        )
+    print(
+        f"well-lit: acceptance {lit.get('acceptance', float('nan')):.3f}, median ||z||/range "
+        f"{100 * (lit.get('rel_median') or float('nan')):.2f}%; poorly lit: acceptance "
+        f"{metrics['poorly_lit'].get('acceptance', float('nan')):.3f}, median ||z||/range "
+        f"{100 * (metrics['poorly_lit'].get('rel_median') or float('nan')):.2f}% -> "
+        f"{Path(args.out) / 'summary.json'}"
+    )
+    return 0

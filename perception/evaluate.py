@@ -1,0 +1,123 @@
+"""Accuracy of the perception map on a measurement dataset, by lighting and by range.
+
+From the rows of a measurement job (:mod:`perception.measure`), per group of samples:
+
+- ``kp_median_px``, ``kp_p90_px``: median and 90th percentile of the pixel error of the visible
+  keypoints (detected vs ground truth), over all samples of the group;
+- ``acceptance``: fraction of samples whose pose passed the rejection rule (``ok``);
+- ``rel_median``, ``rel_p90``: median and 90th percentile of ``||z|| / range`` over the accepted
+  samples.
+
+Groups: ``well_lit`` (Sun angle below ``lit_deg``, default 60 degrees), ``poorly_lit`` (above
+``dark_deg``, default 120 degrees), ``all``, and range bins ``[edges[i], edges[i+1])``, each
+also split into the two lighting groups.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from perception.dataset import keypoint_columns
+
+
+def detected_keypoints(rows: pd.DataFrame, n_keypoints: int) -> np.ndarray:
+    """Detected ``uv: [N, K, 2]`` from the columns ``det{k}_u, det{k}_v``."""
+    return np.stack(
+        [rows[[f"det{k}_u", f"det{k}_v"]].to_numpy(float) for k in range(n_keypoints)], axis=1
+    )
+
+
+def n_keypoints_of(rows: pd.DataFrame) -> int:
+    """Number of keypoints ``K`` with detection columns in ``rows``."""
+    k = 0
+    while f"det{k}_u" in rows.columns:
+        k += 1
+    if k == 0:
+        raise ValueError("rows hold no detected keypoints (not a measurement dataset)")
+    return k
+
+
+def group_metrics(rows: pd.DataFrame, n_keypoints: int) -> dict[str, Any]:
+    """The metrics of the module docstring for one group of rows."""
+    n = len(rows)
+    if n == 0:
+        return {"n": 0}
+    uv, visible = keypoint_columns(rows, n_keypoints)
+    err = np.linalg.norm(detected_keypoints(rows, n_keypoints) - uv, axis=-1)[visible]
+    ok = rows["ok"].to_numpy(bool)
+    rel = (rows["z_norm"].to_numpy(float) / rows["range_m"].to_numpy(float))[ok]
+    return {
+        "n": n,
+        "kp_median_px": float(np.median(err)) if err.size else None,
+        "kp_p90_px": float(np.quantile(err, 0.9)) if err.size else None,
+        "acceptance": float(ok.mean()),
+        "rel_median": float(np.median(rel)) if rel.size else None,
+        "rel_p90": float(np.quantile(rel, 0.9)) if rel.size else None,
+    }
+
+
+def summarize(
+    rows: pd.DataFrame,
+    range_edges: list[float],
+    lit_deg: float = 60.0,
+    dark_deg: float = 120.0,
+) -> dict[str, Any]:
+    """Metrics for the lighting groups and range bins (module docstring).
+
+    Parameters
+    ----------
+    rows
+        Measurement rows (with ground-truth keypoints, detections and PnP results).
+    range_edges
+        Increasing bin edges in metres.
+    lit_deg, dark_deg
+        Sun-angle thresholds of the well-lit and poorly lit groups.
+    """
+    k = n_keypoints_of(rows)
+    sun = np.degrees(rows["sun_angle_rad"].to_numpy(float))
+    lit, dark = sun < lit_deg, sun > dark_deg
+    rng = rows["range_m"].to_numpy(float)
+    out: dict[str, Any] = {
+        "all": group_metrics(rows, k),
+        "well_lit": group_metrics(rows[lit], k),
+        "poorly_lit": group_metrics(rows[dark], k),
+        "by_range": [],
+    }
+    for lo, hi in zip(range_edges[:-1], range_edges[1:], strict=True):
+        sel = (rng >= lo) & (rng < hi)
+        out["by_range"].append(
+            {
+                "range_m": [lo, hi],
+                "all": group_metrics(rows[sel], k),
+                "well_lit": group_metrics(rows[sel & lit], k),
+                "poorly_lit": group_metrics(rows[sel & dark], k),
+            }
+        )
+    reasons = rows.loc[~rows["ok"].to_numpy(bool), "reason"].value_counts()
+    out["rejections"] = {str(r): int(c) for r, c in reasons.items()}
+    return out
+
+
+def per_state(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per-state statistics: samples, acceptance rate and mean / max ``||z||`` of accepted ones."""
+    ok = rows["ok"].to_numpy(bool)
+    frame = pd.DataFrame(
+        {
+            "state_index": rows["state_index"],
+            "ok": ok,
+            "z_ok": np.where(ok, rows["z_norm"], np.nan),
+            "range_m": rows["range_m"],
+            "sun_angle_rad": rows["sun_angle_rad"],
+        }
+    )
+    return frame.groupby("state_index").agg(
+        n=("ok", "size"),
+        acceptance=("ok", "mean"),
+        z_mean=("z_ok", "mean"),
+        z_max=("z_ok", "max"),
+        range_m=("range_m", "first"),
+        sun_angle_rad=("sun_angle_rad", "first"),
+    )

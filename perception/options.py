@@ -1,0 +1,123 @@
+"""Settings of the perception stages, importable without torch or OpenCV (for the CLI schemas).
+
+- :class:`AugmentConfig`: training augmentations (:mod:`perception.augment`).
+- :class:`TrainConfig`: training (:mod:`perception.train`).
+- :class:`PnPConfig`: the pose solver and the outlier-rejection rule (:mod:`perception.pnp`).
+- :class:`DetectorConfig`: the zoom-in second pass of the detector (:mod:`perception.detector`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+PNP_METHODS = ("sqpnp", "epnp")
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Ranges of the random augmentations (all sampled uniformly)."""
+
+    rotate_deg: float = 180.0
+    scale: tuple[float, float] = (0.9, 1.1)
+    shift_px: float = 6.0
+    zoom_probability: float = 0.5
+    zoom_fill: tuple[float, float] = (0.55, 0.8)
+    zoom_jitter: float = 0.08
+    zoom_max: float = 5.0
+    gain: tuple[float, float] = (0.7, 1.4)
+    gamma: tuple[float, float] = (0.8, 1.25)
+    noise_std: tuple[float, float] = (0.0, 0.03)
+
+    def __post_init__(self) -> None:
+        if not 0 < self.scale[0] <= self.scale[1]:
+            raise ValueError("scale must be an increasing pair of positive numbers")
+        if not 0 < self.zoom_fill[0] <= self.zoom_fill[1] <= 1:
+            raise ValueError("zoom_fill must be an increasing pair in (0, 1]")
+        if not 0 <= self.zoom_probability <= 1 or self.zoom_max < 1:
+            raise ValueError("zoom_probability must be in [0, 1] and zoom_max >= 1")
+        if not 0 < self.gain[0] <= self.gain[1] or not 0 < self.gamma[0] <= self.gamma[1]:
+            raise ValueError("gain and gamma must be increasing pairs of positive numbers")
+        if self.rotate_deg < 0 or self.shift_px < 0 or min(self.noise_std) < 0:
+            raise ValueError("rotate_deg, shift_px and noise_std must be non-negative")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training options (``eatraj perception train`` and ``data/configs/train_*.toml``).
+
+    ``data`` is the render dataset directory (``--data``); it is not part of the resume hash
+    (the dataset's manifest hash is).
+    """
+
+    data: Path | None = None
+    epochs: int = 20
+    batch_size: int = 64
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    holdout_fraction: float = 0.1
+    seed: int = 0
+    js_weight: float = 1.0
+    conf_weight: float = 0.5
+    conf_tol_px: float = 2.0
+    threads: int = 1
+    max_steps_per_epoch: int = 0
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1:
+            raise ValueError("epochs must be at least 1")
+        if self.batch_size < 2:
+            raise ValueError("batch_size must be at least 2")
+        if self.lr <= 0 or self.weight_decay < 0:
+            raise ValueError("lr must be positive and weight_decay non-negative")
+        if not 0.0 < self.holdout_fraction < 1.0:
+            raise ValueError("holdout_fraction must be in (0, 1)")
+        if self.threads < 1:
+            raise ValueError("threads must be at least 1")
+        if self.max_steps_per_epoch < 0:
+            raise ValueError("max_steps_per_epoch must be >= 0 (0 = whole epoch)")
+
+
+@dataclass(frozen=True)
+class PnPConfig:
+    """Settings of the pose solver and of the rejection rule (see :mod:`perception.pnp`)."""
+
+    method: str = "sqpnp"
+    conf_min: float = 0.5
+    min_points: int = 5
+    ransac_px: float = 3.0
+    ransac_iterations: int = 100
+    max_reproj_px: float = 2.0
+    range_min_m: float = 1.0
+    range_max_m: float = 200.0
+
+    def __post_init__(self) -> None:
+        if self.method not in PNP_METHODS:
+            raise ValueError(f"method: {self.method!r} is not one of {list(PNP_METHODS)}")
+        if not 0.0 <= self.conf_min <= 1.0:
+            raise ValueError("conf_min must be in [0, 1]")
+        if self.min_points < 4:
+            raise ValueError("min_points must be at least 4")
+        if self.ransac_px <= 0 or self.max_reproj_px <= 0:
+            raise ValueError("ransac_px and max_reproj_px must be positive")
+        if self.ransac_iterations < 1:
+            raise ValueError("ransac_iterations must be at least 1")
+        if not 0 < self.range_min_m < self.range_max_m:
+            raise ValueError("need 0 < range_min_m < range_max_m")
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Zoom-in settings of the second pass."""
+
+    zoom_fill: float = 0.7
+    zoom_max: float = 5.0
+    min_zoom: float = 1.25
+    batch_size: int = 256
+
+    def __post_init__(self) -> None:
+        if not 0 < self.zoom_fill <= 1 or self.zoom_max < 1 or self.min_zoom < 1:
+            raise ValueError("zoom_fill must be in (0, 1], zoom_max and min_zoom >= 1")
+        if self.batch_size < 1:
+            raise ValueError("batch_size must be at least 1")

@@ -1,0 +1,290 @@
+"""Training of the keypoint network: loss, held-out split, epochs, checkpoints and resume.
+
+Loss per batch (DSNT, Nibali et al. 2018), over the visible keypoints of each image:
+
+- coordinate term: mean Euclidean distance between decoded and true coordinates, in heatmap
+  cells (``||uv_hat - uv|| / 4``);
+- heatmap regulariser: Jensen-Shannon divergence between the normalised heatmap and a Gaussian
+  of ``sigma = 1`` cell centred on the true keypoint (weight ``js_weight``);
+- confidence term: binary cross-entropy of the confidence logit against "visible and currently
+  localised within ``conf_tol_px``" (the coordinate error is detached), over all keypoints
+  (weight ``conf_weight``), so the confidence says which keypoints PnP can trust, including
+  visible ones too dark to localise.
+
+Determinism: the held-out split, the batch order and the augmentations of epoch ``e`` come from
+generators seeded by ``SeedSequence([seed, e])``; with ``torch.use_deterministic_algorithms`` and
+a fixed thread count, a run (and a resumed run) gives the same weights for the same seed.
+
+Checkpoints: after every epoch ``checkpoint.safetensors`` (network, Adam moments, epoch, history,
+config hash) is written atomically in the output directory; running again with the same
+configuration resumes after the last complete epoch, a different configuration is refused.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import safe_open
+from safetensors.torch import save_file
+from torch import Tensor
+from torch.nn import functional as F
+from tqdm import tqdm
+
+from perception.augment import augment_batch
+from perception.dataset import KeypointData
+from perception.network import ARCHITECTURE, KeypointNet, pixels_to_cells
+from perception.options import TrainConfig
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT = "checkpoint.safetensors"
+
+
+def _generator(seed: int, *stream: int) -> torch.Generator:
+    state = np.random.SeedSequence([seed, *stream]).generate_state(2, dtype=np.uint32)
+    return torch.Generator().manual_seed(int(state[0]) << 32 | int(state[1]))
+
+
+def split_indices(data: KeypointData, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Held-out split by state: ``(train_rows, holdout_rows)``; every sample of a state stays on
+    one side, so the held-out error is measured on states the network never saw."""
+    states = np.unique(data.state_index)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xC0FFEE]))
+    n_hold = max(1, int(round(fraction * states.size)))
+    held = rng.permutation(states)[:n_hold]
+    mask = np.isin(data.state_index, held)
+    if mask.all() or not mask.any():
+        raise ValueError("dataset too small for a held-out split (need at least 2 states)")
+    return np.flatnonzero(~mask), np.flatnonzero(mask)
+
+
+def _gaussian_targets(uv_cells: Tensor, h: int, w: int, sigma: float = 1.0) -> Tensor:
+    """Normalised Gaussian heatmaps ``[B, K, h, w]`` centred at ``uv_cells [B, K, 2]``."""
+    cols = torch.arange(w, dtype=uv_cells.dtype)
+    rows = torch.arange(h, dtype=uv_cells.dtype)
+    gu = torch.exp(-((cols - uv_cells[..., :1]) ** 2) / (2 * sigma**2))  # [B, K, w]
+    gv = torch.exp(-((rows - uv_cells[..., 1:]) ** 2) / (2 * sigma**2))  # [B, K, h]
+    g = gv[..., :, None] * gu[..., None, :]
+    return g / g.sum(dim=(-2, -1), keepdim=True).clamp_min(1e-12)
+
+
+def _js_divergence(p: Tensor, q: Tensor) -> Tensor:
+    """Jensen-Shannon divergence of heatmaps ``[B, K, h, w]`` -> ``[B, K]``."""
+    m = 0.5 * (p + q)
+
+    def kl(a: Tensor, b: Tensor) -> Tensor:
+        return (a * (torch.log(a.clamp_min(1e-12)) - torch.log(b.clamp_min(1e-12)))).sum((-2, -1))
+
+    return 0.5 * kl(p, m) + 0.5 * kl(q, m)
+
+
+def keypoint_loss(
+    out: dict[str, Tensor], uv: Tensor, visible: Tensor, config: TrainConfig
+) -> tuple[Tensor, dict[str, float]]:
+    """The training loss (module docstring) and its parts; ``uv [B, K, 2]`` px, ``visible [B, K]``."""
+    vis = visible.float()
+    n_vis = vis.sum().clamp_min(1.0)
+    err_px = torch.linalg.norm(out["uv"] - uv, dim=-1)  # [B, K]
+    coord = (err_px / 4.0 * vis).sum() / n_vis
+    h, w = out["prob"].shape[-2:]
+    target = _gaussian_targets(pixels_to_cells(uv), h, w)
+    js = (_js_divergence(out["prob"], target) * vis).sum() / n_vis
+    conf_target = (visible & (err_px.detach() < config.conf_tol_px)).float()
+    conf = F.binary_cross_entropy_with_logits(out["confidence_logit"], conf_target)
+    loss = coord + config.js_weight * js + config.conf_weight * conf
+    return loss, {"coord": coord.item(), "js": js.item(), "conf": conf.item()}
+
+
+def to_input(images: np.ndarray) -> Tensor:
+    """uint8 images ``[B, H, W, 3]`` -> float network input ``[B, 3, H, W]`` in 0..1."""
+    return torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float() / 255.0
+
+
+@torch.inference_mode()
+def predict(
+    net: torch.nn.Module, images: np.ndarray, batch_size: int = 256
+) -> tuple[np.ndarray, np.ndarray]:
+    """Keypoints and confidences for uint8 images ``[N, H, W, 3]``.
+
+    Returns
+    -------
+    uv
+        ``[N, K, 2]`` pixel coordinates.
+    confidence
+        ``[N, K]`` in 0..1.
+    """
+    uvs, confs = [], []
+    for start in range(0, len(images), batch_size):
+        x = to_input(images[start : start + batch_size]).contiguous(
+            memory_format=torch.channels_last
+        )
+        out = net(x)
+        uvs.append(out["uv"].float().numpy())
+        confs.append(torch.sigmoid(out["confidence_logit"]).numpy())
+    k = getattr(net, "n_keypoints", 0)
+    if not uvs:
+        return np.zeros((0, k, 2)), np.zeros((0, k))
+    return np.concatenate(uvs), np.concatenate(confs)
+
+
+def keypoint_errors(uv_hat: np.ndarray, uv: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """Pixel errors of the visible keypoints, flattened ``[n_visible]``."""
+    return np.linalg.norm(uv_hat - uv, axis=-1)[visible]
+
+
+def _save_checkpoint(
+    path: Path,
+    net: KeypointNet,
+    opt: torch.optim.Adam,
+    epoch: int,
+    history: list[dict[str, Any]],
+    config_digest: str,
+) -> None:
+    tensors = {f"net.{k}": v.detach().contiguous() for k, v in net.state_dict().items()}
+    steps = {}
+    for i, p in enumerate(p for g in opt.param_groups for p in g["params"]):
+        state = opt.state.get(p)
+        if state:
+            tensors[f"opt.{i}.exp_avg"] = state["exp_avg"].contiguous()
+            tensors[f"opt.{i}.exp_avg_sq"] = state["exp_avg_sq"].contiguous()
+            steps[i] = float(state["step"])
+    meta = {
+        "epoch": str(epoch),
+        "history": json.dumps(history),
+        "config_hash": config_digest,
+        "steps": json.dumps(steps),
+        "architecture": ARCHITECTURE,
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(tensors, str(tmp), metadata=meta)
+    tmp.replace(path)
+
+
+def _load_checkpoint(
+    path: Path, net: KeypointNet, opt: torch.optim.Adam, config_digest: str
+) -> tuple[int, list[dict[str, Any]]]:
+    with safe_open(str(path), framework="pt") as fh:
+        meta = fh.metadata()
+        if meta.get("config_hash") != config_digest:
+            raise ValueError(
+                f"{path.parent} holds a training run with a different configuration or dataset; "
+                "use another --out directory"
+            )
+        tensors = {k: fh.get_tensor(k) for k in fh.keys()}
+    net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
+    steps = {int(k): v for k, v in json.loads(meta["steps"]).items()}
+    for i, p in enumerate(p for g in opt.param_groups for p in g["params"]):
+        if i in steps:
+            opt.state[p] = {
+                "step": torch.tensor(steps[i]),
+                "exp_avg": tensors[f"opt.{i}.exp_avg"],
+                "exp_avg_sq": tensors[f"opt.{i}.exp_avg_sq"],
+            }
+    return int(meta["epoch"]), json.loads(meta["history"])
+
+
+def _lr_at(config: TrainConfig, epoch: int) -> float:
+    """Cosine decay over the epochs (closed form, so resume needs only the epoch)."""
+    return config.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * epoch / config.epochs)))
+
+
+@torch.inference_mode()
+def holdout_metrics(net: KeypointNet, data: KeypointData, rows: np.ndarray) -> dict[str, float]:
+    """Median and 90th-percentile pixel error of the visible keypoints on ``rows``."""
+    net.eval()
+    uv_hat, _ = predict(net, data.images[rows])
+    err = keypoint_errors(uv_hat, data.uv[rows], data.visible[rows])
+    return {"median_px": float(np.median(err)), "p90_px": float(np.quantile(err, 0.9))}
+
+
+def train(
+    data: KeypointData, out: Path, config: TrainConfig, config_digest: str
+) -> tuple[KeypointNet, list[dict[str, Any]]]:
+    """Train (or resume training) a keypoint network on ``data``; checkpoints go to ``out``.
+
+    Parameters
+    ----------
+    data
+        The training dataset (all rows; the held-out split is taken here).
+    out
+        Run directory for ``checkpoint.safetensors``.
+    config
+        Training options.
+    config_digest
+        Hash of the configuration and dataset; a checkpoint with another hash is refused.
+
+    Returns
+    -------
+    net, history
+        The trained network (eval mode) and one record per epoch (losses, held-out errors).
+    """
+    torch.set_num_threads(config.threads)
+    torch.use_deterministic_algorithms(True)
+    torch.manual_seed(config.seed)
+    train_rows, hold_rows = split_indices(data, config.holdout_fraction, config.seed)
+    net = KeypointNet(len(data.keypoint_names)).to(memory_format=torch.channels_last)
+    opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = out / CHECKPOINT
+    start, history = 0, []
+    if ckpt.exists():
+        start, history = _load_checkpoint(ckpt, net, opt, config_digest)
+        log.info("resuming after epoch %d from %s", start, ckpt)
+    uv_all = torch.from_numpy(data.uv.astype(np.float32))
+    vis_all = torch.from_numpy(data.visible.astype(bool))
+    for epoch in range(start, config.epochs):
+        net.train()
+        for group in opt.param_groups:
+            group["lr"] = _lr_at(config, epoch)
+        gen = _generator(config.seed, epoch + 1)
+        order = train_rows[torch.randperm(train_rows.size, generator=gen).numpy()]
+        n_batches = order.size // config.batch_size
+        if config.max_steps_per_epoch:
+            n_batches = min(n_batches, config.max_steps_per_epoch)
+        losses = []
+        bar = tqdm(
+            range(n_batches),
+            desc=f"epoch {epoch + 1}/{config.epochs}",
+            disable=not sys.stderr.isatty(),
+            leave=False,
+        )
+        for b in bar:
+            rows = np.sort(order[b * config.batch_size : (b + 1) * config.batch_size])
+            x, uv, vis = augment_batch(
+                to_input(data.images[rows]), uv_all[rows], vis_all[rows], config.augment, gen
+            )
+            out_b = net(x.contiguous(memory_format=torch.channels_last))
+            loss, parts = keypoint_loss(out_b, uv, vis, config)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            losses.append(loss.item())
+            bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}", coord=f"{parts['coord']:.3f}")
+        record = {
+            "epoch": epoch + 1,
+            "lr": _lr_at(config, epoch),
+            "train_loss": float(np.mean(losses)) if losses else float("nan"),
+            "first_loss": losses[0] if losses else float("nan"),
+            "last_loss": losses[-1] if losses else float("nan"),
+            **{f"holdout_{k}": v for k, v in holdout_metrics(net, data, hold_rows).items()},
+        }
+        history.append(record)
+        log.info(
+            "epoch %d/%d: loss %.4f, held-out keypoint error median %.2f px, p90 %.2f px",
+            epoch + 1,
+            config.epochs,
+            record["train_loss"],
+            record["holdout_median_px"],
+            record["holdout_p90_px"],
+        )
+        _save_checkpoint(ckpt, net, opt, epoch + 1, history, config_digest)
+    net.eval()
+    return net, history

@@ -1,0 +1,142 @@
+"""Keypoint network, soft-argmax decoding, weights files, augmentations, training determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import save_file
+
+from perception.augment import augment_batch
+from perception.dataset import KeypointData
+from perception.network import KeypointNet, cells_to_pixels, soft_argmax
+from perception.options import AugmentConfig, TrainConfig
+from perception.train import predict, train
+from perception.weights import ModelInfo, load_weights, read_info, save_weights, to_inference
+
+torch.set_num_threads(2)
+
+
+def _blob_data(n: int = 96, k: int = 3, seed: int = 0) -> KeypointData:
+    """Images with one coloured disc per keypoint: a learnable synthetic keypoint task."""
+    rng = np.random.default_rng(seed)
+    uv = rng.uniform(16, 112, size=(n, k, 2)).astype(np.float32)
+    images = np.zeros((n, 128, 128, 3), np.uint8)
+    yy, xx = np.mgrid[:128, :128]
+    colours = np.array([[255, 40, 40], [40, 255, 40], [40, 40, 255]])
+    for i in range(n):
+        for j in range(k):
+            images[i][(xx - uv[i, j, 0]) ** 2 + (yy - uv[i, j, 1]) ** 2 < 12] = colours[j]
+    return KeypointData(
+        images, uv, np.ones((n, k), bool), np.arange(n), ("a", "b", "c")[:k], np.eye(3)
+    )
+
+
+def test_soft_argmax_recovers_a_peak_with_sub_cell_accuracy() -> None:
+    h = w = 32
+    logits = torch.full((1, 2, h, w), -1e4)
+    logits[0, 0, 10, 7] = 0.0
+    logits[0, 1, 20, 5] = logits[0, 1, 20, 6] = 0.0  # two equal cells: halfway between
+    uv, prob = soft_argmax(logits)
+    assert torch.allclose(uv[0, 0], torch.tensor([7.0, 10.0]))
+    assert torch.allclose(uv[0, 1], torch.tensor([5.5, 20.0]))
+    assert torch.allclose(prob.sum(dim=(2, 3)), torch.ones(1, 2))
+    assert torch.allclose(cells_to_pixels(torch.tensor([0.0, 31.0])), torch.tensor([1.5, 125.5]))
+
+
+def test_network_shapes_gradients_and_fast_copy_agree() -> None:
+    net = KeypointNet(11).eval()
+    x = torch.rand(2, 3, 128, 128)
+    out = net(x)
+    assert out["heatmaps"].shape == (2, 11, 32, 32)
+    assert out["uv"].shape == (2, 11, 2) and out["confidence_logit"].shape == (2, 11)
+    net.train()
+    out = net(x)
+    (out["uv"].sum() + out["confidence_logit"].sum()).backward()
+    assert all(p.grad is not None for p in net.parameters())
+    net.eval()
+    with torch.inference_mode():
+        ref = net(x)["uv"]
+        fast = to_inference(net)(x.contiguous(memory_format=torch.channels_last))["uv"]
+    assert torch.allclose(ref, fast, atol=1e-3)
+
+
+def test_weights_roundtrip_and_bad_files(tmp_path) -> None:
+    net = KeypointNet(3).eval()
+    info = ModelInfo("keypoint-cnn-v1", ("a", "b", "c"), (128, 128), {"seed": 3})
+    path = tmp_path / "m.safetensors"
+    save_weights(path, net, info)
+    loaded, got = load_weights(path)
+    assert got == info and read_info(path).provenance == {"seed": 3}
+    x = torch.rand(1, 3, 128, 128)
+    with torch.inference_mode():
+        assert torch.equal(loaded(x)["uv"], net(x)["uv"])
+
+    corrupted = tmp_path / "corrupted.safetensors"
+    corrupted.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
+    with pytest.raises(ValueError, match="corrupted|not a readable"):
+        load_weights(corrupted)
+    garbage = tmp_path / "garbage.safetensors"
+    garbage.write_bytes(b"not a weights file at all")
+    with pytest.raises(ValueError, match="not a readable"):
+        load_weights(garbage)
+    other_arch = tmp_path / "other.safetensors"
+    save_weights(other_arch, net, ModelInfo("resnet-99", ("a", "b", "c"), (128, 128)))
+    with pytest.raises(ValueError, match="architecture 'resnet-99'"):
+        load_weights(other_arch)
+    mismatched = tmp_path / "mismatched.safetensors"
+    save_weights(
+        mismatched, KeypointNet(4), ModelInfo("keypoint-cnn-v1", tuple("abcd"), (128, 128))
+    )
+    meta_wrong = {
+        "format": "eatraj-keypoint-weights",
+        "architecture": "keypoint-cnn-v1",
+        "keypoints": '["a", "b", "c"]',
+        "image_size": "[128, 128]",
+    }
+    tensors = {k: v.contiguous() for k, v in KeypointNet(4).state_dict().items()}
+    save_file(tensors, str(mismatched), metadata=meta_wrong)
+    with pytest.raises(ValueError, match="has shape"):
+        load_weights(mismatched)
+    with pytest.raises(OSError, match="not found"):
+        load_weights(tmp_path / "missing.safetensors")
+
+
+def test_augmentation_moves_labels_with_the_pixels() -> None:
+    data = _blob_data(n=8)
+    x = torch.from_numpy(data.images).permute(0, 3, 1, 2).float() / 255
+    cfg = AugmentConfig(gain=(1.0, 1.0), gamma=(1.0, 1.0), noise_std=(0.0, 0.0))
+    gen = torch.Generator().manual_seed(5)
+    out, uv, vis = augment_batch(
+        x, torch.from_numpy(data.uv), torch.from_numpy(data.visible), cfg, gen
+    )
+    yy, xx = torch.meshgrid(torch.arange(128.0), torch.arange(128.0), indexing="ij")
+    for i in range(8):
+        for j in range(3):
+            if not vis[i, j]:
+                continue
+            near = ((xx - uv[i, j, 0]) ** 2 + (yy - uv[i, j, 1]) ** 2 < 16).float()
+            w = out[i, j] * near
+            centroid = torch.stack([(w * xx).sum(), (w * yy).sum()]) / w.sum()
+            assert torch.linalg.norm(centroid - uv[i, j]) < 0.5
+    gen2 = torch.Generator().manual_seed(5)
+    again = augment_batch(x, torch.from_numpy(data.uv), torch.from_numpy(data.visible), cfg, gen2)
+    assert torch.equal(again[0], out)
+
+
+def test_training_is_deterministic_resumes_and_learns(tmp_path) -> None:
+    data = _blob_data()
+    cfg = TrainConfig(epochs=2, batch_size=16, lr=3e-3, holdout_fraction=0.25, seed=1)
+    net_a, hist_a = train(data, tmp_path / "a", cfg, "digest")
+    cfg1 = TrainConfig(epochs=1, batch_size=16, lr=3e-3, holdout_fraction=0.25, seed=1)
+    train(data, tmp_path / "b", cfg1, "digest")
+    # Resume the one-epoch run to two epochs: checkpoint of epoch 1 is picked up.
+    net_b, hist_b = train(data, tmp_path / "b", cfg, "digest")
+    for (name, a), b in zip(net_a.state_dict().items(), net_b.state_dict().values(), strict=True):
+        assert torch.equal(a, b), name
+    assert hist_a[-1]["train_loss"] == hist_b[-1]["train_loss"]
+    assert hist_a[-1]["train_loss"] < hist_a[0]["first_loss"]
+    with pytest.raises(ValueError, match="different configuration"):
+        train(data, tmp_path / "b", cfg, "other-digest")
+    uv, conf = predict(net_a, data.images[:4])
+    assert uv.shape == (4, 3, 2) and conf.shape == (4, 3) and np.all((conf >= 0) & (conf <= 1))

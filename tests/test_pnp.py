@@ -1,0 +1,97 @@
+"""PnP pose and the rejection rule on synthetic projections (cv2.projectPoints)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from perception.pnp import PnPConfig, estimate_pose
+from render.camera import Intrinsics, look_at
+
+# A bus with panel tips and an antenna, as in baselines.md (body frame, metres).
+BODY = np.array(
+    [[sx * 0.5, sy * 0.5, sz * 0.4] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
+    + [[0.0, 2.2, 0.0], [0.0, -2.2, 0.0], [0.0, 0.0, 1.2]]
+)
+KC = Intrinsics().K
+
+
+def _project(p: np.ndarray, q_hb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels of the body keypoints ``[K, 2]`` and the camera rotation ``R_CH``."""
+    R_CH = look_at(p)
+    R_cb = R_CH @ Rotation.from_quat(q_hb).as_matrix()
+    uv, _ = cv2.projectPoints(BODY, cv2.Rodrigues(R_cb)[0], R_CH @ (-p), KC, np.zeros(4))
+    return uv.reshape(-1, 2), R_CH
+
+
+@pytest.mark.parametrize("method", ["sqpnp", "epnp"])
+def test_exact_projections_recover_position_and_attitude(method: str) -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        p = rng.normal(size=3)
+        p *= rng.uniform(8, 40) / np.linalg.norm(p)
+        q = Rotation.random(random_state=rng).as_quat()
+        uv, R_CH = _project(p, q)
+        est = estimate_pose(uv, np.ones(len(uv)), BODY, KC, R_CH, PnPConfig(method=method))
+        assert est.ok and est.reason == "ok" and est.n_inliers == len(BODY)
+        assert np.linalg.norm(est.y - p) < 1e-6 * np.linalg.norm(p)
+        assert (Rotation.from_quat(est.q_hb).inv() * Rotation.from_quat(q)).magnitude() < 1e-6
+        assert est.reproj_px < 1e-6
+
+
+def test_outlier_keypoint_is_excluded_and_noise_scales_with_range() -> None:
+    rng = np.random.default_rng(1)
+    p = np.array([-12.0, 5.0, 3.0])
+    q = Rotation.random(random_state=rng).as_quat()
+    uv, R_CH = _project(p, q)
+    uv[3] += [25.0, -18.0]
+    est = estimate_pose(uv, np.ones(len(uv)), BODY, KC, R_CH)
+    assert est.ok and est.n_inliers == len(BODY) - 1
+    assert np.linalg.norm(est.y - p) < 1e-6 * np.linalg.norm(p)
+
+    def median_rel_error(range_m: float) -> float:
+        errs = []
+        for _ in range(60):
+            d = rng.normal(size=3)
+            pp = d / np.linalg.norm(d) * range_m
+            uv, R_CH = _project(pp, Rotation.random(random_state=rng).as_quat())
+            uv = uv + rng.normal(scale=0.5, size=uv.shape)
+            est = estimate_pose(uv, np.ones(len(uv)), BODY, KC, R_CH)
+            if est.ok:
+                errs.append(np.linalg.norm(est.y - pp) / range_m)
+        return float(np.median(errs))
+
+    assert median_rel_error(10.0) < median_rel_error(30.0) < 0.05
+
+
+def test_rejection_rule_reasons() -> None:
+    p = np.array([-10.0, 2.0, 1.0])
+    uv, R_CH = _project(p, np.array([0.0, 0.0, 0.0, 1.0]))
+    conf = np.ones(len(uv))
+    conf[:7] = 0.1
+    est = estimate_pose(uv, conf, BODY, KC, R_CH)
+    assert not est.ok and est.reason == "too_few_keypoints" and est.n_confident == 4
+    assert np.isnan(est.y).all()
+
+    scrambled = np.random.default_rng(2).uniform(0, 128, size=uv.shape)
+    est = estimate_pose(scrambled, np.ones(len(uv)), BODY, KC, R_CH)
+    assert not est.ok and est.reason in {"pnp_failed", "too_few_inliers", "reprojection"}
+
+    noisy = uv + np.random.default_rng(3).normal(scale=2.0, size=uv.shape)
+    strict = PnPConfig(max_reproj_px=0.2, ransac_px=20.0)
+    est = estimate_pose(noisy, np.ones(len(uv)), BODY, KC, R_CH, strict)
+    assert not est.ok and est.reason == "reprojection" and est.reproj_px > 0.2
+
+    narrow = PnPConfig(range_min_m=20.0, range_max_m=50.0)
+    est = estimate_pose(uv, np.ones(len(uv)), BODY, KC, R_CH, narrow)
+    assert not est.ok and est.reason == "implausible_range"
+    assert np.linalg.norm(est.y - p) < 1e-6 * np.linalg.norm(p)
+
+
+def test_config_validation_names_the_key() -> None:
+    with pytest.raises(ValueError, match="method"):
+        PnPConfig(method="p3p")
+    with pytest.raises(ValueError, match="min_points"):
+        PnPConfig(min_points=3)
