@@ -24,8 +24,10 @@ Problem and notation. Along a trajectory ``X: [T+1, n]``, ``U: [T, m]`` of a mod
       D_O^l = max{ s1 eps - sum_t (r_t L(xbar_t, r_t) + 2 Lambda(xbar_t)), 0 },
       s1 = sigma_min(O_T)                                                  (form "stacked")
 
-  Both rest on the linearization: the tests check ``D_O^l <= D_O`` for ``eps`` up to 0.2 on
-  the Dubins car (heading perturbations of 0.2 rad) and exactly for linear models.
+  Both rest on the linearization: the tests check ``D_O^l <= D_O`` for ``eps`` in 0.05..0.4 on
+  the Dubins car (initial perturbations up to 0.4 in any state direction, heading in rad) and
+  for ``eps`` up to 2 on the (linear) CW model; the stacked bound is conservative (well below the
+  sampled ``D_O``), so the linearization error stays inside its margin over that range.
 * Concave surrogate (eq:cost1): the bound without the outer ``max``, with ``s1``, ``s2`` frozen
   at the linearization point. ``Lambda`` and ``r L`` are convex in the trajectory (sensors), so
   it is concave; :func:`surrogate_cvx` returns it as a DPP cvxpy expression of the trajectory

@@ -25,6 +25,10 @@ observable pairs get their exact (larger) gains. Frozen-time placement does not 
 guarantee decay of the time-varying error system; the tests check that the error of the
 position and velocity decays and that of the heading stays bounded along thrusting plans.
 
+A fixed ``subspace`` (a basis of the states to correct) can replace the numerical split, e.g.
+the position-velocity subsystem of the Dubins car, whose weakly observable heading otherwise
+gets gains that grow like ``1 / |u1|`` (see :mod:`planner.dubins_scenario`).
+
 Monte Carlo: ``R`` roll-outs, vectorized; the measurement noise of roll-out ``i`` comes from
 its own row of one block of normals drawn from ``SeedSequence([seed, run_index])``, mapped
 exactly into the ball (:func:`planner.sets.unit_ball_from_normals`), so results are
