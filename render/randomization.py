@@ -97,39 +97,46 @@ class EarthBackground:
         half_diagonal_rad: float,
         rng: np.random.Generator,
     ) -> bool:
-        """Add the Earth to ``image: [H, W, 3]`` (float, in place), weighted by ``background``.
+        """Add the Earth to ``image: [H, W, 3]`` (float32, in place), weighted by ``background``.
 
-        ``background: [H, W]`` is the uncovered fraction of each pixel (1 for empty space).
-
-        ``rays_C: [H, W, 3]`` (float32) are the unit pixel rays and ``s_C: [3]`` the Sun direction, both
-        in the camera frame. Returns whether the Earth is present in this sample.
+        ``background: [H, W]`` is the uncovered fraction of each pixel (1 for empty space);
+        ``rays_C: [3, H, W]`` (float32, one plane per axis) are the unit pixel rays and
+        ``s_C: [3]`` the Sun direction, both in the camera frame. Returns whether the Earth is
+        present in this sample. Evaluated densely on whole planes (cheaper than gathering the
+        pixels of the disc).
         """
         present = rng.random() < self.probability
         alpha = math.radians(rng.uniform(*self.radius_deg))
         theta = rng.uniform(max(0.0, alpha - half_diagonal_rad), alpha + 0.8 * half_diagonal_rad)
         phi = rng.uniform(0.0, 2.0 * math.pi)
-        spin = random_attitude(rng)
+        spin = quaternion_matrix(random_attitude(rng))
         if not present:
             return False
-        e = np.array(
-            [math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), math.cos(theta)],
-            dtype=np.float32,
-        )
-        d_e = rays_C @ e
-        hit = (background > 0) & (d_e > math.cos(alpha))
-        d, de = rays_C[hit], d_e[hit]
-        # Ray t d meets the sphere |x - e| = sin(alpha) at the nearer root.
-        t = de - np.sqrt(np.maximum(de * de - np.float32(math.cos(alpha) ** 2), 0.0))
-        normal = (t[:, None] * d - e) * np.float32(1.0 / math.sin(alpha))
-        body = normal @ quaternion_matrix(spin).astype(np.float32)  # Earth-fixed coordinates
+        f32 = np.float32
+        e = (math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), math.cos(theta))
+        rx, ry, rz = rays_C
+        d_e = rx * f32(e[0]) + ry * f32(e[1]) + rz * f32(e[2])
+        # Ray t d meets the sphere |x - e| = sin(alpha) at the nearer root; n is its normal.
+        t = d_e - np.sqrt(np.maximum(d_e * d_e - f32(math.cos(alpha) ** 2), 0.0))
+        inv_r = f32(1.0 / math.sin(alpha))
+        n = [(t * r - f32(ek)) * inv_r for r, ek in zip((rx, ry, rz), e, strict=True)]
+        # Earth-fixed coordinates of the normal: spin' n.
+        body = [
+            n[0] * f32(spin[0, j]) + n[1] * f32(spin[1, j]) + n[2] * f32(spin[2, j])
+            for j in range(3)
+        ]
         tex = _earth_texture()
-        rows = (np.arcsin(np.clip(body[:, 2], -1.0, 1.0)) / np.pi + 0.5) * (tex.shape[0] - 1)
-        cols = (np.arctan2(body[:, 1], body[:, 0]) / (2 * np.pi) + 0.5) * tex.shape[1]
-        shade = np.float32(self.ambient) + np.maximum(normal @ s_C.astype(np.float32), 0.0)
-        shade *= background[hit]
-        image[hit] += (
-            tex[np.rint(rows).astype(int), cols.astype(int) % tex.shape[1]] * shade[:, None]
+        th, tw = tex.shape[:2]
+        lat = np.arcsin(np.clip(body[2], -1.0, 1.0))
+        row = np.rint((lat * f32(1.0 / np.pi) + f32(0.5)) * f32(th - 1)).astype(np.intp)
+        lon = np.arctan2(body[1], body[0])
+        col = ((lon * f32(0.5 / np.pi) + f32(0.5)) * f32(tw)).astype(np.intp) % tw
+        texel = np.take(tex.reshape(-1, 3), row * tw + col, axis=0)
+        lambert = n[0] * f32(s_C[0]) + n[1] * f32(s_C[1]) + n[2] * f32(s_C[2])
+        weight = (
+            background * (d_e > math.cos(alpha)) * (f32(self.ambient) + np.maximum(lambert, 0.0))
         )
+        image += texel * weight[..., None]
         return True
 
 

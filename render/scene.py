@@ -105,7 +105,8 @@ class Scene:
         cols, rows = np.meshgrid(np.arange(cam.width), np.arange(cam.height))
         pix = np.stack([cols, rows, np.ones_like(cols)], axis=-1).astype(float)
         rays = pix @ np.linalg.inv(cam.K).T
-        self._rays_C = (rays / np.linalg.norm(rays, axis=-1, keepdims=True)).astype(np.float32)
+        unit = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+        self._rays_C = np.ascontiguousarray(np.moveaxis(unit, -1, 0), dtype=np.float32)
         self._half_diagonal = math.atan(math.hypot(cam.width, cam.height) / 2 / cam.focal_px)
 
     def _add_part(self, part) -> int:
