@@ -8,9 +8,10 @@ Measures, in one run on the same states:
   a Dask ``LocalCluster`` of 2 workers: wall time (including worker start-up; images kept), and
   the per-worker compute rate (samples over the summed shard times inside the workers).
 
+Each measurement is repeated (interleaved) and the best rate kept, since the machine is shared.
 Prints a Markdown table (samples/s and ratios). Nothing is asserted: machines are noisy.
 
-    python benchmarks/bench_render.py --samples 1200
+    python benchmarks/bench_render.py --samples 1200 --repeats 2
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import numpy as np
 from render.camera import look_at, view_matrix
 from render.grids import spherical_grid
 from render.job import JobSpec, run_job
-from render.randomization import random_attitude, sample_streams
+from render.randomization import random_attitude
 from render.scene import Scene
 from render.task import RenderTask
 
@@ -79,23 +80,32 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=1200)
     parser.add_argument("--per-state", type=int, default=8)
+    parser.add_argument("--repeats", type=int, default=2, help="best of this many runs")
     parser.add_argument("--json", type=Path, default=None, help="also write the numbers here")
     args = parser.parse_args()
     states = _states(args.samples, args.per_state)
     spec = JobSpec(states, args.per_state, root_seed=0, shard_size=64)
     scene = Scene()
-    sample_streams(0)
-    scene.render(states[0], seed=0)  # warm-up (texture, LUTs)
-    results: dict[str, float] = {"raw": raw_rate(scene, states, args.per_state)}
-    results["scene"] = scene_rate(scene, states, args.per_state)
-    scene.close()
-    for name, engine, workers, level in (
+    scene.render(states[0], seed=0)  # warm-up (texture, lookup tables)
+    jobs = (
         ("local-1", "local", 1, 1),
         ("local-1-stored", "local", 1, 0),
         ("local-2", "local", 2, 1),
         ("dask-2", "dask", 2, 1),
-    ):
-        results[name], results[name + "-compute"] = job_rate(spec, engine, workers, level)
+    )
+    results: dict[str, float] = {}
+
+    def keep_best(key: str, rate: float) -> None:
+        results[key] = max(rate, results.get(key, 0.0))
+
+    for _ in range(args.repeats):  # interleaved repeats, best of each: the machine is shared
+        keep_best("raw", raw_rate(scene, states, args.per_state))
+        keep_best("scene", scene_rate(scene, states, args.per_state))
+        for name, engine, workers, level in jobs:
+            wall, compute = job_rate(spec, engine, workers, level)
+            keep_best(name, wall)
+            keep_best(name + "-compute", compute)
+    scene.close()
     raw, one = results["raw"], results["local-1"]
     print(
         f"{spec.n_items} samples at 128x128, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}"

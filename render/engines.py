@@ -112,10 +112,16 @@ class DaskEngine(Engine):
         self._client = None
 
     def __enter__(self) -> DaskEngine:
+        import dask
         from dask.distributed import Client, LocalCluster
 
         logging.getLogger("distributed").setLevel(logging.WARNING)
         if self.scheduler is None:
+            # The workers' statistical profiler samples every 10 ms and takes the GIL from
+            # the Python-heavy shard loop; a render job does not need it.
+            self._stack.enter_context(
+                dask.config.set({"distributed.worker.profile.enabled": False})
+            )
             cluster = self._stack.enter_context(
                 LocalCluster(
                     n_workers=self.workers,
