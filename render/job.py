@@ -91,20 +91,24 @@ class JobSpec:
         """Number of shards (the last one may be short)."""
         return -(-self.n_items // self.shard_size)
 
-    def items(self, shard: int) -> list[WorkItem]:
-        """The work items of shard ``shard``, in row order."""
-        start = shard * self.shard_size
+    def shard(self, k: int) -> ShardWork:
+        """The work of shard ``k``, carrying only the states it needs (cheap to send)."""
+        start = k * self.shard_size
         stop = min(start + self.shard_size, self.n_items)
-        n = self.samples_per_state
-        return [
-            WorkItem(
-                state_index=i // n,
-                sample_index=i % n,
-                x=tuple(float(v) for v in self.states[i // n]),
-                seed=sample_seed(self.root_seed, i // n, i % n),
-            )
-            for i in range(start, stop)
-        ]
+        first, last = start // self.samples_per_state, (stop - 1) // self.samples_per_state
+        return ShardWork(
+            index=k,
+            start=start,
+            stop=stop,
+            samples_per_state=self.samples_per_state,
+            root_seed=self.root_seed,
+            first_state=first,
+            states=self.states[first : last + 1],
+        )
+
+    def items(self, k: int) -> list[WorkItem]:
+        """The work items of shard ``k``, in row order."""
+        return self.shard(k).items()
 
     def describe(self) -> dict[str, Any]:
         """What defines the work (hashed into the manifest): sizes, seed and a states digest."""
@@ -115,6 +119,32 @@ class JobSpec:
             "shard_size": self.shard_size,
             "states_sha256": hashlib.sha256(self.states.astype("<f8").tobytes()).hexdigest(),
         }
+
+
+@dataclass(frozen=True)
+class ShardWork:
+    """Items ``[start, stop)`` of a job; ``states`` are rows ``first_state, ...`` of its states."""
+
+    index: int
+    start: int
+    stop: int
+    samples_per_state: int
+    root_seed: int
+    first_state: int
+    states: np.ndarray
+
+    def items(self) -> list[WorkItem]:
+        """The work items, in row order."""
+        n = self.samples_per_state
+        return [
+            WorkItem(
+                state_index=i // n,
+                sample_index=i % n,
+                x=tuple(float(v) for v in self.states[i // n - self.first_state]),
+                seed=sample_seed(self.root_seed, i // n, i % n),
+            )
+            for i in range(self.start, self.stop)
+        ]
 
 
 @dataclass
@@ -206,10 +236,11 @@ def encode_images(images: np.ndarray, level: int) -> bytes:
     return buf.getvalue()
 
 
-def process_shard(task: Task, spec: JobSpec, shard: int, image_level: int) -> ShardFiles:
-    """Run ``task`` on shard ``shard`` of ``spec`` and encode its files (runs in a worker)."""
+def process_shard(task: Task, work: ShardWork, image_level: int) -> ShardFiles:
+    """Run ``task`` on one shard's ``work`` and encode its files (runs in a worker)."""
     start = time.perf_counter()
-    items = spec.items(shard)
+    shard = work.index
+    items = work.items()
     output = _worker_task(task).process(items)
     if len(output.rows) != len(items):
         raise RuntimeError(
@@ -306,7 +337,7 @@ def run_job(
     worker_seconds = 0.0
     if pending:
         with make_engine(engine, workers, scheduler) as pool:
-            args = [(task, spec, k, image_compression) for k in pending]
+            args = [(task, spec.shard(k), image_compression) for k in pending]
             for files in pool.map_unordered(process_shard, args):
                 dataset.write_shard(files)
                 worker_seconds += files.seconds

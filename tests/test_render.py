@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from render.camera import look_at, project
+from render.camera import hill_position_from_camera, look_at, project
 from render.grids import GridConfig, spherical_grid, states_from_grid
 from render.lights import Sun
 from render.randomization import CameraNoise, EarthBackground, sample_seed
@@ -139,6 +139,9 @@ def test_look_at_rule_and_projection() -> None:
     assert depth[0] == pytest.approx(10.0)
     with pytest.raises(ValueError, match="centre"):
         look_at(np.zeros(3))
+    p = np.array([7.0, 20.0, 10.0])
+    R = look_at(p)
+    np.testing.assert_allclose(hill_position_from_camera(R @ (0 - p), R), p, atol=1e-12)
 
 
 def test_target_size_in_image_over_the_operating_ranges() -> None:
