@@ -134,7 +134,7 @@ class DaskEngine(Engine):
             self._client = self._stack.enter_context(Client(cluster))
         else:
             try:
-                self._client = self._stack.enter_context(Client(self.scheduler, timeout=30))
+                self._client = self._stack.enter_context(Client(self.scheduler, timeout=10))
             except (OSError, TimeoutError) as exc:
                 raise OSError(
                     f"cannot reach the Dask scheduler at {self.scheduler}: {exc}"
