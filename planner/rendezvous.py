@@ -1,0 +1,385 @@
+"""Estimation-aware rendezvous with a keep-out sphere (sec:sat, solved as in sec:scvx_imp).
+
+Problem (Eq:sat_obs). Clohessy-Wiltshire dynamics (:mod:`planner.cw`, exact ZOH) in the
+target's Hill frame, state ``x = [p, v]: [6]``, input ``u: [3]`` (m/s^2), output ``y = p``,
+``T + 1 = nodes`` nodes ``x_0 .. x_T`` with ``x_0`` fixed::
+
+    min_u   lambda1 * sum_t c(x_t, u_t)  -  lambda2 * lambda_obs * Dhat_O^l(x_{0:T})
+    s.t.    x_{t+1} = A x_t + B u_t,      ||p_t|| >= d   (t = 0..T, keep-out sphere)
+
+* Task cost, quadratic towards the target (the origin)::
+
+      c(x_t, u_t) = p_t' diag(q_position) p_t + q_velocity ||v_t||^2 + r_input ||u_t||^2
+
+  (no input on the last node). The default ``q_position = (3, 1, 3) 1e-3 / m^2`` weighs the
+  radial and cross-track offsets three times the along-track one: without the observability
+  term the Ego settles at the along-track (V-bar) point of the sphere, the usual approach axis,
+  which in CW is also an equilibrium that needs no thrust to hold. The anisotropy is what
+  makes the task optimum isolated on the sphere; with an isotropic weight every point of the
+  sphere costs the same and SCvx creeps along it for a hundred iterations.
+* Observability: the sensor-size envelope ``Lambda(x) = x' Q x + b' x + c`` from an envelope
+  file (:class:`planner.sensors.QuadraticSensor`), the stacked bound ``D_O^l`` and its concave
+  surrogate ``Dhat_O^l`` (eq:cost1, and eq:cost2 with the affine part, exact Lipschitz
+  constant; :mod:`planner.observability`). For CW the linearization is the model, so
+  ``Phi_t = A^t`` and ``s1 = sigma_min(O_T)``, ``s2(t) = sigma_max(A^t)`` are constants computed
+  once: the surrogate is concave in the trajectory as it stands, and only the keep-out
+  constraint needs linearizing.
+* Keep-out: ``s(x) = d^2 - ||C x||^2 <= 0`` with ``S = ds/dx = -2 C'C x``, linearized by SCvx
+  around each iterate as ``s(xbar) + S (x - xbar) <= slack`` (:mod:`planner.scvx`). ``s`` is
+  concave, so the linearization over-estimates it: every subproblem solution with zero slack
+  is outside the sphere (the tangent half-space lies outside the sphere).
+* Weights (sec:scvx_imp): ``lambda1 = 0.1``, ``lambda2 = 0.1``, and ``lambda3 = 1e3`` is the
+  SCvx penalty on virtual control and slack (:data:`RENDEZVOUS_SCVX`).
+
+Defaults (documented choices where the paper gives none): 150 nodes at ``dt = 2 s`` (a 298 s
+approach); ``x_0 = [7, 20, 10] m`` (the paper's) with velocity ``[0.1, -0.05, -0.05] m/s``: the
+paper prints ``[10, -5, -5] m/s``, which would carry the Ego kilometres away within the horizon,
+so its direction is kept at 1/100 of the magnitude (read as cm/s); ``d = 10 m`` (paper-notes
+erratum: the text says 5 m, the figures a 10 m sphere); ``eps = 0.01`` for the
+initial-state sphere of ``D_O^l``. The initial SCvx reference is the unforced drift from
+``x_0`` (no thrust), which assumes nothing about the answer.
+
+Evaluation: the returned trajectory is the exact rollout of the planned inputs
+(``model.rollout``), so it satisfies the discrete dynamics to round-off; its distance from the
+SCvx iterate is reported. Observer Monte Carlo (:func:`planner.observer.monte_carlo`) draws the
+measurements uniformly from the output balls of radius ``Lambda(x_t)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+
+from envelope.envelope_file import QuadraticEnvelope
+from planner.cw import ClohessyWiltshire
+from planner.observability import D_lower, observability_factors, surrogate_cvx
+from planner.observer import (
+    MonteCarloResult,
+    default_poles,
+    error_statistics,
+    observer_gains,
+    run_observer,
+    sample_measurements,
+)
+from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
+from planner.scvx import NodeConstraint, SCvx, SCvxResult
+from planner.scvx_settings import SCvxSettings
+from planner.sensors import QuadraticSensor
+
+
+def default_envelope(
+    sun: tuple[float, float, float] = (-1.0, 0.0, 0.0),
+    curvature: float = 3e-4,
+    centre_range: float = 12.0,
+    floor: float = 0.05,
+) -> QuadraticEnvelope:
+    """The shipped default envelope (``data/envelope_default.json``) for a Sun along ``sun``.
+
+    ``Lambda(x) = curvature * ||p - p_*||^2 + floor`` with ``p_* = centre_range * s``: a convex
+    quadratic in position only (``Q = curvature [I 0; 0 0]`` is PSD), smallest on the Sun
+    side. It stands in for the envelope that the perception pipeline fits, with the shape the
+    PnP study in baselines.md reports (error about proportional to range, larger when the
+    visible faces are unlit). How the numbers were chosen:
+
+    * ``centre_range = 12 m``, just outside the 10 m keep-out sphere, so that on the sphere
+      ``Lambda`` falls monotonically with the Sun angle (``||p - p_*||^2 = d^2 + 144 - 24 d
+      cos(angle)``) and is smallest at Sun angle 0, while at a fixed Sun angle it grows with
+      range beyond 12 m.
+    * ``floor = 0.05 m`` and ``curvature = 3e-4 1/m`` give 5 cm (0.5 % of range) at the lit
+      point of the sphere, 19.5 cm (2 %) at the dark point and 31 cm (1.3 %) at the start
+      ``[7, 20, 10] m``, the range of relative errors in baselines.md for 0.5-1 px keypoint
+      noise at 10-30 m. With the scenario's task weights this makes the sweep
+      ``lambda_obs = 0, 1, 2, 3`` end at Sun angles of about 90, 66, 29 and 0 degrees.
+
+    Parameters
+    ----------
+    sun : ``[3]`` direction from the target to the Sun.
+    curvature : ``a`` in 1/m.
+    centre_range : ``|p_*|`` in metres.
+    floor : ``Lambda(p_*)`` in metres.
+    """
+    s = np.asarray(sun, dtype=float) / np.linalg.norm(sun)
+    p_star = centre_range * s
+    Q = np.zeros((6, 6))
+    Q[:3, :3] = curvature * np.eye(3)
+    b = np.zeros(6)
+    b[:3] = -2.0 * curvature * p_star
+    c = curvature * float(p_star @ p_star) + floor
+    return QuadraticEnvelope(
+        Q=Q,
+        b=b,
+        c=c,
+        estimator="hand-set default",
+        fit={
+            "objective": None,
+            "max_violation": None,
+            "min_eig_Q": 0.0,
+            "n_points": 0,
+            "coverage_train": None,
+            "coverage_holdout": None,
+            "solver": None,
+            "seconds": 0.0,
+        },
+        provenance={
+            "dataset": None,
+            "manifest_hash": None,
+            "created": "planner.rendezvous.default_envelope",
+            "version": None,
+            "formula": "curvature * ||p - centre_range * sun||^2 + floor",
+            "curvature": curvature,
+            "centre_range": centre_range,
+            "floor": floor,
+            "sun": s.tolist(),
+        },
+    )
+
+
+def keepout_constraint(radius: float) -> NodeConstraint:
+    """``s(x) = d^2 - ||C x||^2 <= 0`` with ``C = [I 0]`` and its Jacobian ``-2 C'C x``."""
+
+    def g(X: np.ndarray) -> np.ndarray:
+        return (radius**2 - np.sum(X[..., :3] ** 2, axis=-1))[..., None]
+
+    def jac(X: np.ndarray) -> np.ndarray:
+        J = np.zeros(X.shape[:-1] + (1, X.shape[-1]))
+        J[..., 0, :3] = -2.0 * X[..., :3]
+        return J
+
+    return NodeConstraint(g=g, jac=jac, q=1, name="keep-out", columns=(0, 1, 2))
+
+
+def sun_angle(P: np.ndarray, sun: np.ndarray) -> np.ndarray:
+    """Angle in radians between ``p/||p||`` and the Sun direction. ``P: [..., 3]`` -> ``[...]``."""
+    P = np.asarray(P, dtype=float)
+    s = np.asarray(sun, dtype=float) / np.linalg.norm(sun)
+    cos = (P @ s) / np.linalg.norm(P, axis=-1)
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
+@dataclass
+class RendezvousPlan:
+    """One planned trajectory and its checks.
+
+    Attributes
+    ----------
+    lambda_obs : weight of the observability term.
+    X : ``[T+1, 6]`` rollout of ``U`` from ``x0`` (exact discrete dynamics).
+    U : ``[T, 3]`` planned inputs.
+    scvx : the SCvx result (its ``X`` is the last iterate).
+    rollout_gap : ``max |X - scvx.X|``, how far the iterate is from the exact rollout.
+    min_keepout_margin : ``min_t ||p_t|| - d`` on ``X`` (m).
+    final_position : ``p_T`` (m).
+    final_sun_angle_deg : Sun angle of ``p_T``.
+    D_lower : ``D_O^l`` of ``X`` (Eq:Obs_lb2, with the outer max).
+    D_lower_surrogate : the surrogate ``Dhat_O^l`` (eq:cost1, no max) that the planner maximizes.
+    task_cost : ``sum_t c(x_t, u_t)`` (unweighted).
+    """
+
+    lambda_obs: float
+    X: np.ndarray
+    U: np.ndarray
+    scvx: SCvxResult
+    rollout_gap: float
+    min_keepout_margin: float
+    final_position: np.ndarray
+    final_sun_angle_deg: float
+    D_lower: float
+    D_lower_surrogate: float
+    task_cost: float
+    mc: MonteCarloResult | None = field(default=None)
+
+    @property
+    def converged(self) -> bool:
+        """SCvx converged, and the rollout meets the keep-out sphere and the dynamics."""
+        return self.scvx.converged and self.min_keepout_margin >= -1e-6 and self.rollout_gap <= 1e-6
+
+    def summary(self) -> dict[str, Any]:
+        """The per-run entry of summary.json (see docs/rendezvous.md)."""
+        r = self.scvx
+        return {
+            "lambda_obs": self.lambda_obs,
+            "converged": self.converged,
+            "reason": r.reason,
+            "iterations": r.iterations,
+            "seconds": r.seconds,
+            "solve_seconds": r.solve_seconds,
+            "compile_seconds": r.compile_seconds,
+            "max_virtual_control": r.max_virtual_control,
+            "max_keepout_slack": r.max_slack,
+            "rollout_gap": self.rollout_gap,
+            "min_keepout_margin": self.min_keepout_margin,
+            "final_position": self.final_position.tolist(),
+            "final_sun_angle_deg": self.final_sun_angle_deg,
+            "D_lower": self.D_lower,
+            "D_lower_surrogate": self.D_lower_surrogate,
+            "task_cost": self.task_cost,
+            "history": r.history,
+            "mc": None if self.mc is None else self.mc.scalars(),
+        }
+
+
+class Rendezvous:
+    """The rendezvous problem with its SCvx subproblem compiled once for every ``lambda_obs``.
+
+    ``lambda_obs`` is a nonnegative ``cp.Parameter`` of the subproblem, so a sweep and repeated
+    plans from other initial states re-solve the same compiled problem.
+
+    Parameters
+    ----------
+    scenario : :class:`RendezvousScenario`.
+    envelope : the sensor-size envelope (``state_dim`` 6).
+    settings : SCvx settings (default :data:`RENDEZVOUS_SCVX`).
+    """
+
+    def __init__(
+        self,
+        scenario: RendezvousScenario,
+        envelope: QuadraticEnvelope,
+        settings: SCvxSettings = RENDEZVOUS_SCVX,
+    ) -> None:
+        if envelope.state_dim != 6:
+            raise ValueError(f"envelope: state_dim is {envelope.state_dim}, the rendezvous needs 6")
+        self.scenario = sc = scenario
+        self.model = ClohessyWiltshire(sc.dt, sc.mean_motion)
+        self.sensor = QuadraticSensor.from_envelope(envelope)
+        self.T = sc.nodes - 1
+        self._A = np.broadcast_to(self.model.A, (self.T, 6, 6))
+        factors = observability_factors(self._A, self.model.C, sc.bound_form)
+        self._s1_eps = factors.s1 * sc.eps
+        self._r = factors.s2 * sc.eps  # [T+1] radii of the Lipschitz term
+        self._W = np.diag([*sc.q_position, sc.q_velocity, sc.q_velocity, sc.q_velocity])
+        self.lambda_obs = cp.Parameter(nonneg=True, value=0.0, name="lambda_obs")
+        self.solver = SCvx(
+            self.model,
+            self.T,
+            self._cost_cvx,
+            self._cost_value,
+            [keepout_constraint(sc.keepout_radius)],
+            settings,
+            x_scale=np.array([sc.position_scale] * 3 + [sc.velocity_scale] * 3),
+            u_scale=np.full(3, sc.input_scale),
+        )
+
+    # -------------------------------------------------------------- costs
+    def task_cost(self, X: np.ndarray, U: np.ndarray) -> float:
+        """``sum_t c(x_t, u_t)``; ``X: [T+1, 6]``, ``U: [T, 3]``."""
+        return float(np.sum(X * (X @ self._W)) + self.scenario.r_input * np.sum(U**2))
+
+    def D_lower_surrogate(self, X: np.ndarray) -> float:
+        """``Dhat_O^l(X)`` (eq:cost1, no max), the value of the surrogate in the objective."""
+        return D_lower(
+            self.sensor,
+            X,
+            self._A,
+            self.model.C,
+            self.scenario.eps,
+            self.scenario.bound_form,
+            self.scenario.lipschitz,
+            clip=False,
+        )
+
+    def _cost_cvx(self, X: cp.Expression, U: cp.Expression) -> tuple[cp.Expression, list]:
+        sc = self.scenario
+        task = (
+            cp.sum(cp.square(X[:, :3]) @ np.asarray(sc.q_position))
+            + sc.q_velocity * cp.sum_squares(X[:, 3:])
+            + sc.r_input * cp.sum_squares(U)
+        )
+        D_hat, aux = surrogate_cvx(self.sensor, X, self._s1_eps, self._r, sc.lipschitz)
+        return sc.lambda1 * task - sc.lambda2 * self.lambda_obs * D_hat, aux
+
+    def _cost_value(self, X: np.ndarray, U: np.ndarray) -> float:
+        sc = self.scenario
+        value = sc.lambda1 * self.task_cost(X, U)
+        lam = float(self.lambda_obs.value)
+        return value - sc.lambda2 * lam * self.D_lower_surrogate(X) if lam else value
+
+    # -------------------------------------------------------------- planning
+    def check_start(self, x0: np.ndarray) -> np.ndarray:
+        """Validate an initial state (finite, 6 entries, outside the keep-out sphere)."""
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (6,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"initial state must be 6 finite numbers, got {x0.tolist()}")
+        rng = float(np.linalg.norm(x0[:3]))
+        d = self.scenario.keepout_radius
+        if rng <= d:
+            raise ValueError(
+                f"initial position {x0[:3].tolist()} is inside the keep-out sphere "
+                f"(range {rng:.3g} m <= radius {d:.3g} m)"
+            )
+        return x0
+
+    def plan(self, lambda_obs: float, x0: np.ndarray | None = None) -> RendezvousPlan:
+        """Plan with SCvx from the unforced drift; ``x0`` defaults to the scenario's.
+
+        Raises
+        ------
+        ValueError
+            For a bad ``lambda_obs`` or initial state (non-finite, inside the sphere).
+        RuntimeError
+            When no solver solves a subproblem.
+        """
+        if not (math.isfinite(lambda_obs) and lambda_obs >= 0):
+            raise ValueError(f"lambda_obs must be finite and >= 0, got {lambda_obs}")
+        x0 = self.check_start(self.scenario.x0 if x0 is None else x0)
+        self.lambda_obs.value = float(lambda_obs)
+        U0 = np.zeros((self.T, 3))
+        result = self.solver.solve(x0, self.model.rollout(x0, U0), U0)
+        X = self.model.rollout(x0, result.U)
+        P = X[:, :3]
+        return RendezvousPlan(
+            lambda_obs=float(lambda_obs),
+            X=X,
+            U=result.U,
+            scvx=result,
+            rollout_gap=float(np.abs(X - result.X).max()),
+            min_keepout_margin=float(
+                np.min(np.linalg.norm(P, axis=1)) - self.scenario.keepout_radius
+            ),
+            final_position=P[-1].copy(),
+            final_sun_angle_deg=float(np.degrees(sun_angle(P[-1], self.scenario.sun_unit))),
+            D_lower=D_lower(
+                self.sensor,
+                X,
+                self._A,
+                self.model.C,
+                self.scenario.eps,
+                self.scenario.bound_form,
+                self.scenario.lipschitz,
+            ),
+            D_lower_surrogate=self.D_lower_surrogate(X),
+            task_cost=self.task_cost(X, result.U),
+        )
+
+    def evaluate(self, plan: RendezvousPlan, rollouts: int, seed: int, run_index: int) -> None:
+        """Observer Monte Carlo along ``plan`` (stored in ``plan.mc``), as
+        :func:`planner.observer.monte_carlo`: the truth follows the plan, ``xhat_0 = x_0``, the
+        default poles, measurements uniform in the balls of radius ``Lambda(x_t)`` from the
+        stream ``SeedSequence([seed, run_index])``.
+
+        Raises
+        ------
+        ValueError
+            When the envelope is negative somewhere on the plan (not a size).
+        """
+        sizes = self.sensor.size(plan.X)
+        if np.min(sizes) < 0:
+            t = int(np.argmin(sizes))
+            raise ValueError(
+                f"envelope is negative ({sizes[t]:.3g} m) at node {t} of the "
+                f"lambda_obs = {plan.lambda_obs:g} plan; it must bound a set size"
+            )
+        # CW is LTI: the Luenberger gain is the same at every node, so it is placed once
+        # (planner.observer.monte_carlo places one per node, 149 identical designs) and the
+        # rest is monte_carlo's own pipeline.
+        T = self.T
+        A = self._A
+        C = np.broadcast_to(self.model.C, (T + 1, 3, 6))
+        K = np.broadcast_to(observer_gains(A[:1], C[:1], default_poles(6)), (T, 6, 3))
+        Y = sample_measurements(self.model, self.sensor, plan.X, rollouts, seed, run_index)
+        Xhat = run_observer(plan.X, self.model.h(plan.X), A, C, K, Y, plan.X[0])
+        plan.mc = error_statistics(Xhat, plan.X[None], self.model.dt)

@@ -1,0 +1,93 @@
+"""Parameters of the rendezvous scenario (:mod:`planner.rendezvous`), importable without cvxpy.
+
+They are the ``[scenario]`` and ``[scvx]`` tables of ``eatraj plan rendezvous``; the module
+docstring of :mod:`planner.rendezvous` explains the problem and each default.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from planner.scvx_settings import SCvxSettings
+
+RENDEZVOUS_SCVX = SCvxSettings(
+    penalty=1e3, trust_region=1.0, trust_region_max=1e2, tol_cost=1e-6, max_iterations=100
+)
+"""SCvx settings of the scenario: ``lambda3 = 1e3``; the trust region is in units of
+``input_scale`` (1 = 0.01 m/s^2)."""
+
+
+@dataclass(frozen=True)
+class RendezvousScenario:
+    """Parameters of the rendezvous problem (the choices are explained in :mod:`planner.rendezvous`).
+
+    Attributes
+    ----------
+    nodes : ``T + 1``, number of trajectory nodes (150 is the reference size).
+    dt : step in seconds.
+    mean_motion : CW ``n`` in 1/s.
+    x0 : initial state ``[p (m), v (m/s)]``.
+    keepout_radius : ``d`` in metres.
+    sun : unit vector from the target towards the Sun (Hill frame); normalized on use.
+    q_position : task weights on ``(x, y, z)`` position, 1/m^2.
+    q_velocity : task weight on velocity, s^2/m^2.
+    r_input : task weight on the input, s^4/m^2.
+    lambda1, lambda2 : weights of the task cost and of the observability term.
+    eps : radius of the initial-state sphere of ``D_O^l`` (state units).
+    lipschitz : ``"exact"`` (closed form of the quadratic envelope) or ``"ball"`` (``2M/r``).
+    bound_form : ``"stacked"`` (valid lower bound) or ``"paper"`` (as printed).
+    position_scale, velocity_scale, input_scale : variable scaling of the subproblem.
+    """
+
+    nodes: int = 150
+    dt: float = 2.0
+    mean_motion: float = 0.00113  # planner.cw.MEAN_MOTION (not imported: keeps this light)
+    x0: tuple[float, ...] = (7.0, 20.0, 10.0, 0.1, -0.05, -0.05)
+    keepout_radius: float = 10.0
+    sun: tuple[float, ...] = (-1.0, 0.0, 0.0)
+    q_position: tuple[float, ...] = (3e-3, 1e-3, 3e-3)
+    q_velocity: float = 1.0
+    r_input: float = 1e3
+    lambda1: float = 0.1
+    lambda2: float = 0.1
+    eps: float = 0.01
+    lipschitz: Literal["exact", "ball"] = "exact"
+    bound_form: Literal["stacked", "paper"] = "stacked"
+    position_scale: float = 10.0
+    velocity_scale: float = 0.1
+    input_scale: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.nodes < 3:
+            raise ValueError(f"nodes must be at least 3, got {self.nodes}")
+        if len(self.x0) != 6:
+            raise ValueError(f"x0 must have 6 entries [p, v], got {len(self.x0)}")
+        if len(self.sun) != 3 or not np.linalg.norm(self.sun) > 0:
+            raise ValueError(f"sun must be a nonzero 3-vector, got {list(self.sun)}")
+        if len(self.q_position) != 3 or min(self.q_position) < 0:
+            raise ValueError(f"q_position must be 3 nonnegative weights, got {self.q_position}")
+        positive = {
+            "dt": self.dt,
+            "mean_motion": self.mean_motion,
+            "keepout_radius": self.keepout_radius,
+            "r_input": self.r_input,
+            "lambda1": self.lambda1,
+            "eps": self.eps,
+            "position_scale": self.position_scale,
+            "velocity_scale": self.velocity_scale,
+            "input_scale": self.input_scale,
+        }
+        for key, value in positive.items():
+            if not value > 0:
+                raise ValueError(f"{key} must be positive, got {value}")
+        if self.q_velocity < 0 or self.lambda2 < 0:
+            raise ValueError("q_velocity and lambda2 must be nonnegative")
+
+    @property
+    def sun_unit(self) -> np.ndarray:
+        """``s: [3]``, the Sun direction normalized."""
+        s = np.asarray(self.sun, dtype=float)
+        return s / np.linalg.norm(s)

@@ -1,0 +1,493 @@
+"""Successive convexification (SCvx) for nonlinear dynamics and nonconvex path constraints.
+
+Problem (Eq:obs_aug / Eq:sat_obs of the paper, solved as in sec:scvx_imp, eq:svxsat2)::
+
+    min_{x, u}   J0(x, u)                                  (convex: task cost - lambda_obs D_O^l)
+    s.t.         x_{t+1} = f(x_t, u_t),      t = 0, ..., T-1
+                 g(x_t) <= 0,                t = 0, ..., T     (nonconvex, q per node)
+                 x_0 = x_init
+
+with ``x: [T+1, n]``, ``u: [T, m]``. Around the reference ``(xbar, ubar)`` of iteration ``k`` the
+convex subproblem is::
+
+    min   J0(x, u) + penalty * ( sum_t ||E v_t||_1 + sum_t 1' s_t )
+    s.t.  x_{t+1} = A_t x_t + B_t u_t + c_t + E v_t
+          c_t = f(xbar_t, ubar_t) - A_t xbar_t - B_t ubar_t
+          g(xbar_t) + G_t (x_t - xbar_t) <= s_t,    s_t >= 0
+          ||u_t - ubar_t||_inf <= Delta,            x_0 = x_init
+
+``A_t = df/dx``, ``B_t = df/du``, ``G_t = dg/dx`` at the reference; ``v: [T, n_v]`` is the virtual
+control with ``E: [n, n_v]`` of full row rank (so any dynamics defect is reachable), ``s: [T+1, q]``
+the constraint slack. Both penalties are exact 1-norm penalties; the slack is non-negative, so
+the penalty acts on the violation only, never on ``|g|``. The objective ``J0`` enters exactly
+(it is convex), only the dynamics and ``g`` are linearized. The subproblem is built ONCE with
+``cp.Parameter``s for ``A_t, B_t, c_t, G_t``, the constraint offset, ``ubar``, ``x_init`` and
+``Delta`` (DPP, so cvxpy compiles it once per solver and each iteration only re-applies the
+parameters); the time axis is vectorized (the only Python loops run over state/input columns).
+
+Step acceptance (Mao, Szmuk & Acikmese, "Successive convexification of non-convex optimal
+control problems", the SCvx of the paper's reference): the nonlinear merit
+
+    phi(x, u) = J0(x, u) + penalty * ( sum_t ||x_{t+1} - f(x_t, u_t)||_1 + sum_t 1' max(g(x_t), 0) )
+
+is compared with the subproblem's optimal value ``L`` (its linear prediction) through
+``rho = (phi(ref) - phi(new)) / (phi(ref) - L(new))``:
+
+- ``rho < rho0``: reject the step, ``Delta /= shrink``;
+- ``rho0 <= rho < rho1``: accept, ``Delta /= shrink``;
+- ``rho1 <= rho < rho2``: accept, keep ``Delta``;
+- ``rho >= rho2``: accept, ``Delta *= grow``;
+
+with ``Delta`` clipped to ``[trust_region_min, trust_region_max]``. The iteration stops
+(converged) after an accepted step whose virtual control ``max |E v|`` and slack ``max s`` are
+below ``tol_feasibility`` AND whose relative merit change
+``|phi(ref) - phi(new)| / max(1, |phi(ref)|)`` is below ``tol_cost``. It stops unconverged, with
+the reason, when ``max_iterations`` is reached or the trust region falls below its minimum.
+
+Solver: Clarabel by default; when a solve does not end ``optimal`` the ``fallback_solvers`` are
+tried in order (each has its own compiled copy of the subproblem), and the solver used and its
+status are logged and kept in the history. When every solver fails, ``RuntimeError`` names the
+iteration and each solver's status.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+
+from planner.model import LinearModel, Model
+from planner.scvx_settings import SCvxSettings
+
+log = logging.getLogger(__name__)
+
+ConvexCost = Callable[[cp.Expression, cp.Expression], tuple[cp.Expression, list[cp.Constraint]]]
+"""``J0`` as a convex (DPP) cvxpy expression of ``X: [T+1, n]`` and ``U: [T, m]``, with the
+auxiliary constraints its epigraph form needs (often none)."""
+
+CostValue = Callable[[np.ndarray, np.ndarray], float]
+"""``J0`` evaluated on arrays ``X: [T+1, n]``, ``U: [T, m]`` (must agree with the expression)."""
+
+
+@dataclass(frozen=True)
+class NodeConstraint:
+    """A nonconvex inequality ``g(x_t) <= 0`` imposed at every node ``t = 0..T``.
+
+    Attributes
+    ----------
+    g : ``X: [..., n]`` -> ``[..., q]``.
+    jac : ``X: [..., n]`` -> ``dg/dx: [..., q, n]``.
+    q : number of scalar constraints per node.
+    name : used in logs and error messages.
+    columns : the state indices ``g`` depends on (``None``: all); only these columns of the
+        Jacobian become subproblem parameters.
+    """
+
+    g: Callable[[np.ndarray], np.ndarray]
+    jac: Callable[[np.ndarray], np.ndarray]
+    q: int
+    name: str
+    columns: tuple[int, ...] | None = None
+
+
+@dataclass
+class SCvxResult:
+    """Outcome of :meth:`SCvx.solve`.
+
+    Attributes
+    ----------
+    X : ``[T+1, n]`` states of the last accepted iterate (the subproblem solution).
+    U : ``[T, m]`` inputs of the last accepted iterate.
+    V : ``[T, n_v]`` its virtual control; ``S``: ``[T+1, q]`` its slack.
+    converged, reason : whether the stopping rule was met, and why the loop ended.
+    iterations : subproblems solved (accepted and rejected).
+    max_virtual_control : ``max |E v|`` of the returned iterate.
+    max_slack : ``max s`` of the returned iterate.
+    max_dynamics_defect : ``max |x_{t+1} - f(x_t, u_t)|`` of the returned ``X, U``.
+    max_violation : ``max(g(x_t), 0)`` over all nodes of the returned ``X``.
+    cost : ``J0`` of the returned iterate.
+    compile_seconds, solve_seconds, seconds : subproblem compilation (once), time inside the
+        solvers (their own reported solve time, summed) and the wall time of :meth:`solve`.
+    history : one dict per iteration (see :meth:`SCvx.solve`).
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    V: np.ndarray
+    S: np.ndarray
+    converged: bool
+    reason: str
+    iterations: int
+    max_virtual_control: float
+    max_slack: float
+    max_dynamics_defect: float
+    max_violation: float
+    cost: float
+    compile_seconds: float
+    solve_seconds: float
+    seconds: float
+    history: list[dict[str, Any]] = field(default_factory=list)
+
+
+def linearize_dynamics(
+    model: Model, Xbar: np.ndarray, Ubar: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``A: [T, n, n]``, ``B: [T, n, m]`` and offset ``c: [T, n]`` of the affine model.
+
+    ``x_{t+1} ~= A_t x_t + B_t u_t + c_t`` around ``Xbar: [T+1, n]``, ``Ubar: [T, m]``.
+    """
+    A, B = model.jac_f(Xbar[:-1], Ubar)
+    c = (
+        model.f(Xbar[:-1], Ubar)
+        - np.einsum("tij,tj->ti", A, Xbar[:-1])
+        - np.einsum("tij,tj->ti", B, Ubar)
+    )
+    return np.asarray(A), np.asarray(B), c
+
+
+def dynamics_defect(model: Model, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """``x_{t+1} - f(x_t, u_t)``: ``[T, n]`` for ``X: [T+1, n]``, ``U: [T, m]``."""
+    return X[1:] - model.f(X[:-1], U)
+
+
+class SCvx:
+    """The SCvx solver with its subproblem compiled once.
+
+    Parameters
+    ----------
+    model : dynamics ``f`` and its Jacobians.
+    T : number of steps (``T+1`` nodes).
+    cost : ``J0`` as a cvxpy expression of ``(X, U)`` (convex, parameter-free or DPP).
+    cost_value : ``J0`` on arrays (used in the merit; must agree with ``cost``).
+    constraints : nonconvex node constraints ``g(x_t) <= 0``.
+    settings : :class:`SCvxSettings`.
+    E : ``[n, n_v]`` virtual-control matrix of full row rank (default identity).
+
+    Attributes
+    ----------
+    compile_seconds : time to build and compile the primary solver's subproblem.
+    """
+
+    def __init__(
+        self,
+        model: Model,
+        T: int,
+        cost: ConvexCost,
+        cost_value: CostValue,
+        constraints: Sequence[NodeConstraint] = (),
+        settings: SCvxSettings | None = None,
+        E: np.ndarray | None = None,
+        x_scale: np.ndarray | None = None,
+        u_scale: np.ndarray | None = None,
+    ) -> None:
+        self.model = model
+        self.T = int(T)
+        self.settings = settings or SCvxSettings()
+        installed = cp.installed_solvers()
+        names = (self.settings.solver, *self.settings.fallback_solvers)
+        unknown = [name for name in names if name not in installed]
+        if unknown:
+            raise ValueError(
+                f"solver {unknown[0]} is not installed (installed: {', '.join(installed)})"
+            )
+        self.cost_value = cost_value
+        self.constraints = tuple(constraints)
+        n, m = model.n, model.m
+        self.E = np.eye(n) if E is None else np.asarray(E, dtype=float)
+        if self.E.ndim != 2 or self.E.shape[0] != n or np.linalg.matrix_rank(self.E) < n:
+            raise ValueError(f"E must be [n={n}, n_v] with full row rank, got shape {self.E.shape}")
+        self.x_scale = np.ones(n) if x_scale is None else np.asarray(x_scale, dtype=float)
+        self.u_scale = np.ones(m) if u_scale is None else np.asarray(u_scale, dtype=float)
+        for name, scale, size in (("x_scale", self.x_scale, n), ("u_scale", self.u_scale, m)):
+            if scale.shape != (size,) or not np.all(np.isfinite(scale) & (scale > 0)):
+                raise ValueError(f"{name} must be {size} positive finite numbers")
+        start = time.perf_counter()
+        self._build(cost)
+        self._problems: dict[str, cp.Problem] = {}
+        self._set_reference(np.zeros((self.T + 1, n)), np.zeros((self.T, m)), np.zeros(n), 1.0)
+        try:
+            self._problem(self.settings.solver)
+        except cp.error.SolverError as exc:  # the fallbacks get their turn in each iteration
+            log.warning("SCvx: %s cannot take the subproblem (%s)", self.settings.solver, exc)
+        self.compile_seconds = time.perf_counter() - start
+
+    # ------------------------------------------------------------------ subproblem
+    def _build(self, cost: ConvexCost) -> None:
+        """Variables, parameters, objective and constraints of eq:svxsat2 (vectorized, scaled)."""
+        T, n, m, nv = self.T, self.model.n, self.model.m, self.E.shape[1]
+        q = sum(c.q for c in self.constraints)
+        self.Xh = cp.Variable((T + 1, n), name="X_scaled")
+        self.Uh = cp.Variable((T, m), name="U_scaled")
+        self.V = cp.Variable((T, nv), name="V")
+        self.X = cp.multiply(self.Xh, np.broadcast_to(self.x_scale, (T + 1, n)))
+        self.U = cp.multiply(self.Uh, np.broadcast_to(self.u_scale, (T, m)))
+        self.x_init = cp.Parameter(n, name="x_init_scaled")
+        self.Ubar = cp.Parameter((T, m), name="Ubar_scaled")
+        self.Delta = cp.Parameter(nonneg=True, name="Delta")
+        if isinstance(self.model, LinearModel):
+            # LTI: the linearization is the model itself (c_t = 0), compiled in as constants.
+            # This also keeps the parameter count low, and cvxpy's compile time grows with
+            # (number of variables) x (number of parameter entries).
+            Ah, Bh = self._scaled_AB(self.model.A, self.model.B)
+            self.A_cols, self.B_cols, self.c = [], [], None
+            dynamics = self.Xh[:-1] @ Ah.T + self.Uh @ Bh.T
+        else:
+            self.c = cp.Parameter((T, n), name="c")
+            # Column j of the scaled A_t (B_t) for all t: xh_{t+1} = sum_j A[:, :, j] xh_t[j] + ...
+            self.A_cols = [cp.Parameter((T, n), name=f"A{j}") for j in range(n)]
+            self.B_cols = [cp.Parameter((T, n), name=f"B{j}") for j in range(m)]
+            ones = np.ones((1, n))
+            Ax = sum(
+                cp.multiply(Aj, self.Xh[:-1, j : j + 1] @ ones) for j, Aj in enumerate(self.A_cols)
+            )
+            Bu = sum(
+                cp.multiply(Bj, self.Uh[:, j : j + 1] @ ones) for j, Bj in enumerate(self.B_cols)
+            )
+            dynamics = Ax + Bu + self.c
+        Ev = self.V @ self.E.T  # [T, n], scaled state units
+        cons = [
+            self.Xh[0] == self.x_init,
+            self.Xh[1:] == dynamics + Ev,
+            self.Uh - self.Ubar <= self.Delta,
+            self.Ubar - self.Uh <= self.Delta,
+        ]
+        penalty = cp.sum(cp.abs(Ev) @ self.x_scale)  # 1-norm of the physical defect
+        if q:
+            self.S = cp.Variable((T + 1, q), nonneg=True, name="S")
+            self.G_cols = {j: cp.Parameter((T + 1, q), name=f"G{j}") for j in self._g_columns()}
+            self.g_offset = cp.Parameter((T + 1, q), name="g_offset")
+            qones = np.ones((1, q))
+            Gx = sum(
+                cp.multiply(Gj, self.Xh[:, j : j + 1] @ qones) for j, Gj in self.G_cols.items()
+            )
+            cons.append(Gx + self.g_offset <= self.S)
+            penalty = penalty + cp.sum(self.S)
+        else:
+            self.S = None
+        J0, aux = cost(self.X, self.U)
+        self._objective = cp.Minimize(J0 + self.settings.penalty * penalty)
+        self._constraints = cons + list(aux)
+
+    def _g_columns(self) -> list[int]:
+        """State columns that any node constraint depends on."""
+        cols: set[int] = set()
+        for con in self.constraints:
+            cols.update(range(self.model.n) if con.columns is None else con.columns)
+        return sorted(cols)
+
+    def _scaled_AB(self, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``D_x^-1 A D_x`` and ``D_x^-1 B D_u`` (batched over leading axes)."""
+        xs, us = self.x_scale, self.u_scale
+        return A * (xs[None, :] / xs[:, None]), B * (us[None, :] / xs[:, None])
+
+    def _problem(self, solver: str) -> cp.Problem:
+        """The subproblem compiled for ``solver`` (built and compiled on first use)."""
+        if solver not in self._problems:
+            problem = cp.Problem(self._objective, self._constraints)
+            if not problem.is_dpp():
+                raise ValueError("SCvx subproblem is not DPP (the cost must be parameter-affine)")
+            # Compiles and caches the DPP parameter map (the cache key includes the options).
+            problem.get_problem_data(solver, solver_opts=self.settings.solver_options(solver))
+            self._problems[solver] = problem
+        return self._problems[solver]
+
+    def _set_reference(
+        self, Xbar: np.ndarray, Ubar: np.ndarray, x_init: np.ndarray, Delta: float
+    ) -> None:
+        """Write the (scaled) linearization around ``(Xbar, Ubar)`` into the parameters."""
+        xs, us = self.x_scale, self.u_scale
+        if self.c is not None:  # time-varying linearization (LTI models have it built in)
+            A, B, c = linearize_dynamics(self.model, Xbar, Ubar)
+            A, B = self._scaled_AB(A, B)
+            for j, Aj in enumerate(self.A_cols):
+                Aj.value = A[:, :, j]
+            for j, Bj in enumerate(self.B_cols):
+                Bj.value = B[:, :, j]
+            self.c.value = c / xs
+        self.Ubar.value = Ubar / us
+        self.x_init.value = x_init / xs
+        self.Delta.value = Delta
+        if self.S is not None:
+            gbar = self._g(Xbar)  # [T+1, q]
+            G = np.concatenate([con.jac(Xbar) for con in self.constraints], axis=1)  # [T+1, q, n]
+            self.g_offset.value = gbar - np.einsum("tqj,tj->tq", G, Xbar)
+            for j, Gj in self.G_cols.items():
+                Gj.value = G[:, :, j] * xs[j]
+
+    def _g(self, X: np.ndarray) -> np.ndarray:
+        """All node constraints stacked: ``[T+1, q]`` (``q = 0`` without constraints)."""
+        if not self.constraints:
+            return np.zeros((X.shape[0], 0))
+        return np.concatenate([con.g(X) for con in self.constraints], axis=1)
+
+    # ------------------------------------------------------------------ merit
+    def merit(self, X: np.ndarray, U: np.ndarray) -> float:
+        """Nonlinear merit ``phi``: cost plus exact penalties on defects and violations."""
+        value = self.cost_value(X, U) + self.settings.penalty * float(
+            np.abs(dynamics_defect(self.model, X, U)).sum()
+        )
+        return value + self.settings.penalty * float(np.maximum(self._g(X), 0.0).sum())
+
+    def _solve_subproblem(
+        self, iteration: int
+    ) -> tuple[cp.Problem, str, float, float, int, list[str]]:
+        """Solve with the primary solver, then the fallbacks.
+
+        The steps of ``Problem.solve`` are run one by one so that they can be timed: applying
+        the parameters to the compiled problem and unpacking the solution (cvxpy), and the
+        solver call itself.
+
+        Returns
+        -------
+        The solved problem, the solver that succeeded, the seconds spent in the solver call,
+        the seconds spent in cvxpy, the solver's iteration count, and the ``"SOLVER: status"``
+        of each solver that failed before it.
+        """
+        statuses = []
+        t_cvxpy = 0.0
+        for solver in (self.settings.solver, *self.settings.fallback_solvers):
+            options = self.settings.solver_options(solver)
+            t_start, t_call = time.perf_counter(), 0.0
+            try:
+                problem = self._problem(solver)
+                data, chain, inverse = problem.get_problem_data(solver, solver_opts=options)
+                t_before = time.perf_counter()
+                raw = chain.solve_via_data(problem, data, False, False, options)
+                t_call = time.perf_counter() - t_before
+                with warnings.catch_warnings():  # the status is checked (and logged) below
+                    warnings.simplefilter("ignore", UserWarning)
+                    problem.unpack_results(raw, chain, inverse)
+                status = problem.status
+            except cp.error.SolverError as exc:
+                status = f"solver error ({str(exc).splitlines()[0][:120]})"
+            t_cvxpy += time.perf_counter() - t_start - t_call
+            if status == cp.OPTIMAL:
+                if statuses:
+                    log.info("SCvx iteration %d: fell back to %s", iteration, solver)
+                stats = problem.solver_stats
+                iters = int(stats.num_iters) if stats is not None and stats.num_iters else 0
+                return problem, solver, t_call, t_cvxpy, iters, statuses
+            statuses.append(f"{solver}: {status}")
+            log.warning("SCvx iteration %d: %s returned %s", iteration, solver, status)
+        raise RuntimeError(
+            f"SCvx iteration {iteration}: subproblem not solved by any solver "
+            f"({'; '.join(statuses)})"
+        )
+
+    # ------------------------------------------------------------------ loop
+    def solve(self, x_init: np.ndarray, X: np.ndarray, U: np.ndarray) -> SCvxResult:
+        """Run SCvx from the reference ``X: [T+1, n]``, ``U: [T, m]`` with ``x_0 = x_init``.
+
+        The initial reference need not be dynamically feasible (its defects are what the
+        virtual control absorbs at first). Each ``history`` entry holds ``iteration``,
+        ``trust_region`` (the ``Delta`` used), ``cost`` (``J0`` of the candidate), ``merit``
+        (``phi`` of the candidate), ``predicted`` (``L``), ``rho``, ``accepted``,
+        ``virtual_control`` (``max |E v|``), ``slack`` (``max s``), ``violation`` (the true
+        ``max(g, 0)`` of the candidate), ``solver``, ``solver_failures`` (the solvers tried
+        before it, with their statuses), ``solver_iterations``, ``solve_seconds``
+        (the solver call), ``cvxpy_seconds`` (applying parameters and unpacking),
+        ``seconds`` (the whole iteration) and ``overhead_seconds`` (``seconds`` minus
+        ``solve_seconds``: cvxpy, linearization, merit and bookkeeping in Python).
+
+        Raises
+        ------
+        RuntimeError
+            When no solver solves a subproblem (the message names the iteration and statuses).
+        """
+        st = self.settings
+        start = time.perf_counter()
+        x_init = np.asarray(x_init, dtype=float)
+        Xbar, Ubar = np.array(X, dtype=float), np.array(U, dtype=float)
+        Xbar[0] = x_init
+        phi_ref = self.merit(Xbar, Ubar)
+        # The reference as an iterate: the virtual control and slack that make it consistent.
+        V0 = (dynamics_defect(self.model, Xbar, Ubar) / self.x_scale) @ np.linalg.pinv(self.E).T
+        S0 = np.maximum(self._g(Xbar), 0.0) if self.constraints else np.zeros((self.T + 1, 0))
+        best = (Xbar, Ubar, V0, S0)
+        Delta = st.trust_region
+        history: list[dict[str, Any]] = []
+        converged, reason = False, f"iteration cap ({st.max_iterations}) reached"
+        for k in range(st.max_iterations):
+            t_iter = time.perf_counter()
+            self._set_reference(Xbar, Ubar, x_init, Delta)
+            problem, solver, t_solve, t_cvxpy, solver_iters, failures = self._solve_subproblem(k)
+            Xn, Un = self.Xh.value * self.x_scale, self.Uh.value * self.u_scale
+            Vn = self.V.value.copy()
+            Sn = np.maximum(self.S.value, 0.0) if self.S is not None else S0
+            phi_new = self.merit(Xn, Un)
+            predicted = float(problem.value)
+            actual, expected = phi_ref - phi_new, phi_ref - predicted
+            # No predicted decrease (up to round-off): the reference is already stationary.
+            rho = actual / expected if expected > 1e-12 * max(1.0, abs(phi_ref)) else 1.0
+            v_max = float(np.abs((Vn @ self.E.T) * self.x_scale).max())
+            s_max = float(Sn.max()) if Sn.size else 0.0
+            accepted = rho >= st.rho0
+            entry: dict[str, Any] = {
+                "iteration": k,
+                "trust_region": Delta,
+                "cost": float(self.cost_value(Xn, Un)),
+                "merit": phi_new,
+                "predicted": predicted,
+                "rho": rho,
+                "accepted": bool(accepted),
+                "virtual_control": v_max,
+                "slack": s_max,
+                "violation": self._violation(Xn),
+                "solver": solver,
+                "solver_failures": failures,
+                "solver_iterations": solver_iters,
+                "solve_seconds": t_solve,
+                "cvxpy_seconds": t_cvxpy,
+            }
+            change = abs(actual) / max(1.0, abs(phi_ref))
+            if accepted:
+                Xbar, Ubar, phi_ref = Xn, Un, phi_new
+                best = (Xn, Un, Vn, Sn)
+            if rho < st.rho1:
+                Delta = Delta / st.shrink
+            elif rho >= st.rho2:
+                Delta = min(Delta * st.grow, st.trust_region_max)
+            entry["seconds"] = time.perf_counter() - t_iter
+            entry["overhead_seconds"] = entry["seconds"] - t_solve
+            history.append(entry)
+            log.debug("SCvx %s", entry)
+            if (
+                accepted
+                and v_max <= st.tol_feasibility
+                and s_max <= st.tol_feasibility
+                and change <= st.tol_cost
+            ):
+                converged, reason = True, "converged"
+                break
+            if Delta < st.trust_region_min:
+                reason = f"trust region fell below {st.trust_region_min:g} at iteration {k}"
+                break
+        Xb, Ub, Vb, Sb = best
+        return SCvxResult(
+            X=Xb,
+            U=Ub,
+            V=Vb,
+            S=Sb,
+            converged=converged,
+            reason=reason,
+            iterations=len(history),
+            max_virtual_control=float(np.abs((Vb @ self.E.T) * self.x_scale).max()),
+            max_slack=float(Sb.max()) if Sb.size else 0.0,
+            max_dynamics_defect=float(np.abs(dynamics_defect(self.model, Xb, Ub)).max()),
+            max_violation=self._violation(Xb),
+            cost=float(self.cost_value(Xb, Ub)),
+            compile_seconds=self.compile_seconds,
+            solve_seconds=float(sum(h["solve_seconds"] for h in history)),
+            seconds=time.perf_counter() - start,
+            history=history,
+        )
+
+    def _violation(self, X: np.ndarray) -> float:
+        """``max(g(x_t), 0)`` over nodes and constraints (0 without constraints)."""
+        return float(np.maximum(self._g(X), 0.0).max()) if self.constraints else 0.0

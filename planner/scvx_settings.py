@@ -1,0 +1,91 @@
+"""Settings of the SCvx solver (:mod:`planner.scvx`), importable without cvxpy.
+
+They are also the ``[scvx]`` table of command configs, so this module stays light: the
+solver names are checked against the installed solvers when :class:`planner.scvx.SCvx` is
+built.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class SCvxSettings:
+    """SCvx parameters (defaults: the SCvx paper's recommended values where it gives them).
+
+    Attributes
+    ----------
+    penalty : weight of the exact 1-norm penalties on virtual control and slack
+        (the paper's ``lambda3``; sec:scvx_imp uses 1e3).
+    trust_region : initial ``Delta``, the bound on ``||u_t - ubar_t||_inf`` in *scaled* input
+        units (``u / u_scale``).
+    trust_region_min, trust_region_max : bounds of ``Delta``; falling below the minimum stops.
+    rho0, rho1, rho2 : ratio-test thresholds, ``rho0 < rho1 < rho2``.
+    shrink, grow : trust-region factors (``> 1``).
+    tol_feasibility : bound on ``max |E v|`` (state units) and ``max s`` for convergence.
+    tol_cost : bound on the relative merit change for convergence.
+    max_iterations : iteration cap (accepted and rejected steps together).
+    solver : primary cvxpy solver name.
+    fallback_solvers : tried in order when the primary does not return ``optimal``.
+    solver_max_iterations : interior-point/ADMM iteration cap passed to every solver
+        (``None``: each solver's default).
+    equilibrate : Clarabel's own data equilibration. Off by default: the subproblem is
+        already scaled by ``x_scale``/``u_scale``, and on the rendezvous equilibration raised
+        the interior-point iterations per subproblem from about 20 to about 30.
+    """
+
+    penalty: float = 1e3
+    trust_region: float = 1.0
+    trust_region_min: float = 1e-8
+    trust_region_max: float = 1e2
+    rho0: float = 0.0
+    rho1: float = 0.25
+    rho2: float = 0.7
+    shrink: float = 2.0
+    grow: float = 3.2
+    tol_feasibility: float = 1e-6
+    tol_cost: float = 1e-6
+    max_iterations: int = 100
+    solver: str = "CLARABEL"
+    fallback_solvers: tuple[str, ...] = ("SCS",)
+    solver_max_iterations: int | None = None
+    equilibrate: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.penalty > 0:
+            raise ValueError(f"penalty must be positive, got {self.penalty}")
+        if not 0 < self.trust_region_min <= self.trust_region <= self.trust_region_max:
+            raise ValueError(
+                "trust region must satisfy 0 < trust_region_min <= trust_region <= "
+                f"trust_region_max, got {self.trust_region_min}, {self.trust_region}, "
+                f"{self.trust_region_max}"
+            )
+        if not self.rho0 < self.rho1 < self.rho2:
+            raise ValueError(f"need rho0 < rho1 < rho2, got {self.rho0}, {self.rho1}, {self.rho2}")
+        if not (self.shrink > 1 and self.grow > 1):
+            raise ValueError(f"shrink and grow must exceed 1, got {self.shrink}, {self.grow}")
+        if not (self.tol_feasibility > 0 and self.tol_cost > 0):
+            raise ValueError("tol_feasibility and tol_cost must be positive")
+        if self.max_iterations < 1:
+            raise ValueError(f"max_iterations must be at least 1, got {self.max_iterations}")
+        if self.solver_max_iterations is not None and self.solver_max_iterations < 1:
+            raise ValueError("solver_max_iterations must be at least 1")
+        if not self.solver:
+            raise ValueError("solver: give a cvxpy solver name")
+
+    def solver_options(self, solver: str) -> dict[str, Any]:
+        """Keyword options for ``solver``: iteration cap, accuracy, equilibration."""
+        cap = self.solver_max_iterations
+        if solver == "CLARABEL":
+            options: dict[str, Any] = {"equilibrate_enable": self.equilibrate}
+            if cap is not None:
+                options["max_iter"] = cap
+            return options
+        if solver == "SCS":
+            options = {"eps_abs": 1e-8, "eps_rel": 1e-8}
+            if cap is not None:
+                options["max_iters"] = cap
+            return options
+        return {} if cap is None else {"max_iter": cap}
