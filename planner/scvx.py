@@ -369,12 +369,14 @@ class SCvx:
             t_cvxpy += time.perf_counter() - t_start - t_call
             if status == cp.OPTIMAL:
                 if statuses:
-                    log.info("SCvx iteration %d: fell back to %s", iteration, solver)
+                    log.warning(
+                        "SCvx iteration %d: %s; used %s", iteration, "; ".join(statuses), solver
+                    )
                 stats = problem.solver_stats
                 iters = int(stats.num_iters) if stats is not None and stats.num_iters else 0
                 return problem, solver, t_call, t_cvxpy, iters, statuses
             statuses.append(f"{solver}: {status}")
-            log.warning("SCvx iteration %d: %s returned %s", iteration, solver, status)
+            log.debug("SCvx iteration %d: %s returned %s", iteration, solver, status)
         raise RuntimeError(
             f"SCvx iteration {iteration}: subproblem not solved by any solver "
             f"({'; '.join(statuses)})"

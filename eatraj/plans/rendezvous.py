@@ -1,0 +1,245 @@
+"""``eatraj plan rendezvous``: estimation-aware rendezvous with a keep-out sphere (sec:sat).
+
+Plans one SCvx trajectory per ``lambda_obs`` on the same compiled subproblem, evaluates each
+with the observer Monte Carlo, and writes ``summary.json``, ``trajectories.parquet``,
+``monte_carlo.parquet`` and four figures into ``--out`` (see docs/rendezvous.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
+from planner.scvx_settings import SCvxSettings
+
+DEFAULT_ENVELOPE = Path(__file__).resolve().parents[2] / "data" / "envelope_default.json"
+"""The shipped default envelope (Sun along ``-x``; see ``planner.rendezvous.default_envelope``)."""
+
+
+@dataclass(frozen=True)
+class RendezvousPlanConfig:
+    """Options of ``eatraj plan rendezvous`` (TOML keys; defaults are the embedded default).
+
+    ``scenario`` and ``scvx`` are TOML tables with the fields of
+    :class:`planner.rendezvous.RendezvousScenario` and :class:`planner.scvx.SCvxSettings`.
+    """
+
+    lambda_obs: list[float] = field(default_factory=lambda: [0.0, 1.0, 2.0, 3.0])
+    envelope: Path = DEFAULT_ENVELOPE
+    rollouts: int = 1000
+    seed: int = 0
+    scenario: RendezvousScenario = field(default_factory=RendezvousScenario)
+    scvx: SCvxSettings = field(default_factory=lambda: RENDEZVOUS_SCVX)
+
+    def __post_init__(self) -> None:
+        if not self.lambda_obs:
+            raise ValueError("lambda_obs: give at least one value")
+        bad = [v for v in self.lambda_obs if not (math.isfinite(v) and v >= 0)]
+        if bad:
+            raise ValueError(f"lambda_obs must be finite and >= 0, got {bad[0]}")
+        if self.rollouts < 1:
+            raise ValueError(f"rollouts must be >= 1, got {self.rollouts}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``rendezvous`` scenario parser."""
+    p = subparsers.add_parser(
+        "rendezvous",
+        help="spacecraft rendezvous: estimation-aware SCvx with a keep-out sphere, observer MC",
+        description="Plan Clohessy-Wiltshire rendezvous trajectories from [7, 20, 10] m to the "
+        "10 m keep-out sphere of the target with SCvx, one per observability weight "
+        "lambda_obs, with the sensor-size envelope of an envelope file (default: Sun along -x), "
+        "then evaluate each plan with a Luenberger-observer Monte Carlo.",
+    )
+    p.add_argument(
+        "--lambda-obs", type=float, nargs="+", default=None, help="observability weights"
+    )
+    p.add_argument("--envelope", type=Path, default=None, help="envelope JSON file")
+    p.add_argument("--rollouts", type=int, default=None, help="Monte Carlo roll-outs per plan")
+    p.add_argument("--seed", type=int, default=None, help="root seed of the Monte Carlo")
+    p.add_argument("--config", type=Path, default=None, help="TOML file with these options")
+    p.add_argument("--out", type=Path, required=True, help="run directory")
+    p.set_defaults(func=handle)
+
+
+def handle(args: argparse.Namespace) -> int:
+    """Resolve the config, plan and evaluate every ``lambda_obs``, write the run directory."""
+    import logging
+
+    from eatraj.config import resolve, to_dict
+    from eatraj.outputs import RunWriter, package_version
+    from envelope.envelope_file import file_sha256, load_envelope
+    from planner.rendezvous import Rendezvous
+
+    log = logging.getLogger("eatraj.plan.rendezvous")
+    overrides = {
+        "lambda_obs": args.lambda_obs,
+        "envelope": args.envelope,
+        "rollouts": args.rollouts,
+        "seed": args.seed,
+    }
+    cfg = resolve(RendezvousPlanConfig, args.config, overrides)
+    sc = cfg.scenario
+    envelope = load_envelope(cfg.envelope, state_dim=6)
+    rz = Rendezvous(sc, envelope, cfg.scvx)
+    rz.check_start(np.asarray(sc.x0))
+    plans = []
+    for i, lam in enumerate(cfg.lambda_obs):
+        plan = rz.plan(lam)
+        rz.evaluate(plan, cfg.rollouts, cfg.seed, i)
+        plans.append(plan)
+        level = logging.INFO if plan.converged else logging.WARNING
+        log.log(
+            level,
+            "lambda_obs %g: %s after %d iterations (%.2f s), final Sun angle %.1f deg, "
+            "mean integrated error %.3g",
+            lam,
+            "converged" if plan.converged else f"NOT converged ({plan.scvx.reason})",
+            plan.scvx.iterations,
+            plan.scvx.seconds,
+            plan.final_sun_angle_deg,
+            plan.mc.mean_integrated_error,
+        )
+    summary = {
+        "scenario": "rendezvous",
+        "envelope": {"path": str(cfg.envelope), "sha256": file_sha256(cfg.envelope)},
+        "keepout_radius": sc.keepout_radius,
+        "sun": sc.sun_unit.tolist(),
+        "sensor": rz.sensor.params(),
+        "compile_seconds": rz.solver.compile_seconds,
+        "runs": [plan.summary() for plan in plans],
+        "config": to_dict(cfg),
+        "version": package_version(),
+    }
+    with RunWriter(args.out) as run:
+        run.write_json("summary.json", summary)
+        _trajectories_frame(plans, sc.dt).to_parquet(run.path("trajectories.parquet"), index=False)
+        _monte_carlo_frame(plans, sc.dt).to_parquet(run.path("monte_carlo.parquet"), index=False)
+        _figures(run, rz, plans)
+    return 0
+
+
+def _trajectories_frame(plans: list, dt: float) -> Any:
+    """``run, t, x0..x5, u0..u2`` (``t`` in seconds; inputs NaN on the last node)."""
+    import pandas as pd
+
+    frames = []
+    for i, plan in enumerate(plans):
+        X, U = plan.X, plan.U
+        T1 = X.shape[0]
+        data: dict[str, np.ndarray] = {"run": np.full(T1, i), "t": np.arange(T1) * dt}
+        data |= {f"x{j}": X[:, j] for j in range(X.shape[1])}
+        Upad = np.vstack([U, np.full((1, U.shape[1]), np.nan)])
+        data |= {f"u{j}": Upad[:, j] for j in range(U.shape[1])}
+        frames.append(pd.DataFrame(data))
+    return pd.concat(frames, ignore_index=True)
+
+
+def _monte_carlo_frame(plans: list, dt: float) -> Any:
+    """``run, t, err_mean, err_max, cov_trace`` per node."""
+    import pandas as pd
+
+    frames = []
+    for i, plan in enumerate(plans):
+        mc = plan.mc
+        T1 = mc.err_mean.shape[0]
+        frames.append(
+            pd.DataFrame(
+                {
+                    "run": np.full(T1, i),
+                    "t": np.arange(T1) * dt,
+                    "err_mean": mc.err_mean,
+                    "err_max": mc.err_max,
+                    "cov_trace": mc.cov_trace,
+                }
+            )
+        )
+    return pd.concat(frames, ignore_index=True)
+
+
+def _figures(run: Any, rz: Any, plans: list) -> None:
+    """Trajectories in 3D, error and covariance over time, SCvx history (Figs. sat, satstat)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sc = rz.scenario
+    colors = plt.cm.RdPu(np.linspace(0.35, 1.0, len(plans)))
+    labels = [f"lambda_obs = {p.lambda_obs:g}" for p in plans]
+    time = np.arange(plans[0].X.shape[0]) * sc.dt
+
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 40), np.linspace(0, np.pi, 20))
+    d = sc.keepout_radius
+    ax.plot_surface(
+        d * np.cos(u) * np.sin(v),
+        d * np.sin(u) * np.sin(v),
+        d * np.cos(v),
+        color="tab:blue",
+        alpha=0.15,
+        linewidth=0,
+    )
+    s = sc.sun_unit
+    ax.quiver(0, 0, 0, *(1.8 * d * s), color="red", linewidth=2, arrow_length_ratio=0.15)
+    ax.text(*(1.9 * d * s), "Sun", color="red")
+    for plan, c, lab in zip(plans, colors, labels, strict=True):
+        P = plan.X[:, :3]
+        ax.plot(P[:, 0], P[:, 1], P[:, 2], color=c, label=lab)
+        ax.scatter(*P[-1], color=c, s=25)
+    ax.scatter(*plans[0].X[0, :3], color="black", s=30, label="start")
+    ax.scatter(0, 0, 0, color="green", s=30, label="target")
+    ax.set(xlabel="x radial [m]", ylabel="y along-track [m]", zlabel="z cross-track [m]")
+    ax.set_aspect("equal")
+    ax.set_title("Rendezvous trajectories and the keep-out sphere")
+    ax.legend(fontsize=7, loc="upper left")
+    fig.savefig(run.path("trajectories.png"), dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for plan, c, lab in zip(plans, colors, labels, strict=True):
+        ax.plot(time, plan.mc.err_mean, color=c, label=f"{lab} mean")
+        ax.plot(time, plan.mc.err_max, ":", color=c)
+    ax.set(xlabel="t [s]", ylabel="||e_t||", title="Estimation error (mean solid, max dotted)")
+    ax.legend(fontsize=7)
+    fig.savefig(run.path("errors.png"), dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for plan, c, lab in zip(plans, colors, labels, strict=True):
+        ax.plot(time, plan.mc.cov_trace, color=c, label=lab)
+    ax.set(xlabel="t [s]", ylabel="trace Cov(e_t)", title="Covariance trace", yscale="log")
+    ax.legend(fontsize=7)
+    fig.savefig(run.path("covariance.png"), dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
+    panels = [
+        (("trust_region",), "trust region Delta (scaled input)"),
+        (("merit",), "merit (cost + penalties)"),
+        (("virtual_control",), "max |E v| (virtual control)"),
+        (("slack", "violation"), "keep-out: slack (solid), true violation (dotted) [m^2]"),
+    ]
+    floor = 1e-16  # zeros on the log axes
+    for ax, (keys, title) in zip(axes.ravel(), panels, strict=True):
+        for plan, c, lab in zip(plans, colors, labels, strict=True):
+            h = plan.scvx.history
+            k = [e["iteration"] for e in h]
+            for key, style in zip(keys, ("o-", "x:"), strict=False):
+                values = [max(e[key], floor) for e in h]
+                ax.plot(k, values, style, color=c, markersize=3, label=lab)
+        ax.set(xlabel="iteration", title=title, yscale="log")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("SCvx history")
+    fig.tight_layout()
+    fig.savefig(run.path("scvx_history.png"), dpi=120, bbox_inches="tight")
+    plt.close(fig)
