@@ -1,0 +1,174 @@
+"""The configuration of ``eatraj pipeline``: one TOML file for the whole chain.
+
+The defaults of these dataclasses are the embedded default pipeline (docs/pipeline.md); a TOML
+file overrides any key, and the command line overrides ``workers``, ``engine`` and ``scheduler``.
+The sections reuse the stages' own schemas, so a table means the same here as in the stage's
+command:
+
+- ``model``, ``[scene]`` (render's :class:`render.scene.SceneConfig`: camera, Sun, Earth, noise),
+  ``[pnp]``, ``[detector]`` (perception's settings): shared by the measurement job and the
+  perception-in-the-loop evaluation, so the sensor that is learned is the sensor that is flown;
+- ``[measure]``: the state grid (render's :class:`render.grids.GridConfig`), samples per state,
+  seed, shard size;
+- ``[envelope]``: the options of ``eatraj envelope fit`` (its ``data`` and ``out`` are set by the
+  pipeline);
+- ``[plan]``: the ``lambda_obs`` sweep and the rendezvous scenario
+  (:class:`planner.rendezvous_scenario.RendezvousScenario`) and SCvx settings; the scenario's Sun is ``scene.sun.direction``;
+- ``[evaluate]``: roll-outs and seed of both closed-loop evaluations;
+- ``[report]``: figure resolution.
+
+``workers``, ``engine`` and ``scheduler`` say where the jobs run, not what they compute: they are
+not part of any stage's identity, so a pipeline can be resumed on a Dask cluster.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from eatraj.commands.envelope import EnvelopeFitConfig
+from eatraj.commands.measure import DEFAULT_MODEL
+from perception.options import DetectorConfig, PnPConfig
+from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
+from planner.scvx_settings import SCvxSettings
+from render.grids import GridConfig
+from render.scene import SceneConfig
+
+
+def _default_grid() -> GridConfig:
+    """Spherical shells over the ranges the rendezvous visits (the start is at 23.3 m, the
+    keep-out sphere at 10 m), the half space ``y >= 0`` that its plans fly through, Sun angles
+    0 to 180 degrees (default Sun ``-x``), and two velocities per axis: 45 positions x 8
+    velocities = 360 states."""
+    return GridConfig(
+        kind="spherical",
+        range_m=[10.0, 17.5, 25.0],
+        azimuth_deg=[0.0, 45.0, 90.0, 135.0, 180.0],
+        elevation_deg=[-30.0, 0.0, 30.0],
+        vx=[-0.15, 0.15],
+        vy=[-0.15, 0.15],
+        vz=[-0.15, 0.15],
+    )
+
+
+@dataclass(frozen=True)
+class MeasureStageConfig:
+    """``[measure]``: the measurement job over a state grid (``eatraj measure``'s job)."""
+
+    grid: GridConfig = field(default_factory=_default_grid)
+    samples_per_state: int = 16
+    root_seed: int = 1
+    shard_size: int = 64
+    range_edges_m: list[float] = field(default_factory=lambda: [10.0, 15.0, 20.0, 26.0])
+
+    def __post_init__(self) -> None:
+        if self.samples_per_state < 1:
+            raise ValueError("samples_per_state must be at least 1")
+        if self.shard_size < 1:
+            raise ValueError("shard_size must be at least 1")
+        if self.root_seed < 0:
+            raise ValueError("root_seed must be non-negative")
+        edges = self.range_edges_m
+        if len(edges) < 2 or any(b <= a for a, b in zip(edges, edges[1:], strict=False)):
+            raise ValueError("range_edges_m must be at least two increasing values")
+
+
+@dataclass(frozen=True)
+class PlanStageConfig:
+    """``[plan]``: one rendezvous plan per ``lambda_obs`` with the learned envelope; the
+    ``[plan.scenario]`` and ``[plan.scvx]`` tables are those of ``eatraj plan rendezvous``."""
+
+    lambda_obs: list[float] = field(default_factory=lambda: [0.0, 1.0, 2.0, 3.0])
+    scenario: RendezvousScenario = field(default_factory=RendezvousScenario)
+    scvx: SCvxSettings = field(default_factory=lambda: RENDEZVOUS_SCVX)
+
+    def __post_init__(self) -> None:
+        if not self.lambda_obs:
+            raise ValueError("lambda_obs: give at least one value")
+        if any(v < 0 for v in self.lambda_obs) or len(set(self.lambda_obs)) != len(self.lambda_obs):
+            raise ValueError(f"lambda_obs must be distinct and >= 0, got {self.lambda_obs}")
+
+
+@dataclass(frozen=True)
+class EvaluateStageConfig:
+    """``[evaluate]``: (a) observer Monte Carlo with measurements from the envelope's output
+    sets, (b) perception in the loop (render + CNN + PnP at every node of every roll-out)."""
+
+    envelope_rollouts: int = 10_000
+    perception_rollouts: int = 50
+    seed: int = 2
+    shard_size: int = 150
+
+    def __post_init__(self) -> None:
+        if self.envelope_rollouts < 2 or self.perception_rollouts < 2:
+            raise ValueError("envelope_rollouts and perception_rollouts must be at least 2")
+        if self.seed < 0:
+            raise ValueError("seed must be non-negative")
+        if self.shard_size < 1:
+            raise ValueError("shard_size must be at least 1")
+
+
+@dataclass(frozen=True)
+class ReportStageConfig:
+    """``[report]``: figure resolution."""
+
+    dpi: int = 110
+
+    def __post_init__(self) -> None:
+        if not 30 <= self.dpi <= 600:
+            raise ValueError(f"dpi must lie in [30, 600], got {self.dpi}")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Options of ``eatraj pipeline`` (see the module docstring and docs/pipeline.md)."""
+
+    model: Path | None = None
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    pnp: PnPConfig = field(default_factory=PnPConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    measure: MeasureStageConfig = field(default_factory=MeasureStageConfig)
+    envelope: EnvelopeFitConfig = field(default_factory=EnvelopeFitConfig)
+    plan: PlanStageConfig = field(default_factory=PlanStageConfig)
+    evaluate: EvaluateStageConfig = field(default_factory=EvaluateStageConfig)
+    report: ReportStageConfig = field(default_factory=ReportStageConfig)
+    workers: int = 2
+    engine: Literal["local", "dask"] = "local"
+    scheduler: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.workers < 0:
+            raise ValueError("workers must be non-negative (0: in this process)")
+        for key in ("data", "out"):
+            if getattr(self.envelope, key) is not None:
+                raise ValueError(
+                    f"envelope.{key} is set by the pipeline (the measure stage's dataset and "
+                    "the envelope stage's directory); remove it"
+                )
+        sun = np.asarray(self.scene.sun.direction, dtype=float)
+        planned = np.asarray(self.plan.scenario.sun, dtype=float)
+        default = np.asarray(RendezvousScenario().sun, dtype=float)
+        if not np.array_equal(planned, default) and not _parallel(planned, sun):
+            raise ValueError(
+                "plan.scenario.sun differs from scene.sun.direction; the pipeline plans with the "
+                "Sun it renders: set scene.sun.direction only"
+            )
+
+    @property
+    def model_path(self) -> Path:
+        """The keypoint network weights (default: the shipped model)."""
+        return Path(self.model) if self.model is not None else DEFAULT_MODEL
+
+    @property
+    def scenario(self) -> RendezvousScenario:
+        """The rendezvous scenario with the rendered Sun."""
+        return dataclasses.replace(self.plan.scenario, sun=tuple(self.scene.sun.direction))
+
+
+def _parallel(a: np.ndarray, b: np.ndarray) -> bool:
+    na, nb = np.linalg.norm(a), np.linalg.norm(b)
+    return bool(na > 0 and nb > 0 and np.allclose(a / na, b / nb, atol=1e-9))

@@ -1,0 +1,390 @@
+"""The pipeline's report: headline numbers, figures, ``report.md`` and ``report.html``.
+
+Reads what the earlier stages wrote under the run directory (``plan/trajectories.parquet``,
+``plan/plans.json``, ``evaluate/series.parquet``, ``evaluate/measurements.parquet``, the
+envelope stage's figure) and their stage summaries, and writes into the report stage's
+directory. Figures: the trajectories with the Sun and the keep-out sphere, the envelope against
+Sun angle and range (the envelope stage's figure), the perception errors against the predicted
+set size along the plans, the estimation error and covariance over time for both evaluations,
+and the SCvx histories. Matplotlib with the Agg backend.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from eatraj.outputs import RunWriter  # noqa: E402
+from eatraj.report import Report  # noqa: E402
+from eatraj.stages import MARKER  # noqa: E402
+from planner.rendezvous_scenario import RendezvousScenario  # noqa: E402
+
+SOURCES = {"envelope": "(a) envelope output sets", "perception": "(b) perception in the loop"}
+
+
+def headline(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The key numbers (for summary.json and the report) from the stage summaries."""
+    plans = results["plan"]["plans"]
+    evals = results["evaluate"]["plans"]
+    rows = []
+    for p, e in zip(plans, evals, strict=True):
+        rows.append(
+            {
+                "lambda_obs": p["lambda_obs"],
+                "converged": p["converged"],
+                "final_sun_angle_deg": p["final_sun_angle_deg"],
+                "fuel": p["fuel"],
+                "delta_v_mps": p["delta_v_mps"],
+                "D_lower": p["D_lower"],
+                "D_lower_surrogate": p["D_lower_surrogate"],
+                "envelope_mean_error": e["envelope"]["mean_error"],
+                "envelope_max_error": e["envelope"]["max_error"],
+                "perception_mean_error": e["perception"]["mean_error"],
+                "perception_mean_error_se": e["perception"]["mean_error_se"],
+                "perception_max_error": e["perception"]["max_error"],
+                "perception_acceptance": e["inside"]["acceptance"],
+                "perception_inside_share": e["inside"]["inside_share"],
+            }
+        )
+    env = results["envelope"]
+    return {
+        "per_lambda_obs": rows,
+        "comparison": results["evaluate"]["comparison"],
+        "inside": results["evaluate"]["inside"],
+        "envelope": {
+            k: env[k]
+            for k in (
+                "estimator",
+                "coverage_train",
+                "coverage_holdout",
+                "sample_coverage_holdout",
+            )
+        },
+        "measure": {k: results["measure"][k] for k in ("states", "samples", "acceptance")},
+    }
+
+
+def _fmt(value: float, digits: int = 3) -> str:
+    return "n/a" if value is None or not math.isfinite(value) else f"{value:.{digits}g}"
+
+
+def comparison_text(results: dict[str, dict[str, Any]], source: str) -> str:
+    """One plain sentence per ``lambda_obs > baseline`` comparison of the mean errors."""
+    evals = {e["lambda_obs"]: e[source] for e in results["evaluate"]["plans"]}
+    parts = []
+    for c in results["evaluate"]["comparison"][source]:
+        lam, base = c["lambda_obs"], c["baseline_lambda_obs"]
+        a, b = evals[lam], evals[base]
+        verdict = (
+            "lower by more than the standard error"
+            if c["lower_by_more_than_se"]
+            else "NOT lower by more than the standard error"
+        )
+        parts.append(
+            f"lambda_obs = {lam:g}: mean error {_fmt(a['mean_error'], 4)} +- "
+            f"{_fmt(a['mean_error_se'], 2)} against {_fmt(b['mean_error'], 4)} +- "
+            f"{_fmt(b['mean_error_se'], 2)} for lambda_obs = {base:g} ({a['rollouts']} roll-outs "
+            f"each); difference {_fmt(c['difference'], 3)}, standard error of the difference "
+            f"{_fmt(c['standard_error'], 2)} ({_fmt(c['ratio'], 3)} SE): {verdict}."
+        )
+    return " ".join(parts)
+
+
+def _colors(n: int) -> np.ndarray:
+    return plt.cm.RdPu(np.linspace(0.35, 1.0, n))
+
+
+def plot_trajectories(
+    path: Path, frame: pd.DataFrame, scenario: RendezvousScenario, dpi: int
+) -> None:
+    """3D trajectories with the keep-out sphere and the Sun, the x-y view, and the Sun angle."""
+    runs = list(frame.groupby("run", sort=True))
+    colors = _colors(len(runs))
+    d, s = scenario.keepout_radius, scenario.sun_unit
+    fig = plt.figure(figsize=(15, 4.8), constrained_layout=True)
+    ax3 = fig.add_subplot(1, 3, 1, projection="3d")
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 40), np.linspace(0, np.pi, 20))
+    ax3.plot_surface(
+        d * np.cos(u) * np.sin(v),
+        d * np.sin(u) * np.sin(v),
+        d * np.cos(v),
+        color="tab:blue",
+        alpha=0.12,
+        linewidth=0,
+    )
+    ax3.quiver(0, 0, 0, *(1.8 * d * s), color="orange", linewidth=2, arrow_length_ratio=0.15)
+    ax3.text(*(1.9 * d * s), "Sun", color="darkorange")
+    ax2 = fig.add_subplot(1, 3, 2)
+    ax2.add_patch(plt.Circle((0, 0), d, color="tab:blue", alpha=0.12, label="keep-out sphere"))
+    ax2.annotate(
+        "", xy=tuple(1.6 * d * s[:2]), xytext=(0, 0), arrowprops={"color": "orange", "width": 2}
+    )
+    ax2.text(*(1.7 * d * s[:2]), "Sun", color="darkorange")
+    axs = fig.add_subplot(1, 3, 3)
+    for (_, group), color in zip(runs, colors, strict=True):
+        P = group[["x0", "x1", "x2"]].to_numpy(float)
+        label = f"lambda_obs = {group['lambda_obs'].iloc[0]:g}"
+        ax3.plot(P[:, 0], P[:, 1], P[:, 2], color=color, label=label)
+        ax3.scatter(*P[-1], color=color, s=20)
+        ax2.plot(P[:, 0], P[:, 1], color=color, label=label)
+        ax2.scatter(P[-1, 0], P[-1, 1], color=color, s=20)
+        angle = np.degrees(np.arccos(np.clip(P @ s / np.linalg.norm(P, axis=1), -1, 1)))
+        axs.plot(group["t"], angle, color=color, label=label)
+    P0 = runs[0][1][["x0", "x1", "x2"]].to_numpy(float)[0]
+    ax3.scatter(*P0, color="black", s=25)
+    ax3.set(xlabel="x radial (m)", ylabel="y along-track (m)", zlabel="z cross-track (m)")
+    ax3.set_aspect("equal")
+    ax3.set_title("trajectories, keep-out sphere, Sun")
+    ax2.scatter(P0[0], P0[1], color="black", s=25, label="start")
+    ax2.set(xlabel="x radial (m)", ylabel="y along-track (m)", title="seen from +z")
+    ax2.set_aspect("equal")
+    ax2.legend(fontsize=7)
+    axs.set(xlabel="t (s)", ylabel="Sun angle (deg)", title="Sun angle along the plans")
+    axs.legend(fontsize=7)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+
+
+def plot_errors(path: Path, series: pd.DataFrame, dpi: int) -> None:
+    """Mean (solid) and max (dotted) estimation error and covariance trace over time, per
+    evaluation."""
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7.5), constrained_layout=True, sharex=True)
+    lambdas = sorted(series["lambda_obs"].unique())
+    colors = dict(zip(lambdas, _colors(len(lambdas)), strict=True))
+    for col, (source, title) in enumerate(SOURCES.items()):
+        part = series[series["source"] == source]
+        for lam, group in part.groupby("lambda_obs", sort=True):
+            label = f"lambda_obs = {lam:g}"
+            axes[0, col].plot(group["t"], group["err_mean"], color=colors[lam], label=label)
+            axes[0, col].plot(group["t"], group["err_max"], ":", color=colors[lam])
+            axes[1, col].plot(group["t"], group["cov_trace"], color=colors[lam], label=label)
+        axes[0, col].set(ylabel="||xhat_t - x_t||", title=f"{title}: error (mean, max dotted)")
+        axes[0, col].set_yscale("log")
+        axes[1, col].set(
+            xlabel="t (s)", ylabel="trace Cov(e_t)", title=f"{title}: covariance", yscale="log"
+        )
+        axes[0, col].legend(fontsize=7)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+
+
+def plot_measurements(path: Path, meas: pd.DataFrame, dpi: int) -> None:
+    """Perception errors ``||z||`` against the predicted size ``Lambda(x)`` (left) and, per plan,
+    the acceptance and error along time with ``Lambda`` (right)."""
+    fig, (ax, ax_t) = plt.subplots(1, 2, figsize=(12, 4.6), constrained_layout=True)
+    lambdas = sorted(meas["lambda_obs"].unique())
+    colors = dict(zip(lambdas, _colors(len(lambdas)), strict=True))
+    ok = meas[meas["ok"] & (meas["z_norm"] > 0)]
+    for lam in lambdas:
+        part = ok[ok["lambda_obs"] == lam]
+        ax.scatter(part["Lambda"], part["z_norm"], s=3, alpha=0.25, color=colors[lam])
+        by_t = meas[meas["lambda_obs"] == lam].groupby("t")
+        z_mean = by_t.apply(lambda g: g.loc[g["ok"], "z_norm"].mean(), include_groups=False)
+        ax_t.plot(z_mean.index, z_mean.to_numpy(), color=colors[lam], label=f"{lam:g}: mean ||z||")
+        ax_t.plot(by_t["Lambda"].first(), "--", color=colors[lam], label=f"{lam:g}: Lambda(x)")
+    values = np.concatenate([ok["z_norm"].to_numpy(), meas["Lambda"].to_numpy()])
+    values = values[values > 0]
+    lo, hi = (values.min() / 1.5, values.max() * 1.5) if values.size else (1e-3, 1.0)
+    ax.plot([lo, hi], [lo, hi], "k-", linewidth=1, label="||z|| = Lambda(x)")
+    ax.set(
+        xlabel="predicted size Lambda(x) (m)",
+        ylabel="measured error ||z|| (m)",
+        title="perception in the loop: accepted measurements",
+        xscale="log",
+        yscale="log",
+        xlim=(lo, hi),
+        ylim=(lo, hi),
+    )
+    ax.legend(fontsize=7)
+    ax_t.set(xlabel="t (s)", ylabel="m", title="error and envelope along the plans (lambda_obs)")
+    ax_t.legend(fontsize=6, ncol=2)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+
+
+def plot_scvx(path: Path, plans: list[dict[str, Any]], dpi: int) -> None:
+    """SCvx histories: merit, trust region, virtual control, keep-out violation."""
+    keys = [
+        ("merit", "merit (cost + penalties)", "symlog"),
+        ("trust_region", "trust region Delta", "log"),
+        ("virtual_control", "max |E v| (virtual control)", "log"),
+        ("violation", "max keep-out violation (m^2)", "log"),
+    ]
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
+    colors = _colors(len(plans))
+    for ax, (key, title, scale) in zip(axes.ravel(), keys, strict=True):
+        for p, color in zip(plans, colors, strict=True):
+            h = p["history"]
+            values = [e[key] for e in h]
+            if scale == "log":
+                values = [max(v, 1e-16) for v in values]
+            ax.plot(
+                [e["iteration"] for e in h],
+                values,
+                "o-",
+                markersize=2.5,
+                color=color,
+                label=f"lambda_obs = {p['lambda_obs']:g}",
+            )
+        ax.set(xlabel="iteration", title=title, yscale=scale)
+    axes[0, 0].legend(fontsize=7)
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+
+
+def _stage_times(out: Path) -> list[list[Any]]:
+    rows = []
+    for name in ("measure", "envelope", "plan", "evaluate"):
+        marker = json.loads((out / name / MARKER).read_text())
+        rows.append([name, marker["seconds"]])
+    return rows
+
+
+def write_report(
+    out: Path,
+    stage_dir: Path,
+    results: dict[str, dict[str, Any]],
+    scenario: RendezvousScenario,
+    dpi: int,
+) -> dict[str, Any]:
+    """Write ``report.md``, ``report.html`` and the figures into ``stage_dir``."""
+    head = headline(results)
+    frame = pd.read_parquet(out / "plan" / "trajectories.parquet")
+    plans = json.loads((out / "plan" / "plans.json").read_text())
+    series = pd.read_parquet(out / "evaluate" / "series.parquet")
+    meas = pd.read_parquet(out / "evaluate" / "measurements.parquet")
+    env, ev, ms = results["envelope"], results["evaluate"], results["measure"]
+    report = Report("Estimation-aware rendezvous with the learned perception envelope")
+    with RunWriter(stage_dir) as run:
+        report.heading("Result")
+        report.paragraph(
+            "Perception in the loop (b), the mean estimation error ||xhat_t - x_t|| over the "
+            "nodes and roll-outs (state error, metres and m/s), each plan against the "
+            f"smallest lambda_obs: {comparison_text(results, 'perception')}"
+        )
+        report.paragraph(
+            "With measurements drawn from the envelope's output sets (a), the prediction the "
+            f"planner optimizes: {comparison_text(results, 'envelope')}"
+        )
+        inside = ev["inside"]
+        report.paragraph(
+            f"Predicted error bound on the perception-in-the-loop measurements: "
+            f"{inside['inside_share']:.4f} of the {inside['n_accepted']} accepted measurements "
+            f"({inside['n_outside']} outside) have ||z|| <= Lambda(x); "
+            f"{inside['n_measurements'] - inside['n_accepted']} of the "
+            f"{inside['n_measurements']} were rejected by the PnP rule (acceptance "
+            f"{inside['acceptance']:.4f}) and are missing measurements for the observer."
+        )
+        columns = [
+            "lambda_obs",
+            "converged",
+            "final Sun angle (deg)",
+            "fuel sum ||u_t|| (m/s^2)",
+            "delta-v (m/s)",
+            "D_lower",
+            "surrogate Dhat",
+            "(a) mean err",
+            "(a) max err",
+            "(b) mean err",
+            "(b) SE",
+            "(b) max err",
+            "(b) accepted",
+            "(b) inside",
+        ]
+        report.table(
+            columns,
+            [
+                [
+                    r["lambda_obs"],
+                    "yes" if r["converged"] else "NO",
+                    r["final_sun_angle_deg"],
+                    r["fuel"],
+                    r["delta_v_mps"],
+                    r["D_lower"],
+                    r["D_lower_surrogate"],
+                    r["envelope_mean_error"],
+                    r["envelope_max_error"],
+                    r["perception_mean_error"],
+                    r["perception_mean_error_se"],
+                    r["perception_max_error"],
+                    r["perception_acceptance"],
+                    r["perception_inside_share"],
+                ]
+                for r in head["per_lambda_obs"]
+            ],
+        )
+        rollouts_a = ev["plans"][0]["envelope"]["rollouts"]
+        rollouts_b = ev["plans"][0]["perception"]["rollouts"]
+        report.paragraph(
+            f"(a): {rollouts_a} roll-outs per plan, measurements uniform in the ball of radius "
+            f"Lambda(x_t); (b): {rollouts_b} roll-outs per plan, each node rendered from the "
+            "true state with a fresh random attitude, background and camera noise, keypoints by "
+            "the CNN, position by PnP; rejected estimates are missing measurements. The truth "
+            "follows the plan, the observer starts at x_0. D_lower is the stacked lower bound "
+            "D_O^l with its outer max (0 when the bound is not positive); the surrogate is the "
+            "value the planner maximizes."
+        )
+        path = run.path("trajectories.png")
+        plot_trajectories(path, frame, scenario, dpi)
+        report.figure(path, "Planned trajectories with the keep-out sphere and the Sun")
+
+        report.heading("Learned envelope")
+        report.paragraph(
+            f"Measurement job: {ms['samples']} samples over {ms['states']} states (acceptance "
+            f"{ms['acceptance']:.4f}). Envelope estimator '{env['estimator']}', "
+            f"coordinates {env['coords']} (dropped: {env['dropped_coords']}): state coverage "
+            f"train {_fmt(env['coverage_train'], 4)}, held-out "
+            f"{_fmt(env['coverage_holdout'], 4)}; sample coverage train "
+            f"{_fmt(env['sample_coverage_train'], 4)}, held-out "
+            f"{_fmt(env['sample_coverage_holdout'], 4)}; min eig Q "
+            f"{_fmt(env['min_eig_Q'], 3)}."
+        )
+        fit_png = out / env["figure"]
+        if fit_png.is_file():
+            path = run.path("envelope.png")
+            shutil.copyfile(fit_png, path)
+            report.figure(path, "Envelope against the Sun angle and the range (measure grid)")
+        path = run.path("measurements.png")
+        plot_measurements(path, meas, dpi)
+        report.figure(path, "Perception-in-the-loop errors against the predicted set size")
+
+        report.heading("Closed loop over time")
+        path = run.path("errors.png")
+        plot_errors(path, series, dpi)
+        report.figure(path, "Estimation error and covariance trace over time, (a) and (b)")
+
+        report.heading("SCvx")
+        path = run.path("scvx_history.png")
+        plot_scvx(path, plans, dpi)
+        report.figure(path, "SCvx histories per lambda_obs")
+        report.table(
+            ["lambda_obs", "iterations", "reason", "seconds", "min keep-out margin (m)"],
+            [
+                [
+                    p["lambda_obs"],
+                    p["iterations"],
+                    p["reason"],
+                    p["seconds"],
+                    p["min_keepout_margin"],
+                ]
+                for p in plans
+            ],
+        )
+        report.heading("Stage times")
+        report.paragraph(
+            "Wall seconds of each stage when it last ran (summary.json has this run's)."
+        )
+        report.table(["stage", "seconds"], _stage_times(out))
+        run.write_text("report.md", report.markdown())
+        run.write_text("report.html", report.html())
+    return {"headline": head, "files": ["report.md", "report.html"]}
