@@ -5,11 +5,12 @@ Measures, in one run on the same states:
 - ``raw``: re-pose the target and call ``pybullet.getCameraImage`` (TinyRenderer) only;
 - ``scene``: full samples in this process (attitude, render, Earth, noise, keypoints);
 - ``job``: :func:`render.job.run_job` with the render task on 1 and 2 local spawn workers and on
-  a Dask ``LocalCluster`` of 2 workers: wall time (including worker start-up; images kept), and
-  the per-worker compute rate (samples over the summed shard times inside the workers).
+  a Dask ``LocalCluster`` of 2 workers (images kept).
 
-Each measurement is repeated (interleaved) and the best rate kept, since the machine is shared.
-Prints a Markdown table (samples/s and ratios). Nothing is asserted: machines are noisy.
+For each: wall samples/s (jobs: including worker start-up), and CPU milliseconds per sample
+(``time.process_time``; for jobs, inside the workers plus the coordinating process), which do
+not depend on what else runs on the machine. Each measurement is repeated (interleaved) and
+the best kept. Prints a Markdown table. Nothing is asserted: machines are noisy.
 
     python benchmarks/bench_render.py --samples 1200 --repeats 2
 """
@@ -21,6 +22,7 @@ import json
 import os
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -40,31 +42,42 @@ def _states(n_samples: int, per_state: int) -> np.ndarray:
     return grid[np.linspace(0, len(grid) - 1, n_states).astype(int)]
 
 
-def raw_rate(scene: Scene, states: np.ndarray, per_state: int) -> float:
-    """Samples/s of bare ``getCameraImage`` calls (target re-posed each frame)."""
+def _timed(n: int, run: Callable[[], None]) -> dict[str, float]:
+    wall, cpu = time.perf_counter(), time.process_time()
+    run()
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    return {"rate": n / wall, "cpu_ms": 1e3 * cpu / n}
+
+
+def raw(scene: Scene, states: np.ndarray, per_state: int) -> dict[str, float]:
+    """Bare ``getCameraImage`` calls (target re-posed each frame)."""
     cam, sun = scene.config.camera, scene.config.sun
     views = [view_matrix(look_at(x[:3]), x[:3]) for x in states]
     rng = np.random.default_rng(0)
     quats = [random_attitude(rng) for _ in range(len(states) * per_state)]
-    start = time.perf_counter()
-    for i, q in enumerate(quats):
-        scene.pose_target(q)
-        scene.renderer.render(cam, views[i // per_state], sun)
-    return len(quats) / (time.perf_counter() - start)
+
+    def run() -> None:
+        for i, q in enumerate(quats):
+            scene.pose_target(q)
+            scene.renderer.render(cam, views[i // per_state], sun)
+
+    return _timed(len(quats), run)
 
 
-def scene_rate(scene: Scene, states: np.ndarray, per_state: int) -> float:
-    """Samples/s of full samples rendered in this process."""
-    start = time.perf_counter()
-    for i in range(len(states) * per_state):
-        scene.render(states[i // per_state], seed=i)
-    return len(states) * per_state / (time.perf_counter() - start)
+def in_process(scene: Scene, states: np.ndarray, per_state: int) -> dict[str, float]:
+    """Full samples rendered in this process."""
+
+    def run() -> None:
+        for i in range(len(states) * per_state):
+            scene.render(states[i // per_state], seed=i)
+
+    return _timed(len(states) * per_state, run)
 
 
-def job_rate(spec: JobSpec, engine: str, workers: int, level: int) -> tuple[float, float]:
-    """Samples/s of a render job (wall, and worker compute only)."""
+def job(spec: JobSpec, engine: str, workers: int, level: int) -> dict[str, float]:
+    """A render job: wall rate, worker and coordinator CPU per sample."""
     with tempfile.TemporaryDirectory(prefix="bench-render-") as tmp:
-        result = run_job(
+        r = run_job(
             RenderTask(),
             spec,
             Path(tmp) / "d",
@@ -73,7 +86,13 @@ def job_rate(spec: JobSpec, engine: str, workers: int, level: int) -> tuple[floa
             image_compression=level,
             progress=False,
         )
-    return spec.n_items / result.seconds, spec.n_items / result.worker_seconds
+    n = spec.n_items
+    return {
+        "rate": n / r.seconds,
+        "worker_cpu_ms": 1e3 * r.worker_cpu_seconds / n,
+        "main_cpu_ms": 1e3 * r.cpu_seconds / n,
+        "cpu_ms": 1e3 * (r.worker_cpu_seconds + r.cpu_seconds) / n,
+    }
 
 
 def main() -> None:
@@ -87,52 +106,47 @@ def main() -> None:
     spec = JobSpec(states, args.per_state, root_seed=0, shard_size=64)
     scene = Scene()
     scene.render(states[0], seed=0)  # warm-up (texture, lookup tables)
-    jobs = (
-        ("local-1", "local", 1, 1),
-        ("local-1-stored", "local", 1, 0),
-        ("local-2", "local", 2, 1),
-        ("dask-2", "dask", 2, 1),
-    )
-    results: dict[str, float] = {}
-
-    def keep_best(key: str, rate: float) -> None:
-        results[key] = max(rate, results.get(key, 0.0))
-
+    cases: dict[str, Callable[[], dict[str, float]]] = {
+        "raw getCameraImage, target re-posed (1 process)": lambda: raw(scene, states, 8),
+        "full sample in-process (Scene.render)": lambda: in_process(scene, states, 8),
+        "job, local, 1 worker (npz deflate 1)": lambda: job(spec, "local", 1, 1),
+        "job, local, 1 worker (npz stored)": lambda: job(spec, "local", 1, 0),
+        "job, local, 2 workers (npz deflate 1)": lambda: job(spec, "local", 2, 1),
+        "job, dask LocalCluster, 2 workers (deflate 1)": lambda: job(spec, "dask", 2, 1),
+    }
+    best: dict[str, dict[str, float]] = {}
     for _ in range(args.repeats):  # interleaved repeats, best of each: the machine is shared
-        keep_best("raw", raw_rate(scene, states, args.per_state))
-        keep_best("scene", scene_rate(scene, states, args.per_state))
-        for name, engine, workers, level in jobs:
-            wall, compute = job_rate(spec, engine, workers, level)
-            keep_best(name, wall)
-            keep_best(name + "-compute", compute)
+        for name, case in cases.items():
+            m = case()
+            if name not in best:
+                best[name] = m
+            else:
+                best[name] = {
+                    k: max(v, best[name][k]) if k == "rate" else min(v, best[name][k])
+                    for k, v in m.items()
+                }
     scene.close()
-    raw, one = results["raw"], results["local-1"]
-    print(
-        f"{spec.n_items} samples at 128x128, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}"
-    )
-    print("| measurement | samples/s (wall) | vs raw | per-worker compute samples/s | vs raw |")
-    print("| --- | --- | --- | --- | --- |")
-    rows = [
-        ("raw getCameraImage, target re-posed (1 process)", "raw"),
-        ("full sample in-process (Scene.render)", "scene"),
-        ("job, local, 1 worker (npz deflate 1)", "local-1"),
-        ("job, local, 1 worker (npz stored)", "local-1-stored"),
-        ("job, local, 2 workers (npz deflate 1)", "local-2"),
-        ("job, dask LocalCluster, 2 workers", "dask-2"),
-    ]
-    for label, key in rows:
-        rate = results[key]
-        compute = results.get(key + "-compute")
-        extra = f"{compute:.0f} | {compute / raw:.0%}" if compute else "- | -"
-        print(f"| {label} | {rate:.0f} | {rate / raw:.0%} | {extra} |")
-    print(f"job, 1 worker, vs in-process samples (wall): {one / results['scene']:.0%}")
-    print(f"scaling, 2 vs 1 local workers (wall): {results['local-2'] / one:.2f}x")
-    print(
-        "Dask overhead vs local, 2 workers (wall): "
-        f"{spec.n_items / results['dask-2'] - spec.n_items / results['local-2']:+.2f} s"
-    )
+    names = list(cases)
+    base = best[names[0]]
+    load = os.getloadavg()[0]
+    print(f"{spec.n_items} samples at 128x128, {os.cpu_count()} CPUs, load average {load:.1f}")
+    print("| measurement | samples/s (wall) | vs raw | CPU ms/sample | raw CPU / this CPU |")
+    print("| --- | ---: | ---: | ---: | ---: |")
+    for name in names:
+        m = best[name]
+        cpu = f"{m['cpu_ms']:.2f}"
+        if "main_cpu_ms" in m:
+            cpu += f" ({m['worker_cpu_ms']:.2f} workers + {m['main_cpu_ms']:.2f} main)"
+        ratio = base["cpu_ms"] / m["cpu_ms"]
+        print(
+            f"| {name} | {m['rate']:.0f} | {m['rate'] / base['rate']:.0%} | {cpu} | {ratio:.0%} |"
+        )
+    one, two, dask = (best[names[i]] for i in (2, 4, 5))
+    print(f"scaling, 2 vs 1 local workers (wall): {two['rate'] / one['rate']:.2f}x")
+    overhead = spec.n_items / dask["rate"] - spec.n_items / two["rate"]
+    print(f"Dask overhead vs local, 2 workers (wall): {overhead:+.2f} s")
     if args.json is not None:
-        args.json.write_text(json.dumps(results, indent=2) + "\n")
+        args.json.write_text(json.dumps(best, indent=2) + "\n")
 
 
 if __name__ == "__main__":

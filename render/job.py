@@ -197,6 +197,7 @@ class ShardFiles:
     table: bytes
     images: bytes | None
     seconds: float
+    cpu_seconds: float
 
 
 _WORKER_TASKS: dict[str, Task] = {}
@@ -238,7 +239,7 @@ def encode_images(images: np.ndarray, level: int) -> bytes:
 
 def process_shard(task: Task, work: ShardWork, image_level: int) -> ShardFiles:
     """Run ``task`` on one shard's ``work`` and encode its files (runs in a worker)."""
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     shard = work.index
     items = work.items()
     output = _worker_task(task).process(items)
@@ -267,12 +268,23 @@ def process_shard(task: Task, work: ShardWork, image_level: int) -> ShardFiles:
     frame = pd.concat([base, output.rows.reset_index(drop=True)], axis=1)
     buf = io.BytesIO()
     frame.to_parquet(buf, engine="pyarrow", index=False)
-    return ShardFiles(shard, len(items), buf.getvalue(), images, time.perf_counter() - start)
+    return ShardFiles(
+        index=shard,
+        n_rows=len(items),
+        table=buf.getvalue(),
+        images=images,
+        seconds=time.perf_counter() - start,
+        cpu_seconds=time.process_time() - cpu_start,
+    )
 
 
 @dataclass
 class JobResult:
-    """Outcome of :func:`run_job`; ``worker_seconds`` sums the shards' compute times."""
+    """Outcome of :func:`run_job`.
+
+    ``worker_seconds`` and ``worker_cpu_seconds`` sum the shards' wall and CPU times inside the
+    workers; ``cpu_seconds`` is this (coordinating) process's CPU time.
+    """
 
     out: Path
     n_rows: int
@@ -280,6 +292,8 @@ class JobResult:
     shards_written: int
     seconds: float
     worker_seconds: float = 0.0
+    worker_cpu_seconds: float = 0.0
+    cpu_seconds: float = 0.0
     manifest: dict[str, Any] = field(repr=False, default_factory=dict)
 
 
@@ -322,7 +336,7 @@ def run_job(
     OSError
         ``out`` cannot be written.
     """
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     task.check_states(spec.states)
     header = {
         "task": task.name,
@@ -334,13 +348,14 @@ def run_job(
     dataset = Dataset.open_or_create(Path(out), header, task.manifest_info(), spec.n_shards)
     pending = dataset.pending_shards()
     meter = ProgressMeter(len(pending), spec.shard_size, task.name, progress)
-    worker_seconds = 0.0
+    worker_seconds = worker_cpu = 0.0
     if pending:
         with make_engine(engine, workers, scheduler) as pool:
             args = [(task, spec.shard(k), image_compression) for k in pending]
             for files in pool.map_unordered(process_shard, args):
                 dataset.write_shard(files)
                 worker_seconds += files.seconds
+                worker_cpu += files.cpu_seconds
                 meter.update(files.n_rows)
     meter.close()
     manifest = dataset.finish()
@@ -351,6 +366,8 @@ def run_job(
         shards_written=len(pending),
         seconds=time.perf_counter() - start,
         worker_seconds=worker_seconds,
+        worker_cpu_seconds=worker_cpu,
+        cpu_seconds=time.process_time() - cpu_start,
         manifest=manifest,
     )
 
