@@ -6,6 +6,8 @@
 - ``uv: [N, K, 2]`` ground-truth pixel coordinates (OpenCV convention),
 - ``visible: [N, K]`` bool (in frame and not self-occluded, as the render job reports),
 - ``state_index: [N]`` (the held-out split is by state),
+- ``uv_alt, visible_alt``: the same for the target's symmetric twin labeling
+  (:mod:`perception.symmetry`), which the training loss also accepts,
 - the keypoint names, the camera intrinsics ``K: [3, 3]`` and the dataset's manifest hash.
 """
 
@@ -17,8 +19,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from perception.symmetry import alternative_labels
 from render.job import load_images, read_rows
 from render.manifest import Dataset
+from render.target import load_target
 
 
 @dataclass(frozen=True)
@@ -32,6 +36,8 @@ class KeypointData:
     keypoint_names: tuple[str, ...]
     camera_matrix: np.ndarray
     manifest_hash: str = ""
+    uv_alt: np.ndarray | None = None
+    visible_alt: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.images)
@@ -45,6 +51,11 @@ class KeypointData:
             )
         if self.state_index.shape != (n,):
             raise ValueError("state_index must have one entry per image")
+        if self.uv_alt is None:
+            object.__setattr__(self, "uv_alt", self.uv)
+            object.__setattr__(self, "visible_alt", self.visible)
+        if self.uv_alt.shape != self.uv.shape or self.visible_alt.shape != self.visible.shape:
+            raise ValueError("alternative keypoint labels must have the shapes of uv and visible")
 
     @property
     def image_size(self) -> tuple[int, int]:
@@ -92,12 +103,27 @@ def load_render_dataset(path: Path) -> KeypointData:
     uv, visible = keypoint_columns(rows, len(names))
     if "image_file" not in rows.columns:
         raise ValueError(f"dataset {path} kept no images (render it with keep_images = true)")
+    target = load_target()
+    if tuple(target.keypoint_names) != names:
+        raise ValueError(f"dataset {path} keypoints {names} are not the target model's")
+    camera_matrix = np.asarray(manifest["camera"]["K"], dtype=float)
+    images = load_images(path, rows)
+    uv_alt, visible_alt = alternative_labels(
+        target.keypoints,
+        rows[["target_qx", "target_qy", "target_qz", "target_qw"]].to_numpy(float),
+        rows[["x0", "x1", "x2"]].to_numpy(float),
+        camera_matrix,
+        images.shape[1:3],
+        visible,
+    )
     return KeypointData(
-        images=load_images(path, rows),
+        images=images,
         uv=uv,
         visible=visible,
         state_index=rows["state_index"].to_numpy(np.int64),
         keypoint_names=names,
-        camera_matrix=np.asarray(manifest["camera"]["K"], dtype=float),
+        camera_matrix=camera_matrix,
         manifest_hash=str(manifest["job_hash"]),
+        uv_alt=uv_alt,
+        visible_alt=visible_alt,
     )

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from perception.augment import unmap_points, warp_images, zoom_parameters
+from perception.network import cells_to_pixels, local_soft_argmax
 from perception.options import DetectorConfig
 from perception.weights import ModelInfo, load_weights, to_inference
 
@@ -56,7 +57,10 @@ class KeypointDetector:
 
     def _run(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         out = self.net(x.contiguous(memory_format=torch.channels_last))
-        return out["uv"].float(), torch.sigmoid(out["confidence_logit"]).float()
+        uv = out["uv"].float()
+        if self.config.window:
+            uv = cells_to_pixels(local_soft_argmax(out["heatmaps"].float(), self.config.window))
+        return uv, torch.sigmoid(out["confidence_logit"]).float()
 
     @torch.inference_mode()
     def detect(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -3,7 +3,9 @@
 From the rows of a measurement job (:mod:`perception.measure`), per group of samples:
 
 - ``kp_median_px``, ``kp_p90_px``: median and 90th percentile of the pixel error of the visible
-  keypoints (detected vs ground truth), over all samples of the group;
+  keypoints (detected vs ground truth), over all samples of the group; each image is scored
+  against the true labels or the target's symmetric twin labeling, whichever fits it better
+  (:mod:`perception.symmetry`; the position is the same under both);
 - ``acceptance``: fraction of samples whose pose passed the rejection rule (``ok``);
 - ``rel_median``, ``rel_p90``: median and 90th percentile of ``||z|| / range`` over the accepted
   samples.
@@ -21,6 +23,8 @@ import numpy as np
 import pandas as pd
 
 from perception.dataset import keypoint_columns
+from perception.symmetry import alternative_labels
+from render.target import load_target
 
 
 def detected_keypoints(rows: pd.DataFrame, n_keypoints: int) -> np.ndarray:
@@ -40,19 +44,49 @@ def n_keypoints_of(rows: pd.DataFrame) -> int:
     return k
 
 
-def group_metrics(rows: pd.DataFrame, n_keypoints: int) -> dict[str, Any]:
-    """The metrics of the module docstring for one group of rows."""
-    n = len(rows)
+def keypoint_errors_of(
+    rows: pd.DataFrame, camera_matrix: np.ndarray, image_size: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-keypoint pixel errors ``[N, K]`` and the visibility ``[N, K]`` they are taken over,
+    each row scored against the better of the two labelings (module docstring)."""
+    k = n_keypoints_of(rows)
+    uv, visible = keypoint_columns(rows, k)
+    uv_alt, visible_alt = alternative_labels(
+        load_target().keypoints,
+        rows[["target_qx", "target_qy", "target_qz", "target_qw"]].to_numpy(float),
+        rows[["x0", "x1", "x2"]].to_numpy(float),
+        camera_matrix,
+        image_size,
+        visible,
+    )
+    det = detected_keypoints(rows, k)
+    err = np.linalg.norm(det - uv, axis=-1)
+    err_alt = np.linalg.norm(det - uv_alt, axis=-1)
+
+    def mean(e: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return np.where(v, e, 0).sum(1) / np.maximum(v.sum(1), 1)
+
+    use_alt = mean(err_alt, visible_alt) < mean(err, visible)
+    return (
+        np.where(use_alt[:, None], err_alt, err),
+        np.where(use_alt[:, None], visible_alt, visible),
+    )
+
+
+def group_metrics(
+    rows: pd.DataFrame, err: np.ndarray, visible: np.ndarray, select: np.ndarray
+) -> dict[str, Any]:
+    """The metrics of the module docstring for the rows where ``select`` (``[N]`` bool)."""
+    n = int(select.sum())
     if n == 0:
         return {"n": 0}
-    uv, visible = keypoint_columns(rows, n_keypoints)
-    err = np.linalg.norm(detected_keypoints(rows, n_keypoints) - uv, axis=-1)[visible]
-    ok = rows["ok"].to_numpy(bool)
-    rel = (rows["z_norm"].to_numpy(float) / rows["range_m"].to_numpy(float))[ok]
+    e = err[select][visible[select]]
+    ok = rows["ok"].to_numpy(bool)[select]
+    rel = (rows["z_norm"].to_numpy(float) / rows["range_m"].to_numpy(float))[select][ok]
     return {
         "n": n,
-        "kp_median_px": float(np.median(err)) if err.size else None,
-        "kp_p90_px": float(np.quantile(err, 0.9)) if err.size else None,
+        "kp_median_px": float(np.median(e)) if e.size else None,
+        "kp_p90_px": float(np.quantile(e, 0.9)) if e.size else None,
         "acceptance": float(ok.mean()),
         "rel_median": float(np.median(rel)) if rel.size else None,
         "rel_p90": float(np.quantile(rel, 0.9)) if rel.size else None,
@@ -62,6 +96,8 @@ def group_metrics(rows: pd.DataFrame, n_keypoints: int) -> dict[str, Any]:
 def summarize(
     rows: pd.DataFrame,
     range_edges: list[float],
+    camera_matrix: np.ndarray,
+    image_size: tuple[int, int],
     lit_deg: float = 60.0,
     dark_deg: float = 120.0,
 ) -> dict[str, Any]:
@@ -73,17 +109,24 @@ def summarize(
         Measurement rows (with ground-truth keypoints, detections and PnP results).
     range_edges
         Increasing bin edges in metres.
+    camera_matrix, image_size
+        Intrinsics ``[3, 3]`` and ``(height, width)`` of the rendered images.
     lit_deg, dark_deg
         Sun-angle thresholds of the well-lit and poorly lit groups.
     """
-    k = n_keypoints_of(rows)
+    err, visible = keypoint_errors_of(rows, camera_matrix, image_size)
     sun = np.degrees(rows["sun_angle_rad"].to_numpy(float))
     lit, dark = sun < lit_deg, sun > dark_deg
     rng = rows["range_m"].to_numpy(float)
+    every = np.ones(len(rows), dtype=bool)
+
+    def metrics(select: np.ndarray) -> dict[str, Any]:
+        return group_metrics(rows, err, visible, select)
+
     out: dict[str, Any] = {
-        "all": group_metrics(rows, k),
-        "well_lit": group_metrics(rows[lit], k),
-        "poorly_lit": group_metrics(rows[dark], k),
+        "all": metrics(every),
+        "well_lit": metrics(lit),
+        "poorly_lit": metrics(dark),
         "by_range": [],
     }
     for lo, hi in zip(range_edges[:-1], range_edges[1:], strict=True):
@@ -91,9 +134,9 @@ def summarize(
         out["by_range"].append(
             {
                 "range_m": [lo, hi],
-                "all": group_metrics(rows[sel], k),
-                "well_lit": group_metrics(rows[sel & lit], k),
-                "poorly_lit": group_metrics(rows[sel & dark], k),
+                "all": metrics(sel),
+                "well_lit": metrics(sel & lit),
+                "poorly_lit": metrics(sel & dark),
             }
         )
     reasons = rows.loc[~rows["ok"].to_numpy(bool), "reason"].value_counts()

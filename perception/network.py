@@ -61,6 +61,36 @@ def soft_argmax(heatmaps: Tensor) -> tuple[Tensor, Tensor]:
     return torch.stack([u, v], dim=-1), prob
 
 
+def local_soft_argmax(heatmaps: Tensor, radius: int) -> Tensor:
+    """Soft-argmax restricted to a ``(2 radius + 1)^2`` window around each heatmap's peak.
+
+    With a multimodal heatmap (a keypoint the network cannot tell from a symmetric twin) the
+    global expectation falls between the modes; the local one stays on the strongest mode, so
+    a wrong identity becomes a clean outlier for RANSAC instead of a point in between.
+
+    Parameters
+    ----------
+    heatmaps
+        Logits ``[B, K, h, w]``.
+    radius
+        Half-width of the window in cells.
+
+    Returns
+    -------
+    Tensor
+        Coordinates in heatmap cells ``[B, K, 2]``.
+    """
+    b, k, h, w = heatmaps.shape
+    flat = heatmaps.reshape(b, k, h * w)
+    peak = flat.argmax(dim=-1)
+    pu, pv = (peak % w)[..., None, None], (peak // w)[..., None, None]
+    cols = torch.arange(w, device=heatmaps.device).view(1, 1, 1, w)
+    rows = torch.arange(h, device=heatmaps.device).view(1, 1, h, 1)
+    window = ((cols - pu).abs() <= radius) & ((rows - pv).abs() <= radius)
+    masked = heatmaps.masked_fill(~window, float("-inf"))
+    return soft_argmax(masked)[0]
+
+
 def cells_to_pixels(uv_cells: Tensor) -> Tensor:
     """Heatmap-cell coordinates to input-pixel coordinates (OpenCV convention), ``[..., 2]``."""
     return uv_cells * STRIDE + (STRIDE - 1) / 2.0

@@ -109,8 +109,13 @@ class PnPConfig:
 
 @dataclass(frozen=True)
 class DetectorConfig:
-    """Zoom-in settings of the second pass."""
+    """Decoding and zoom-in settings of the detector.
 
+    ``window`` is the half-width (heatmap cells) of the local soft-argmax around each peak;
+    0 means the global soft-argmax of training (see :func:`perception.network.local_soft_argmax`).
+    """
+
+    window: int = 0
     zoom_fill: float = 0.7
     zoom_max: float = 5.0
     min_zoom: float = 1.25
@@ -121,3 +126,5 @@ class DetectorConfig:
             raise ValueError("zoom_fill must be in (0, 1], zoom_max and min_zoom >= 1")
         if self.batch_size < 1:
             raise ValueError("batch_size must be at least 1")
+        if self.window < 0:
+            raise ValueError("window must be non-negative (0: global soft-argmax)")

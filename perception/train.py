@@ -1,11 +1,14 @@
 """Training of the keypoint network: loss, held-out split, epochs, checkpoints and resume.
 
-Loss per batch (DSNT, Nibali et al. 2018), over the visible keypoints of each image:
+Loss per batch (DSNT, Nibali et al. 2018), per image averaged over its visible keypoints:
 
-- coordinate term: mean Euclidean distance between decoded and true coordinates, in heatmap
-  cells (``||uv_hat - uv|| / 4``);
+- coordinate term: Euclidean distance between decoded and true coordinates, in heatmap cells
+  (``||uv_hat - uv|| / 4``);
 - heatmap regulariser: Jensen-Shannon divergence between the normalised heatmap and a Gaussian
   of ``sigma = 1`` cell centred on the true keypoint (weight ``js_weight``);
+- symmetry: the two terms are computed for the true labels and for the target's symmetric twin
+  labeling (:mod:`perception.symmetry`) and each image keeps the smaller (the pose ``R`` and
+  ``R S`` look alike from the lit side; the position is the same under both);
 - confidence term: binary cross-entropy of the confidence logit against "visible and currently
   localised within ``conf_tol_px``" (the coordinate error is detached), over all keypoints
   (weight ``conf_weight``), so the confidence says which keypoints PnP can trust, including
@@ -85,21 +88,47 @@ def _js_divergence(p: Tensor, q: Tensor) -> Tensor:
     return 0.5 * kl(p, m) + 0.5 * kl(q, m)
 
 
-def keypoint_loss(
+def _hypothesis_loss(
     out: dict[str, Tensor], uv: Tensor, visible: Tensor, config: TrainConfig
-) -> tuple[Tensor, dict[str, float]]:
-    """The training loss (module docstring) and its parts; ``uv [B, K, 2]`` px, ``visible [B, K]``."""
+) -> tuple[Tensor, Tensor]:
+    """Per-image coordinate + heatmap loss ``[B]`` for one labeling, and the errors ``[B, K]``."""
     vis = visible.float()
-    n_vis = vis.sum().clamp_min(1.0)
     err_px = torch.linalg.norm(out["uv"] - uv, dim=-1)  # [B, K]
-    coord = (err_px / 4.0 * vis).sum() / n_vis
     h, w = out["prob"].shape[-2:]
-    target = _gaussian_targets(pixels_to_cells(uv), h, w)
-    js = (_js_divergence(out["prob"], target) * vis).sum() / n_vis
-    conf_target = (visible & (err_px.detach() < config.conf_tol_px)).float()
+    js = _js_divergence(out["prob"], _gaussian_targets(pixels_to_cells(uv), h, w))
+    per_image = ((err_px / 4.0 + config.js_weight * js) * vis).sum(1) / vis.sum(1).clamp_min(1.0)
+    return per_image, err_px
+
+
+def keypoint_loss(
+    out: dict[str, Tensor],
+    uv: Tensor,
+    visible: Tensor,
+    config: TrainConfig,
+    uv_alt: Tensor | None = None,
+    visible_alt: Tensor | None = None,
+) -> tuple[Tensor, dict[str, float]]:
+    """The training loss (module docstring) and its parts.
+
+    ``uv [B, K, 2]`` px and ``visible [B, K]`` are the labels; ``uv_alt, visible_alt`` the
+    symmetric twin labeling (:mod:`perception.symmetry`): each image is scored against the
+    labeling that fits it better.
+    """
+    loss_a, err_a = _hypothesis_loss(out, uv, visible, config)
+    if uv_alt is None:
+        per_image, err, vis = loss_a, err_a, visible
+    else:
+        loss_b, err_b = _hypothesis_loss(out, uv_alt, visible_alt, config)
+        use_b = (loss_b < loss_a).detach()
+        per_image = torch.where(use_b, loss_b, loss_a)
+        err = torch.where(use_b[:, None], err_b, err_a)
+        vis = torch.where(use_b[:, None], visible_alt, visible)
+    has_vis = vis.any(dim=1).float()
+    keypoints = (per_image * has_vis).sum() / has_vis.sum().clamp_min(1.0)
+    conf_target = (vis & (err.detach() < config.conf_tol_px)).float()
     conf = F.binary_cross_entropy_with_logits(out["confidence_logit"], conf_target)
-    loss = coord + config.js_weight * js + config.conf_weight * conf
-    return loss, {"coord": coord.item(), "js": js.item(), "conf": conf.item()}
+    loss = keypoints + config.conf_weight * conf
+    return loss, {"keypoints": keypoints.item(), "conf": conf.item()}
 
 
 def to_input(images: np.ndarray) -> Tensor:
@@ -134,9 +163,29 @@ def predict(
     return np.concatenate(uvs), np.concatenate(confs)
 
 
-def keypoint_errors(uv_hat: np.ndarray, uv: np.ndarray, visible: np.ndarray) -> np.ndarray:
-    """Pixel errors of the visible keypoints, flattened ``[n_visible]``."""
-    return np.linalg.norm(uv_hat - uv, axis=-1)[visible]
+def keypoint_errors(
+    uv_hat: np.ndarray,
+    uv: np.ndarray,
+    visible: np.ndarray,
+    uv_alt: np.ndarray | None = None,
+    visible_alt: np.ndarray | None = None,
+) -> np.ndarray:
+    """Pixel errors of the visible keypoints, flattened ``[n_visible]``.
+
+    With the symmetric twin labeling (``uv_alt, visible_alt``), each image is scored against
+    the labeling with the smaller mean error (the network may answer with either).
+    """
+    err = np.linalg.norm(uv_hat - uv, axis=-1)
+    if uv_alt is None:
+        return err[visible]
+    err_alt = np.linalg.norm(uv_hat - uv_alt, axis=-1)
+
+    def mean(e: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return np.where(v, e, 0).sum(1) / np.maximum(v.sum(1), 1)
+
+    use_alt = mean(err_alt, visible_alt) < mean(err, visible)
+    err = np.where(use_alt[:, None], err_alt, err)
+    return err[np.where(use_alt[:, None], visible_alt, visible)]
 
 
 def _save_checkpoint(
@@ -200,7 +249,9 @@ def holdout_metrics(net: KeypointNet, data: KeypointData, rows: np.ndarray) -> d
     """Median and 90th-percentile pixel error of the visible keypoints on ``rows``."""
     net.eval()
     uv_hat, _ = predict(net, data.images[rows])
-    err = keypoint_errors(uv_hat, data.uv[rows], data.visible[rows])
+    err = keypoint_errors(
+        uv_hat, data.uv[rows], data.visible[rows], data.uv_alt[rows], data.visible_alt[rows]
+    )
     return {"median_px": float(np.median(err)), "p90_px": float(np.quantile(err, 0.9))}
 
 
@@ -238,8 +289,10 @@ def train(
     if ckpt.exists():
         start, history = _load_checkpoint(ckpt, net, opt, config_digest)
         log.info("resuming after epoch %d from %s", start, ckpt)
-    uv_all = torch.from_numpy(data.uv.astype(np.float32))
-    vis_all = torch.from_numpy(data.visible.astype(bool))
+    k = len(data.keypoint_names)
+    # Both labelings travel through the augmentation together: [N, 2K, ...].
+    uv_all = torch.from_numpy(np.concatenate([data.uv, data.uv_alt], axis=1).astype(np.float32))
+    vis_all = torch.from_numpy(np.concatenate([data.visible, data.visible_alt], axis=1))
     for epoch in range(start, config.epochs):
         net.train()
         for group in opt.param_groups:
@@ -262,12 +315,12 @@ def train(
                 to_input(data.images[rows]), uv_all[rows], vis_all[rows], config.augment, gen
             )
             out_b = net(x.contiguous(memory_format=torch.channels_last))
-            loss, parts = keypoint_loss(out_b, uv, vis, config)
+            loss, parts = keypoint_loss(out_b, uv[:, :k], vis[:, :k], config, uv[:, k:], vis[:, k:])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             losses.append(loss.item())
-            bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}", coord=f"{parts['coord']:.3f}")
+            bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}", kp=f"{parts['keypoints']:.3f}")
         record = {
             "epoch": epoch + 1,
             "lr": _lr_at(config, epoch),

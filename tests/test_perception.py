@@ -9,7 +9,7 @@ from safetensors.torch import save_file
 
 from perception.augment import augment_batch
 from perception.dataset import KeypointData
-from perception.network import KeypointNet, cells_to_pixels, soft_argmax
+from perception.network import KeypointNet, cells_to_pixels, local_soft_argmax, soft_argmax
 from perception.options import AugmentConfig, TrainConfig
 from perception.train import predict, train
 from perception.weights import ModelInfo, load_weights, read_info, save_weights, to_inference
@@ -42,6 +42,11 @@ def test_soft_argmax_recovers_a_peak_with_sub_cell_accuracy() -> None:
     assert torch.allclose(uv[0, 1], torch.tensor([5.5, 20.0]))
     assert torch.allclose(prob.sum(dim=(2, 3)), torch.ones(1, 2))
     assert torch.allclose(cells_to_pixels(torch.tensor([0.0, 31.0])), torch.tensor([1.5, 125.5]))
+    # Two modes: the global expectation falls between them, the local one on the stronger.
+    bimodal = torch.full((1, 1, h, w), -1e4)
+    bimodal[0, 0, 4, 4], bimodal[0, 0, 24, 20] = 0.0, 0.5
+    assert soft_argmax(bimodal)[0][0, 0, 0] > 10.0
+    assert torch.allclose(local_soft_argmax(bimodal, 2)[0, 0], torch.tensor([20.0, 24.0]))
 
 
 def test_network_shapes_gradients_and_fast_copy_agree() -> None:

@@ -8,7 +8,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from perception.pnp import PnPConfig, estimate_pose
-from render.camera import Intrinsics, look_at
+from perception.symmetry import S, alternative_labels
+from render.camera import Intrinsics, look_at, project
+from render.target import load_target
 
 # A bus with panel tips and an antenna, as in baselines.md (body frame, metres).
 BODY = np.array(
@@ -95,3 +97,22 @@ def test_config_validation_names_the_key() -> None:
         PnPConfig(method="p3p")
     with pytest.raises(ValueError, match="min_points"):
         PnPConfig(min_points=3)
+
+
+def test_symmetric_twin_labels_give_the_same_position() -> None:
+    target = load_target()
+    p = np.array([-14.0, 3.0, 2.0])
+    q = Rotation.from_euler("xyz", [20, -30, 50], degrees=True).as_quat()
+    R_CH = look_at(p)
+    uv, _ = project(target.keypoints @ Rotation.from_quat(q).as_matrix().T, R_CH, p, KC)
+    visible = np.ones((1, len(uv)), bool)
+    uv_alt, vis_alt = alternative_labels(
+        target.keypoints, q[None], p[None], KC, (128, 128), visible
+    )
+    assert vis_alt.all() and not np.allclose(uv_alt[0], uv)
+    # Corners swap with their twins: the alternative labels are the same image points.
+    np.testing.assert_allclose(uv_alt[0, [0, 1, 2, 3]], uv[[2, 3, 0, 1]], atol=1e-6)
+    est = estimate_pose(uv_alt[0], np.ones(len(uv)), target.keypoints, KC, R_CH)
+    assert est.ok and np.linalg.norm(est.y - p) < 1e-6 * np.linalg.norm(p)
+    flipped = Rotation.from_quat(q) * Rotation.from_matrix(S)
+    assert (Rotation.from_quat(est.q_hb).inv() * flipped).magnitude() < 1e-6

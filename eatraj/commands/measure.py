@@ -121,7 +121,7 @@ def handler(args: argparse.Namespace) -> int:
         image_compression=cfg.image_compression,
     )
     rows = read_rows(args.out)
-    metrics = summarize(rows, cfg.range_edges_m)
+    metrics = summarize(rows, cfg.range_edges_m, cam.K, (cam.height, cam.width))
     states = per_state(rows)
     with RunWriter(args.out) as run:
         states.reset_index().to_parquet(run.path("per_state.parquet"), index=False)

@@ -278,7 +278,9 @@ def eval_handler(args: argparse.Namespace) -> int:
         config=job_config,
     )
     rows = read_rows(data_dir)
-    metrics = summarize(rows, cfg.range_edges_m, cfg.lit_deg, cfg.dark_deg)
+    metrics = summarize(
+        rows, cfg.range_edges_m, cam.K, (cam.height, cam.width), cfg.lit_deg, cfg.dark_deg
+    )
     lit = metrics["well_lit"]
     targets = {
         "well_lit_acceptance_min": 0.95,

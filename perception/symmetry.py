@@ -1,0 +1,71 @@
+"""The target's near-symmetry and the alternative keypoint labels it implies.
+
+The target (``data/target/target.json``) is almost symmetric under the rotation ``S`` of 180
+degrees about its body ``z`` axis: the bus corners map onto each other, the solar arrays onto
+each other; only the radiator on the ``+x`` face and the antenna's small ``(+0.2, +0.2)`` m
+offset tell the two poses apart. Seen from the well-lit ``-x`` side (Sun along ``-x``) the
+radiator is hidden, so at 128 x 128 the image often cannot tell the pose ``R`` from ``R S``.
+
+Training therefore scores each image against both labelings (the true keypoints ``P_B`` and the
+rotated ones ``S P_B``, projected with the same pose) and keeps the better one (a
+symmetry-aware, "min over hypotheses" loss). The network may then answer with either labeling,
+but consistently for all keypoints. Because ``S`` is a proper rotation about the body origin
+(the target's centre), PnP on keypoints labelled by the rotated hypothesis still finds a rigid
+pose, ``(R S, t)``: the position ``t`` (the measurement) is unaffected, the attitude may be off
+by exactly ``S``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from render.camera import look_at, project
+from render.rotations import quaternion_matrix
+
+S = np.diag([-1.0, -1.0, 1.0])
+
+
+def alternative_labels(
+    body_points: np.ndarray,
+    q_target: np.ndarray,
+    p: np.ndarray,
+    camera_matrix: np.ndarray,
+    image_size: tuple[int, int],
+    visible: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels and visibility of the rotated keypoints ``S P_B`` for each sample.
+
+    Parameters
+    ----------
+    body_points
+        ``P_B: [K, 3]``.
+    q_target
+        Target attitudes ``[N, 4]`` (``[x, y, z, w]``, body to Hill).
+    p
+        Camera positions ``[N, 3]`` (Hill).
+    camera_matrix
+        Intrinsics ``[3, 3]``.
+    image_size
+        ``(height, width)``.
+    visible
+        Visibility of the true keypoints ``[N, K]``; a rotated keypoint takes the visibility
+        of the true keypoint nearest to it on the body (its symmetric twin), and must be in
+        the frame.
+
+    Returns
+    -------
+    uv_alt, visible_alt
+        ``[N, K, 2]`` and ``[N, K]``.
+    """
+    rotated = body_points @ S.T
+    twin = np.argmin(np.linalg.norm(rotated[:, None] - body_points[None], axis=-1), axis=1)
+    h, w = image_size
+    n = len(q_target)
+    uv_alt = np.empty((n, len(body_points), 2))
+    in_front = np.empty((n, len(body_points)), dtype=bool)
+    for i in range(n):
+        P_H = rotated @ quaternion_matrix(q_target[i]).T
+        uv_alt[i], depth = project(P_H, look_at(p[i]), p[i], camera_matrix)
+        in_front[i] = depth > 0
+    in_frame = (uv_alt >= -0.5).all(-1) & (uv_alt[..., 0] <= w - 0.5) & (uv_alt[..., 1] <= h - 0.5)
+    return uv_alt.astype(np.float32), visible[:, twin] & in_frame & in_front
