@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 import logging
 import sys
 import time
@@ -37,7 +36,7 @@ import numpy as np
 import pandas as pd
 
 from render.engines import make_engine
-from render.manifest import Dataset, images_name, shard_name
+from render.manifest import Dataset, images_name, job_hash, shard_name
 from render.randomization import sample_seed
 
 log = logging.getLogger(__name__)
@@ -205,16 +204,15 @@ _WORKER_TASKS: dict[str, Task] = {}
 
 def _task_key(task: Task) -> str:
     cls = type(task)
-    text = f"{cls.__module__}.{cls.__qualname__}:{_canonical(task.describe())}"
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def _canonical(data: Any) -> str:
-    return json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
+    return job_hash({"class": f"{cls.__module__}.{cls.__qualname__}", "task": task.describe()})
 
 
 def _worker_task(task: Task) -> Task:
-    """This process's set-up instance of ``task`` (``setup()`` runs on first use)."""
+    """This process's set-up instance of ``task`` (``setup()`` runs on first use).
+
+    Instances are cached by class and settings, so a process (including the caller, with
+    ``workers = 0``) sets a task up once and reuses it across shards and jobs.
+    """
     key = _task_key(task)
     if key not in _WORKER_TASKS:
         task.setup()
