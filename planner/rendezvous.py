@@ -36,8 +36,9 @@ approach); ``x_0 = [7, 20, 10] m`` (the paper's) with velocity ``[0.1, -0.05, -0
 paper prints ``[10, -5, -5] m/s``, which would carry the Ego kilometres away within the horizon,
 so its direction is kept at 1/100 of the magnitude (read as cm/s); ``d = 10 m`` (paper-notes
 erratum: the text says 5 m, the figures a 10 m sphere); ``eps = 0.01`` for the
-initial-state sphere of ``D_O^l``. The initial SCvx reference is the unforced drift from
-``x_0`` (no thrust), which assumes nothing about the answer.
+initial-state sphere of ``D_O^l``. The initial SCvx reference holds ``x_0`` at every node with
+zero inputs (``initial_reference = "hold"``; ``"drift"``, the unforced rollout, is the other
+choice), which assumes nothing about the answer.
 
 Evaluation: the returned trajectory is the exact rollout of the planned inputs
 (``model.rollout``), so it satisfies the discrete dynamics to round-off; its distance from the
@@ -314,7 +315,7 @@ class Rendezvous:
         return x0
 
     def plan(self, lambda_obs: float, x0: np.ndarray | None = None) -> RendezvousPlan:
-        """Plan with SCvx from the unforced drift; ``x0`` defaults to the scenario's.
+        """Plan with SCvx from the scenario's initial reference; ``x0`` defaults to its own.
 
         Raises
         ------
@@ -328,7 +329,11 @@ class Rendezvous:
         x0 = self.check_start(self.scenario.x0 if x0 is None else x0)
         self.lambda_obs.value = float(lambda_obs)
         U0 = np.zeros((self.T, 3))
-        result = self.solver.solve(x0, self.model.rollout(x0, U0), U0)
+        if self.scenario.initial_reference == "hold":
+            X_ref = np.tile(x0, (self.T + 1, 1))
+        else:
+            X_ref = self.model.rollout(x0, U0)
+        result = self.solver.solve(x0, X_ref, U0)
         X = self.model.rollout(x0, result.U)
         P = X[:, :3]
         return RendezvousPlan(

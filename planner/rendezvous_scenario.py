@@ -40,6 +40,11 @@ class RendezvousScenario:
     lipschitz : ``"exact"`` (closed form of the quadratic envelope) or ``"ball"`` (``2M/r``).
     bound_form : ``"stacked"`` (valid lower bound) or ``"paper"`` (as printed).
     position_scale, velocity_scale, input_scale : variable scaling of the subproblem.
+    initial_reference : the first SCvx reference, with zero inputs: ``"hold"`` repeats ``x0``
+        at every node (not dynamically consistent: the virtual control absorbs that in the
+        first iteration), ``"drift"`` is the unforced rollout from ``x0``. Neither assumes
+        anything about the answer; ``"hold"`` converged in fewer iterations (10 vs 15 for
+        ``lambda_obs = 1``).
     """
 
     nodes: int = 150
@@ -59,6 +64,7 @@ class RendezvousScenario:
     position_scale: float = 10.0
     velocity_scale: float = 0.1
     input_scale: float = 0.01
+    initial_reference: Literal["hold", "drift"] = "hold"
 
     def __post_init__(self) -> None:
         if self.nodes < 3:

@@ -68,6 +68,15 @@ def test_observability_weight_moves_to_the_sunlit_side_and_helps_estimation(swee
     assert all(p.D_lower >= 0 for p in plans)
 
 
+def test_initial_reference_does_not_change_the_answer(sweep) -> None:
+    _, plans = sweep
+    rz = Rendezvous(RendezvousScenario(initial_reference="drift"), default_envelope())
+    plan = rz.plan(1.0)
+    assert plan.converged
+    assert plan.final_sun_angle_deg == pytest.approx(plans[1].final_sun_angle_deg, abs=0.2)
+    assert np.abs(plan.X - plans[1].X).max() < 0.05
+
+
 def test_summary_entry_has_the_issue_keys(sweep) -> None:
     _, plans = sweep
     entry = plans[1].summary()
