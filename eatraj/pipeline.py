@@ -49,12 +49,15 @@ from perception.options import DetectorConfig, PnPConfig
 from planner.rendezvous_scenario import RendezvousScenario
 from planner.scvx_settings import SCvxSettings
 from render.scene import SceneConfig
+from render.target import DEFAULT_TARGET
 
 
 @dataclass(frozen=True)
 class Sensor:
-    """What the perception pipeline is: the model (by content), the scene, PnP and detector."""
+    """What the perception pipeline is: the target and the model (by content), the scene, PnP
+    and detector."""
 
+    target_sha256: str
     model_sha256: str
     scene: SceneConfig
     pnp: PnPConfig
@@ -96,9 +99,9 @@ def _job_name(prefix: str, key: Any, states: np.ndarray) -> str:
     return f"{prefix}-{digest[:12]}"
 
 
-def _model_sha256(path: Path) -> str:
+def _sha256(path: Path, what: str) -> str:
     if not path.is_file():
-        raise OSError(f"keypoint model not found: {path}")
+        raise OSError(f"{what} not found: {path}")
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
@@ -138,7 +141,13 @@ def _check_envelope_on_plans(env: QuadraticEnvelope, lambdas: list[float], Xs: l
 def build_stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
     """The stage list for ``cfg`` writing under ``out`` (see the module docstring)."""
     out = Path(out)
-    sensor = Sensor(_model_sha256(cfg.model_path), cfg.scene, cfg.pnp, cfg.detector)
+    sensor = Sensor(
+        _sha256(DEFAULT_TARGET, "target model"),
+        _sha256(cfg.model_path, "keypoint model"),
+        cfg.scene,
+        cfg.pnp,
+        cfg.detector,
+    )
     scenario = cfg.scenario
 
     def measure(stage_dir: Path, results: dict) -> dict:
@@ -155,7 +164,8 @@ def build_stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
         )
         rows = read_rows(job.out)
         per_state(rows).reset_index().to_parquet(stage_dir / "per_state.parquet", index=False)
-        metrics = summarize(rows, m.range_edges_m)
+        cam = cfg.scene.camera
+        metrics = summarize(rows, m.range_edges_m, cam.K, (cam.height, cam.width))
         return {
             "dataset": f"measure/{name}",
             "manifest_hash": job.manifest.get("job_hash"),

@@ -57,9 +57,14 @@ def headline(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
             }
         )
     env = results["envelope"]
+    comparison = results["evaluate"]["comparison"]
     return {
         "per_lambda_obs": rows,
-        "comparison": results["evaluate"]["comparison"],
+        "comparison": comparison,
+        "largest_vs_smallest_lambda_obs": {
+            source: max(entries, key=lambda c: c["lambda_obs"]) if entries else None
+            for source, entries in comparison.items()
+        },
         "inside": results["evaluate"]["inside"],
         "envelope": {
             k: env[k]
