@@ -21,9 +21,17 @@ control with ``E: [n, n_v]`` of full row rank (so any dynamics defect is reachab
 the constraint slack. Both penalties are exact 1-norm penalties; the slack is non-negative, so
 the penalty acts on the violation only, never on ``|g|``. The objective ``J0`` enters exactly
 (it is convex), only the dynamics and ``g`` are linearized. The subproblem is built ONCE with
-``cp.Parameter``s for ``A_t, B_t, c_t, G_t``, the constraint offset, ``ubar``, ``x_init`` and
-``Delta`` (DPP, so cvxpy compiles it once per solver and each iteration only re-applies the
-parameters); the time axis is vectorized (the only Python loops run over state/input columns).
+``cp.Parameter``s for ``A_t, B_t, c_t``, the used columns of ``G_t``, the constraint offset,
+``ubar``, ``x_init`` and ``Delta`` (DPP, so cvxpy compiles it once per solver and each
+iteration only re-applies the parameters); the time axis is vectorized (the only Python loops
+run over state/input columns). For a :class:`~planner.model.LinearModel` the linearization is
+the model itself (``c_t = 0``), so ``A`` and ``B`` are compiled in as constants: cvxpy's compile
+time grows with (variables) x (parameter entries), and the rendezvous compiled in 4.3 s with
+``A_t``, ``B_t`` as parameters against 0.3 s without.
+
+Scaling: the subproblem's variables are ``x / x_scale`` and ``u / u_scale`` (diagonal scalings
+given by the caller), which keeps the interior-point solver well conditioned; the trust
+region ``Delta`` is in scaled input units, the penalties and tolerances in physical ones.
 
 Step acceptance (Mao, Szmuk & Acikmese, "Successive convexification of non-convex optimal
 control problems", the SCvx of the paper's reference): the nonlinear merit
@@ -168,6 +176,8 @@ class SCvx:
     constraints : nonconvex node constraints ``g(x_t) <= 0``.
     settings : :class:`SCvxSettings`.
     E : ``[n, n_v]`` virtual-control matrix of full row rank (default identity).
+    x_scale : ``[n]`` positive state scaling of the subproblem variables (default ones).
+    u_scale : ``[m]`` positive input scaling (default ones).
 
     Attributes
     ----------
