@@ -7,10 +7,21 @@ diffuse / specular coefficients and renders shadows; the hardware OpenGL path ig
 from __future__ import annotations
 
 import numpy as np
-import pybullet as pb
 
 from render.camera import Intrinsics
 from render.lights import Sun
+
+
+def pybullet():
+    """The ``pybullet`` module, imported on first use.
+
+    Its import prints a build banner on stderr; importing it only where a client is made keeps
+    that line out of every ``eatraj`` command that does not render (and out of error output).
+    """
+    import pybullet as pb
+
+    return pb
+
 
 RENDERER_NAME = "pybullet.ER_TINY_RENDERER"
 
@@ -31,7 +42,8 @@ class TinyRenderer:
     name = RENDERER_NAME
 
     def __init__(self) -> None:
-        self.client = pb.connect(pb.DIRECT)
+        self.pb = pybullet()
+        self.client = self.pb.connect(self.pb.DIRECT)
         if self.client < 0:
             raise RuntimeError("pybullet: could not connect a DIRECT client")
 
@@ -43,6 +55,7 @@ class TinyRenderer:
         ``seg`` holds the body id of each pixel and ``-1`` for the background.
         """
         w, h = intrinsics.width, intrinsics.height
+        pb = self.pb
         _, _, rgba, _, seg = pb.getCameraImage(
             w,
             h,
@@ -57,6 +70,6 @@ class TinyRenderer:
 
     def close(self) -> None:
         """Disconnect the client (idempotent)."""
-        if self.client >= 0 and pb.isConnected(self.client):
-            pb.disconnect(self.client)
+        if self.client >= 0 and self.pb.isConnected(self.client):
+            self.pb.disconnect(self.client)
         self.client = -1

@@ -26,7 +26,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import pybullet as pb
 
 from render.camera import Intrinsics, look_at, project, view_matrix
 from render.lights import Sun
@@ -110,7 +109,7 @@ class Scene:
         self._half_diagonal = math.atan(math.hypot(cam.width, cam.height) / 2 / cam.focal_px)
 
     def _add_part(self, part) -> int:
-        client = self.renderer.client
+        pb, client = self.renderer.pb, self.renderer.client
         if part.shape == "box":
             shape = {"shapeType": pb.GEOM_BOX, "halfExtents": list(part.size)}
             visual = pb.createVisualShape(
@@ -143,7 +142,7 @@ class Scene:
         """Place every part for the target attitude ``q: [4]`` (centre at the Hill origin)."""
         R = quaternion_matrix(q)
         for body, part in zip(self._bodies, self.target.parts, strict=True):
-            pb.resetBasePositionAndOrientation(
+            self.renderer.pb.resetBasePositionAndOrientation(
                 body,
                 (R @ np.asarray(part.position)).tolist(),
                 list(q),
@@ -163,7 +162,7 @@ class Scene:
         ends = P_H - self.config.keypoint_margin_m * ray / np.linalg.norm(
             ray, axis=1, keepdims=True
         )
-        hits = pb.rayTestBatch(
+        hits = self.renderer.pb.rayTestBatch(
             [list(p)] * len(P_H), ends.tolist(), physicsClientId=self.renderer.client
         )
         unoccluded = np.array([hit[0] < 0 for hit in hits])
