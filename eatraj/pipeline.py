@@ -134,7 +134,7 @@ def _check_envelope_on_plans(env: QuadraticEnvelope, lambdas: list[float], Xs: l
             t = int(np.argmin(sizes))
             raise ValueError(
                 f"the envelope is negative ({sizes[t]:.3g} m) at node {t} of the lambda_obs = "
-                f"{lam:g} plan; it is not a set size there (widen the measure grid)"
+                f"{lam:g} plan; it is not a set size there (let the measure grid cover the plans)"
             )
 
 
@@ -163,6 +163,7 @@ def build_stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
             cfg, states, m.samples_per_state, m.root_seed, m.shard_size, stage_dir / name
         )
         rows = read_rows(job.out)
+        r = np.linalg.norm(states[:, :3], axis=1)
         per_state(rows).reset_index().to_parquet(stage_dir / "per_state.parquet", index=False)
         cam = cfg.scene.camera
         metrics = summarize(rows, m.range_edges_m, cam.K, (cam.height, cam.width))
@@ -170,6 +171,7 @@ def build_stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
             "dataset": f"measure/{name}",
             "manifest_hash": job.manifest.get("job_hash"),
             "states": int(states.shape[0]),
+            "range_m": [float(r.min()), float(r.max())],
             "samples": job.n_rows,
             "acceptance": metrics["all"]["acceptance"],
             "job_seconds": job.seconds,
@@ -214,7 +216,8 @@ def build_stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
         env = load_envelope(out / results["envelope"]["envelope_file"], state_dim=6)
         problem = Rendezvous(scenario, env, cfg.plan.scvx)
         plans = [problem.plan(lam) for lam in cfg.plan.lambda_obs]
-        frames = []
+        lo, hi = results["measure"]["range_m"]
+        frames, entries = [], []
         for run, p in enumerate(plans):
             U = np.vstack([p.U, np.full((1, 3), np.nan)])
             frame = pd.DataFrame(p.X, columns=[f"x{i}" for i in range(6)])
@@ -223,23 +226,22 @@ def build_stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
             frame.insert(0, "lambda_obs", p.lambda_obs)
             frame.insert(0, "run", run)
             frames.append(frame)
+            fuel = float(np.linalg.norm(p.U, axis=1).sum())
+            ranges = np.linalg.norm(p.X[:, :3], axis=1)
+            entry = {k: v for k, v in p.summary().items() if k not in ("history", "mc")}
+            entries.append(
+                entry
+                | {
+                    "fuel": fuel,
+                    "delta_v_mps": fuel * scenario.dt,
+                    "max_range_m": float(ranges.max()),
+                    "leaves_measured_ranges": bool(ranges.min() < lo - 1e-6 or ranges.max() > hi),
+                }
+            )
         with RunWriter(stage_dir) as writer:
             pd.concat(frames).to_parquet(writer.path("trajectories.parquet"), index=False)
             writer.write_json("plans.json", [p.summary() for p in plans])
-        return {
-            "plans": [
-                {
-                    k: v
-                    for k, v in p.summary().items()
-                    if k not in ("history", "mc", "final_position")
-                }
-                | {
-                    "fuel": float(np.linalg.norm(p.U, axis=1).sum()),
-                    "delta_v_mps": float(np.linalg.norm(p.U, axis=1).sum() * scenario.dt),
-                }
-                for p in plans
-            ]
-        }
+        return {"plans": entries}
 
     def evaluate(stage_dir: Path, results: dict) -> dict:
         from planner.cw import ClohessyWiltshire

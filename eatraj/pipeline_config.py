@@ -55,6 +55,13 @@ def _default_grid() -> GridConfig:
     )
 
 
+DEFAULT_ENVELOPE = EnvelopeFitConfig(coords=["x0", "x1", "x2"], compare=False)
+"""``eatraj envelope fit``'s defaults (estimator ``max``, ``lp``, 20% held out) with two changes:
+the quadratic is in the position only, because the image does not depend on the velocity and
+velocity coefficients fitted to sample noise let the planner lower ``Lambda`` (even below 0)
+by choosing velocities; and no lsq comparison fit (a diagnostic, not needed downstream)."""
+
+
 @dataclass(frozen=True)
 class MeasureStageConfig:
     """``[measure]``: the measurement job over a state grid (``eatraj measure``'s job)."""
@@ -132,7 +139,7 @@ class PipelineConfig:
     pnp: PnPConfig = field(default_factory=PnPConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     measure: MeasureStageConfig = field(default_factory=MeasureStageConfig)
-    envelope: EnvelopeFitConfig = field(default_factory=EnvelopeFitConfig)
+    envelope: EnvelopeFitConfig = field(default_factory=lambda: DEFAULT_ENVELOPE)
     plan: PlanStageConfig = field(default_factory=PlanStageConfig)
     evaluate: EvaluateStageConfig = field(default_factory=EvaluateStageConfig)
     report: ReportStageConfig = field(default_factory=ReportStageConfig)

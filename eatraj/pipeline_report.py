@@ -45,6 +45,8 @@ def headline(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
                 "final_sun_angle_deg": p["final_sun_angle_deg"],
                 "fuel": p["fuel"],
                 "delta_v_mps": p["delta_v_mps"],
+                "max_range_m": p["max_range_m"],
+                "leaves_measured_ranges": p["leaves_measured_ranges"],
                 "D_lower": p["D_lower"],
                 "D_lower_surrogate": p["D_lower_surrogate"],
                 "envelope_mean_error": e["envelope"]["mean_error"],
@@ -75,7 +77,9 @@ def headline(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
                 "sample_coverage_holdout",
             )
         },
-        "measure": {k: results["measure"][k] for k in ("states", "samples", "acceptance")},
+        "measure": {
+            k: results["measure"][k] for k in ("states", "range_m", "samples", "acceptance")
+        },
     }
 
 
@@ -103,6 +107,43 @@ def comparison_text(results: dict[str, dict[str, Any]], source: str) -> str:
             f"{_fmt(c['standard_error'], 2)} ({_fmt(c['ratio'], 3)} SE): {verdict}."
         )
     return " ".join(parts)
+
+
+def verdict_text(head: dict[str, Any]) -> str:
+    """Whether the rendered sensor confirms the envelope's prediction for the largest
+    ``lambda_obs`` against the smallest, in one plain sentence with the numbers."""
+    pred = head["largest_vs_smallest_lambda_obs"]["envelope"]
+    seen = head["largest_vs_smallest_lambda_obs"]["perception"]
+    if pred is None or seen is None:
+        return "Only one lambda_obs was planned: there is nothing to compare."
+    lam, base = seen["lambda_obs"], seen["baseline_lambda_obs"]
+    rows = {r["lambda_obs"]: r for r in head["per_lambda_obs"]}
+    numbers = (
+        f"with perception in the loop the mean estimation error is "
+        f"{_fmt(rows[lam]['perception_mean_error'], 4)} for lambda_obs = {lam:g} and "
+        f"{_fmt(rows[base]['perception_mean_error'], 4)} for lambda_obs = {base:g}, a "
+        f"difference of {_fmt(seen['difference'], 3)} against a standard error of "
+        f"{_fmt(seen['standard_error'], 2)}"
+    )
+    if seen["lower_by_more_than_se"]:
+        claim = (
+            f"lambda_obs = {lam:g} beats lambda_obs = {base:g} with the rendered sensor by more "
+            "than the roll-outs' standard error"
+        )
+    else:
+        claim = (
+            f"lambda_obs = {lam:g} does NOT beat lambda_obs = {base:g} with the rendered sensor "
+            "by more than the roll-outs' standard error"
+        )
+    if pred["lower_by_more_than_se"] == seen["lower_by_more_than_se"]:
+        agree = "so the rendered sensor confirms what the envelope predicts"
+    else:
+        agree = "so the rendered sensor does NOT confirm what the envelope predicts"
+    return (
+        f"{claim}: {numbers} ({_fmt(seen['ratio'], 3)} SE); with the envelope's output sets "
+        f"the difference is {_fmt(pred['difference'], 3)} ({_fmt(pred['ratio'], 3)} SE), "
+        f"{agree}."
+    )
 
 
 def _colors(n: int) -> np.ndarray:
@@ -272,6 +313,7 @@ def write_report(
     report = Report("Estimation-aware rendezvous with the learned perception envelope")
     with RunWriter(stage_dir) as run:
         report.heading("Result")
+        report.paragraph(f"Verdict: {verdict_text(head)}")
         report.paragraph(
             "Perception in the loop (b), the mean estimation error ||xhat_t - x_t|| over the "
             "nodes and roll-outs (state error, metres and m/s), each plan against the "
@@ -281,6 +323,20 @@ def write_report(
             "With measurements drawn from the envelope's output sets (a), the prediction the "
             f"planner optimizes: {comparison_text(results, 'envelope')}"
         )
+        outside = [r["lambda_obs"] for r in head["per_lambda_obs"] if r["leaves_measured_ranges"]]
+        lo, hi = ms["range_m"]
+        if outside:
+            report.paragraph(
+                "Warning: the plans for lambda_obs = "
+                + ", ".join(f"{v:g}" for v in outside)
+                + f" leave the measured ranges {lo:g}-{hi:g} m (max range: "
+                + ", ".join(
+                    f"{r['max_range_m']:.1f} m"
+                    for r in head["per_lambda_obs"]
+                    if r["leaves_measured_ranges"]
+                )
+                + "); there the envelope they were planned with is an extrapolation."
+            )
         inside = ev["inside"]
         report.paragraph(
             f"Predicted error bound on the perception-in-the-loop measurements: "
@@ -296,6 +352,7 @@ def write_report(
             "final Sun angle (deg)",
             "fuel sum ||u_t|| (m/s^2)",
             "delta-v (m/s)",
+            "max range (m)",
             "D_lower",
             "surrogate Dhat",
             "(a) mean err",
@@ -315,6 +372,7 @@ def write_report(
                     r["final_sun_angle_deg"],
                     r["fuel"],
                     r["delta_v_mps"],
+                    r["max_range_m"],
                     r["D_lower"],
                     r["D_lower_surrogate"],
                     r["envelope_mean_error"],

@@ -1,0 +1,210 @@
+"""`eatraj pipeline`: the tiny chain end to end with the shipped model, resume, --from, bad input,
+and the closed-loop wiring (rows -> measurements -> observer)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from eatraj import closed_loop
+from eatraj.cli import main
+from planner.cw import ClohessyWiltshire
+
+TINY = Path(__file__).resolve().parents[1] / "data" / "configs" / "pipeline_tiny.toml"
+STAGES = ["measure", "envelope", "plan", "evaluate", "report"]
+ROW_KEYS = {
+    "lambda_obs",
+    "final_sun_angle_deg",
+    "fuel",
+    "D_lower",
+    "envelope_mean_error",
+    "envelope_max_error",
+    "perception_mean_error",
+    "perception_mean_error_se",
+    "perception_max_error",
+    "perception_inside_share",
+}
+
+
+def _config(tmp_path: Path, replace: dict[str, str] | None = None) -> Path:
+    text = TINY.read_text()
+    for old, new in (replace or {}).items():
+        assert old in text
+        text = text.replace(old, new)
+    path = tmp_path / "pipeline.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("pipeline") / "run"
+    assert main(["pipeline", "--config", str(TINY), "--out", str(out)]) == 0
+    return out
+
+
+def _summary(out: Path) -> dict:
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_tiny_pipeline_writes_report_and_summary(tiny_run: Path) -> None:
+    summary = _summary(tiny_run)
+    assert summary["version"] and summary["config"]["plan"]["scenario"]["nodes"] == 16
+    assert list(summary["stages"]) == STAGES
+    assert all(not s["skipped"] and s["seconds"] > 0 for s in summary["stages"].values())
+    rows = summary["per_lambda_obs"]
+    assert [r["lambda_obs"] for r in rows] == [0.0, 1.0, 2.0, 3.0]
+    assert all(ROW_KEYS <= set(r) for r in rows)
+    assert all(r["fuel"] >= 0 and 0 <= r["final_sun_angle_deg"] <= 180 for r in rows)
+    inside = summary["inside"]
+    assert inside["n_measurements"] == 4 * 16 * 3
+    assert 0 <= inside["inside_share"] <= 1 and inside["n_accepted"] > 0
+    assert [c["lambda_obs"] for c in summary["comparison"]["perception"]] == [1.0, 2.0, 3.0]
+    md = (tiny_run / "report" / "report.md").read_text()
+    assert "| lambda_obs | converged | final Sun angle (deg)" in md
+    assert "have ||z|| <= Lambda(x)" in md and "lambda_obs = 3: mean error" in md
+    assert "Verdict: lambda_obs = 3 " in md and "confirm what the envelope predicts" in md
+    for name in ("trajectories", "envelope", "measurements", "errors", "scvx_history"):
+        assert f"({name}.png)" in md and (tiny_run / "report" / f"{name}.png").is_file()
+    page = (tiny_run / "report" / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == 5 and ".png" not in page
+    series = pd.read_parquet(tiny_run / "evaluate" / "series.parquet")
+    assert set(series["source"]) == {"envelope", "perception"} and len(series) == 2 * 4 * 16
+
+
+def test_rerun_skips_every_stage(tiny_run: Path, capsys: pytest.CaptureFixture) -> None:
+    before = (tiny_run / "report" / "report.html").stat().st_mtime_ns
+    assert main(["pipeline", "--config", str(TINY), "--out", str(tiny_run)]) == 0
+    summary = _summary(tiny_run)
+    assert all(s["skipped"] and s["seconds"] == 0 for s in summary["stages"].values())
+    assert all(s["seconds_when_run"] > 0 for s in summary["stages"].values())
+    assert (tiny_run / "report" / "report.html").stat().st_mtime_ns == before
+    assert "measure   skipped" in capsys.readouterr().out
+
+
+def test_from_stage_reruns_from_it_and_resumes_the_job(tiny_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    shutil.copytree(tiny_run, out)
+    shards = {p: p.stat().st_mtime_ns for p in (out / "evaluate").glob("perception-*/shard-*")}
+    before = _summary(out)["per_lambda_obs"]
+    assert main(["pipeline", "--config", str(TINY), "--out", str(out), "--from", "evaluate"]) == 0
+    summary = _summary(out)
+    assert [summary["stages"][s]["skipped"] for s in STAGES] == [True, True, True, False, False]
+    assert shards and {p: p.stat().st_mtime_ns for p in shards} == shards
+    assert summary["per_lambda_obs"] == before  # same seeds, same numbers
+
+
+def test_bad_input_stops_at_its_stage_and_keeps_earlier_outputs(
+    tiny_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    out = tmp_path / "run"
+    shutil.copytree(tiny_run, out)
+    kept = {s: (out / s / "stage.json").read_text() for s in ("measure", "envelope")}
+    cfg = _config(
+        tmp_path, {"[plan.scenario]\n": "[plan.scenario]\nx0 = [5.0, 2.0, 1.0, 0, 0, 0]\n"}
+    )
+    capsys.readouterr()
+    assert main(["pipeline", "--config", str(cfg), "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert err[0].startswith("eatraj pipeline: error: stage plan: initial position")
+    assert "keep-out sphere" in err[0]
+    assert {s: (out / s / "stage.json").read_text() for s in kept} == kept
+    assert not (out / "plan" / "stage.json").exists() and not (out / "summary.json").exists()
+
+
+def test_bad_grid_stops_at_measure(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    cfg = _config(tmp_path, {"range_m = [10.0, 25.0]": "range_m = [1.0, 25.0]"})
+    assert main(["pipeline", "--config", str(cfg), "--out", str(tmp_path / "run")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("eatraj pipeline: error: stage measure: ")
+
+
+def test_bad_config_names_the_key(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    cfg = _config(tmp_path, {"[measure]\n": "[measure]\nsamples = 3\n"})
+    out = tmp_path / "run"
+    assert main(["pipeline", "--config", str(cfg), "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("eatraj pipeline: error: unknown config key 'measure.samples'")
+    assert not out.exists()
+    cfg = _config(tmp_path, {"[report]\n": '[envelope]\ndata = "somewhere"\n\n[report]\n'})
+    assert main(["pipeline", "--config", str(cfg), "--out", str(out)]) == 1
+    assert "envelope.data is set by the pipeline" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_dask_engine_gives_the_same_numbers(tiny_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "dask"
+    args = ["pipeline", "--config", str(TINY), "--out", str(out), "--engine", "dask"]
+    assert main([*args, "--workers", "2"]) == 0
+    assert _summary(out)["per_lambda_obs"] == _summary(tiny_run)["per_lambda_obs"]
+
+
+# ----------------------------------------------------------------- closed-loop wiring
+
+
+def _rows(n_plans: int, nodes: int, rollouts: int, X: np.ndarray, rng) -> pd.DataFrame:
+    s, r = np.divmod(np.arange(n_plans * nodes * rollouts), rollouts)
+    x = np.tile(X, (n_plans, 1))[s]
+    z = 0.01 * rng.standard_normal((s.size, 3))
+    ok = rng.random(s.size) > 0.2
+    y = np.where(ok[:, None], x[:, :3] + z, np.nan)
+    frame = pd.DataFrame({"state_index": s, "sample_index": r, "ok": ok})
+    frame[["y0", "y1", "y2"]] = y
+    frame["z_norm"] = np.where(ok, np.linalg.norm(z, axis=1), np.nan)
+    return frame.sample(frac=1.0, random_state=0)  # order must not matter
+
+
+def test_measurements_from_rows_maps_nodes_and_rollouts() -> None:
+    rng = np.random.default_rng(0)
+    X = np.column_stack([np.linspace(20, 10, 5), np.ones((5, 2)), np.zeros((5, 3))])
+    rows = _rows(2, 5, 4, X, rng)
+    Y = closed_loop.measurements_from_rows(rows, 2, 5, 4)
+    assert Y.shape == (2, 4, 5, 3)
+    first = rows.sort_index().iloc[7]  # plan 0, node 1, roll-out 3
+    assert first["state_index"] == 1 and first["sample_index"] == 3
+    np.testing.assert_array_equal(Y[0, 3, 1], first[["y0", "y1", "y2"]].to_numpy(float))
+    assert np.isnan(Y).any(axis=-1).sum() == (~rows["ok"]).sum()
+    with pytest.raises(ValueError, match="expected 2 plans x 5 nodes x 4 roll-outs"):
+        closed_loop.measurements_from_rows(rows.iloc[1:], 2, 5, 4)
+
+
+def test_observer_on_exact_measurements_has_no_error_and_missing_ones_count() -> None:
+    model = ClohessyWiltshire(2.0)
+    U = np.full((30, 3), 1e-3)
+    X = model.rollout(np.array([15.0, 5.0, 2.0, 0.0, -0.1, 0.0]), U)
+    Y = np.broadcast_to(X[:, :3], (3, 31, 3)).copy()
+    Y[1, 4:9] = np.nan
+    loop = closed_loop.observe(model, X, U, Y)
+    assert loop.stats.max_error < 1e-9 and loop.missing == pytest.approx(5 / 93)
+    noisy = closed_loop.observe(
+        model, X, U, Y + 0.05 * np.random.default_rng(1).normal(size=Y.shape)
+    )
+    assert noisy.scalars()["mean_error"] > 1e-3
+    cmp = closed_loop.compare_mean_errors(loop, noisy)
+    assert cmp["difference"] > 0 and cmp["lower_by_more_than_se"]
+
+
+def test_inside_share_counts_accepted_measurements() -> None:
+    rows = pd.DataFrame({"ok": [True, True, False, True], "z_norm": [0.1, 0.3, np.nan, 0.2]})
+    share = closed_loop.inside_share(rows, np.array([0.2, 0.2, 0.2, 0.2]))
+    assert share == {
+        "n_measurements": 4,
+        "n_accepted": 3,
+        "acceptance": 0.75,
+        "inside_share": pytest.approx(2 / 3),
+        "n_outside": 1,
+    }
+
+
+def test_shipped_default_config_is_the_embedded_default() -> None:
+    from eatraj.config import resolve
+    from eatraj.pipeline_config import PipelineConfig
+
+    path = TINY.with_name("pipeline_default.toml")
+    assert resolve(PipelineConfig, path) == PipelineConfig()
