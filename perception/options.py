@@ -47,10 +47,12 @@ class TrainConfig:
     """Training options (``eatraj perception train`` and ``data/configs/train_*.toml``).
 
     ``data`` is the render dataset directory (``--data``); it is not part of the resume hash
-    (the dataset's manifest hash is).
+    (the dataset's manifest hash is). ``init`` starts from the weights of a model file
+    (fine-tuning) instead of a random initialisation.
     """
 
     data: Path | None = None
+    init: Path | None = None
     epochs: int = 20
     batch_size: int = 64
     lr: float = 2e-3
@@ -84,7 +86,7 @@ class PnPConfig:
     """Settings of the pose solver and of the rejection rule (see :mod:`perception.pnp`)."""
 
     method: str = "sqpnp"
-    conf_min: float = 0.5
+    conf_min: float = 0.1
     min_points: int = 5
     ransac_px: float = 3.0
     ransac_iterations: int = 100
@@ -115,7 +117,7 @@ class DetectorConfig:
     0 means the global soft-argmax of training (see :func:`perception.network.local_soft_argmax`).
     """
 
-    window: int = 0
+    window: int = 2
     zoom_fill: float = 0.7
     zoom_max: float = 5.0
     min_zoom: float = 1.25

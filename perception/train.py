@@ -44,6 +44,7 @@ from perception.augment import augment_batch
 from perception.dataset import KeypointData
 from perception.network import ARCHITECTURE, KeypointNet, pixels_to_cells
 from perception.options import TrainConfig
+from perception.weights import load_weights
 
 log = logging.getLogger(__name__)
 
@@ -289,6 +290,12 @@ def train(
     if ckpt.exists():
         start, history = _load_checkpoint(ckpt, net, opt, config_digest)
         log.info("resuming after epoch %d from %s", start, ckpt)
+    elif config.init is not None:
+        init_net, info = load_weights(config.init)
+        if tuple(info.keypoints) != tuple(data.keypoint_names):
+            raise ValueError(f"init model {config.init} has other keypoints than the dataset")
+        net.load_state_dict(init_net.state_dict())
+        log.info("starting from the weights of %s", config.init)
     k = len(data.keypoint_names)
     # Both labelings travel through the augmentation together: [N, 2K, ...].
     uv_all = torch.from_numpy(np.concatenate([data.uv, data.uv_alt], axis=1).astype(np.float32))

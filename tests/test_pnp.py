@@ -72,7 +72,7 @@ def test_rejection_rule_reasons() -> None:
     p = np.array([-10.0, 2.0, 1.0])
     uv, R_CH = _project(p, np.array([0.0, 0.0, 0.0, 1.0]))
     conf = np.ones(len(uv))
-    conf[:7] = 0.1
+    conf[:7] = 0.05
     est = estimate_pose(uv, conf, BODY, KC, R_CH)
     assert not est.ok and est.reason == "too_few_keypoints" and est.n_confident == 4
     assert np.isnan(est.y).all()

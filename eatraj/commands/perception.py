@@ -96,6 +96,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--config", type=Path, default=None, help="TOML file (train options)")
     train.add_argument("--epochs", type=int, default=None, help="training epochs")
     train.add_argument("--seed", type=int, default=None, help="training seed")
+    train.add_argument("--init", type=Path, default=None, help="start from this model's weights")
     train.set_defaults(func=train_handler)
     evaluate = sub.add_parser(
         "eval",
@@ -138,10 +139,10 @@ def train_handler(args: argparse.Namespace) -> int:
     from perception.dataset import load_render_dataset
     from perception.network import ARCHITECTURE
     from perception.train import train
-    from perception.weights import ModelInfo, save_weights
+    from perception.weights import ModelInfo, read_info, save_weights
     from render.manifest import Dataset
 
-    overrides = {"data": args.data, "epochs": args.epochs, "seed": args.seed}
+    overrides = {"data": args.data, "epochs": args.epochs, "seed": args.seed, "init": args.init}
     cfg = resolve(TrainConfig, args.config, overrides)
     if cfg.data is None:
         raise ValueError("no training data: give --data DIR (or data = ... in the config)")
@@ -155,10 +156,16 @@ def train_handler(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     net, history = train(data, args.out, cfg, digest)
     manifest = Dataset.read_manifest(Path(cfg.data))
+    seeds = [int(manifest["job"]["root_seed"])]
+    if cfg.init is not None:
+        init_prov = read_info(cfg.init).provenance
+        seeds += init_prov.get("dataset_root_seeds") or [init_prov.get("dataset_root_seed")]
     provenance = {
         "dataset": str(cfg.data),
         "dataset_manifest_hash": data.manifest_hash,
         "dataset_root_seed": manifest["job"]["root_seed"],
+        "dataset_root_seeds": seeds,
+        "init": None if cfg.init is None else str(cfg.init),
         "dataset_rows": len(data.images),
         "config": to_dict(cfg),
         "command": shlex.join(["eatraj", *sys.argv[1:]]),
@@ -251,11 +258,13 @@ def eval_handler(args: argparse.Namespace) -> int:
     cfg = resolve(EvalConfig, args.config, overrides)
     model = cfg.model or DEFAULT_MODEL
     _, info = load_weights(model)
-    train_seed = info.provenance.get("dataset_root_seed")
-    if train_seed is not None and int(train_seed) == cfg.root_seed:
+    train_seeds = info.provenance.get("dataset_root_seeds") or [
+        info.provenance.get("dataset_root_seed")
+    ]
+    if cfg.root_seed in train_seeds:
         raise ValueError(
-            f"root_seed {cfg.root_seed} is the seed of the model's training set; "
-            "evaluate on a fresh seed"
+            f"root_seed {cfg.root_seed} is a seed of the model's training data "
+            f"({train_seeds}); evaluate on a fresh seed"
         )
     cam = cfg.scene.camera
     if tuple(info.image_size) != (cam.height, cam.width):
@@ -297,7 +306,13 @@ def eval_handler(args: argparse.Namespace) -> int:
                 "model": str(model),
                 "model_provenance": {
                     k: info.provenance.get(k)
-                    for k in ("dataset", "dataset_root_seed", "dataset_manifest_hash", "command")
+                    for k in (
+                        "dataset",
+                        "dataset_root_seeds",
+                        "dataset_manifest_hash",
+                        "command",
+                        "init",
+                    )
                 },
                 "eval_set": {
                     "dir": str(data_dir),
