@@ -86,3 +86,20 @@ def test_measure_refuses_a_truncated_model(model: Path, tmp_path: Path, capsys) 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("eatraj measure: error: ")
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_measure_rows_do_not_depend_on_engine(tmp_path: Path) -> None:
+    from eatraj.commands.measure import DEFAULT_MODEL
+    from perception.measure import MeasureTask
+    from render.grids import spherical_grid
+    from render.job import JobSpec, read_rows, run_job
+
+    states = spherical_grid([12.0, 30.0], np.radians([0.0, 180.0]), np.radians([0.0, 30.0]))
+    spec = JobSpec(states, 3, root_seed=11, shard_size=4)
+    task = MeasureTask(str(DEFAULT_MODEL))
+    run_job(task, spec, tmp_path / "inline", workers=0)
+    run_job(task, spec, tmp_path / "dask", engine="dask", workers=2)
+    a, b = read_rows(tmp_path / "inline"), read_rows(tmp_path / "dask")
+    pd.testing.assert_frame_equal(a, b)
+    assert a["ok"].mean() > 0.5
