@@ -66,12 +66,16 @@ class Sensor:
 
 @dataclass(frozen=True)
 class MeasureKey:
+    """What the measure stage's output depends on (hashed into its key and dataset name)."""
+
     sensor: Sensor
     measure: MeasureStageConfig
 
 
 @dataclass(frozen=True)
 class PlanKey:
+    """The plan stage's own settings (the envelope enters through the chained key)."""
+
     lambda_obs: list[float]
     scenario: RendezvousScenario
     scvx: SCvxSettings
@@ -79,6 +83,8 @@ class PlanKey:
 
 @dataclass(frozen=True)
 class EvaluateKey:
+    """What the evaluate stage computes with, besides the plans (chained key)."""
+
     sensor: Sensor
     evaluate: EvaluateStageConfig
 

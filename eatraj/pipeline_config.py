@@ -39,34 +39,39 @@ from render.grids import GridConfig
 from render.scene import SceneConfig
 
 
-def _default_grid() -> GridConfig:
-    """Spherical shells over the ranges the rendezvous visits (the start is at 23.3 m, the
-    keep-out sphere at 10 m), the half space ``y >= 0`` that its plans fly through, Sun angles
-    0 to 180 degrees (default Sun ``-x``), and two velocities per axis: 45 positions x 8
-    velocities = 360 states."""
-    return GridConfig(
-        kind="spherical",
-        range_m=[10.0, 17.5, 25.0],
-        azimuth_deg=[0.0, 45.0, 90.0, 135.0, 180.0],
-        elevation_deg=[-30.0, 0.0, 30.0],
-        vx=[-0.15, 0.15],
-        vy=[-0.15, 0.15],
-        vz=[-0.15, 0.15],
-    )
+@dataclass(frozen=True)
+class PipelineGrid(GridConfig):
+    """``[measure.grid]``: render's grid with the pipeline's defaults. Spherical shells over the
+    ranges the rendezvous visits (it starts at 23.3 m and ends on the 10 m keep-out sphere), the
+    half space ``y >= 0`` that its plans fly through, Sun angles 0 to 180 degrees (default Sun
+    ``-x``), and two velocities per axis: 3 x 5 x 3 positions x 8 velocities = 360 states."""
+
+    kind: Literal["spherical", "cartesian", "list"] = "spherical"
+    range_m: list[float] = field(default_factory=lambda: [10.0, 17.5, 25.0])
+    azimuth_deg: list[float] = field(default_factory=lambda: [0.0, 45.0, 90.0, 135.0, 180.0])
+    elevation_deg: list[float] = field(default_factory=lambda: [-30.0, 0.0, 30.0])
+    vx: list[float] = field(default_factory=lambda: [-0.15, 0.15])
+    vy: list[float] = field(default_factory=lambda: [-0.15, 0.15])
+    vz: list[float] = field(default_factory=lambda: [-0.15, 0.15])
 
 
-DEFAULT_ENVELOPE = EnvelopeFitConfig(coords=["x0", "x1", "x2"], compare=False)
-"""``eatraj envelope fit``'s defaults (estimator ``max``, ``lp``, 20% held out) with two changes:
-the quadratic is in the position only, because the image does not depend on the velocity and
-velocity coefficients fitted to sample noise let the planner lower ``Lambda`` (even below 0)
-by choosing velocities; and no lsq comparison fit (a diagnostic, not needed downstream)."""
+@dataclass(frozen=True)
+class PipelineEnvelope(EnvelopeFitConfig):
+    """``[envelope]``: ``eatraj envelope fit``'s options and defaults (estimator ``max``, ``lp``,
+    20% held out) with two changes: the quadratic is in the position only, because the image
+    does not depend on the velocity and velocity coefficients fitted to sample noise let the
+    planner lower ``Lambda`` (even below 0) by choosing velocities; and no lsq comparison fit
+    (a diagnostic, not needed downstream)."""
+
+    coords: list[str] = field(default_factory=lambda: ["x0", "x1", "x2"])
+    compare: bool = False
 
 
 @dataclass(frozen=True)
 class MeasureStageConfig:
     """``[measure]``: the measurement job over a state grid (``eatraj measure``'s job)."""
 
-    grid: GridConfig = field(default_factory=_default_grid)
+    grid: PipelineGrid = field(default_factory=PipelineGrid)
     samples_per_state: int = 16
     root_seed: int = 1
     shard_size: int = 64
@@ -139,7 +144,7 @@ class PipelineConfig:
     pnp: PnPConfig = field(default_factory=PnPConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     measure: MeasureStageConfig = field(default_factory=MeasureStageConfig)
-    envelope: EnvelopeFitConfig = field(default_factory=lambda: DEFAULT_ENVELOPE)
+    envelope: PipelineEnvelope = field(default_factory=PipelineEnvelope)
     plan: PlanStageConfig = field(default_factory=PlanStageConfig)
     evaluate: EvaluateStageConfig = field(default_factory=EvaluateStageConfig)
     report: ReportStageConfig = field(default_factory=ReportStageConfig)

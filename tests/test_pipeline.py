@@ -132,7 +132,7 @@ def test_bad_config_names_the_key(tmp_path: Path, capsys: pytest.CaptureFixture)
     err = capsys.readouterr().err.strip()
     assert err.startswith("eatraj pipeline: error: unknown config key 'measure.samples'")
     assert not out.exists()
-    cfg = _config(tmp_path, {"[report]\n": '[envelope]\ndata = "somewhere"\n\n[report]\n'})
+    cfg = _config(tmp_path, {"[envelope]\n": '[envelope]\ndata = "somewhere"\n'})
     assert main(["pipeline", "--config", str(cfg), "--out", str(out)]) == 1
     assert "envelope.data is set by the pipeline" in capsys.readouterr().err
 
