@@ -42,13 +42,14 @@ from render.scene import SceneConfig
 @dataclass(frozen=True)
 class PipelineGrid(GridConfig):
     """``[measure.grid]``: render's grid with the pipeline's defaults. Spherical shells over the
-    ranges the rendezvous visits (it starts at 23.3 m and ends on the 10 m keep-out sphere), the
-    half space ``y >= 0`` that its plans fly through, Sun angles 0 to 180 degrees (default Sun
-    ``-x``), and two velocities per axis: 3 x 5 x 3 positions x 8 velocities = 360 states."""
+    ranges the rendezvous visits (it starts at 23.3 m and ends on the 10 m keep-out sphere), every
+    azimuth (plans with the learned envelope also fly through ``y < 0``), Sun angles 0 to 180
+    degrees (default Sun ``-x``), and two velocities per axis: 3 x 8 x 3 positions x 8
+    velocities = 576 states."""
 
     kind: Literal["spherical", "cartesian", "list"] = "spherical"
     range_m: list[float] = field(default_factory=lambda: [10.0, 17.5, 25.0])
-    azimuth_deg: list[float] = field(default_factory=lambda: [0.0, 45.0, 90.0, 135.0, 180.0])
+    azimuth_deg: list[float] = field(default_factory=lambda: [45.0 * k for k in range(8)])
     elevation_deg: list[float] = field(default_factory=lambda: [-30.0, 0.0, 30.0])
     vx: list[float] = field(default_factory=lambda: [-0.15, 0.15])
     vy: list[float] = field(default_factory=lambda: [-0.15, 0.15])

@@ -176,6 +176,7 @@ def plot_trajectories(
         "", xy=tuple(1.6 * d * s[:2]), xytext=(0, 0), arrowprops={"color": "orange", "width": 2}
     )
     ax2.text(*(1.7 * d * s[:2]), "Sun", color="darkorange")
+    ax2.plot(*(1.9 * d * s[:2]), alpha=0.0)  # keep the arrow inside the axes
     axs = fig.add_subplot(1, 3, 3)
     for (_, group), color in zip(runs, colors, strict=True):
         P = group[["x0", "x1", "x2"]].to_numpy(float)
