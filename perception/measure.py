@@ -86,7 +86,19 @@ class MeasureTask(Task):
         return info
 
     def check_states(self, states: np.ndarray) -> None:
+        """Refuse bad states, and a model that does not fit the camera, before any writing."""
+        from perception.weights import load_weights
+
         RenderTask(self.scene_config).check_states(states)
+        self._check_image_size(tuple(load_weights(Path(self.model_path))[1].image_size))
+
+    def _check_image_size(self, image_size: tuple[int, int]) -> None:
+        cam = self.scene_config.camera
+        if image_size != (cam.height, cam.width):
+            raise ValueError(
+                f"model {self.model_path} expects {image_size[0]} x {image_size[1]} images, "
+                f"the camera renders {cam.height} x {cam.width}"
+            )
 
     def setup(self) -> None:
         import torch
@@ -95,13 +107,7 @@ class MeasureTask(Task):
         self._render = RenderTask(self.scene_config, keep_images=False)
         self._render.setup()
         self._detector = KeypointDetector(Path(self.model_path), self.detector)
-        cam = self.scene_config.camera
-        if self._detector.image_size != (cam.height, cam.width):
-            raise ValueError(
-                f"model {self.model_path} expects {self._detector.image_size[0]} x "
-                f"{self._detector.image_size[1]} images, the camera renders {cam.height} x "
-                f"{cam.width}"
-            )
+        self._check_image_size(tuple(self._detector.image_size))
 
     def process(self, items: Sequence[WorkItem]) -> ShardOutput:
         if self._render is None or self._detector is None:

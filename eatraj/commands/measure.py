@@ -88,7 +88,6 @@ def handler(args: argparse.Namespace) -> int:
     """Resolve the config, check the model, run (or resume) the job, summarise it."""
     from perception.evaluate import per_state, summarize
     from perception.measure import MeasureTask
-    from perception.weights import load_weights
     from render.grids import states_from_grid
     from render.job import JobSpec, read_rows, run_job
 
@@ -100,13 +99,7 @@ def handler(args: argparse.Namespace) -> int:
     }
     cfg = resolve(MeasureConfig, args.config, overrides)
     model = cfg.model or DEFAULT_MODEL
-    _, info = load_weights(model)
     cam = cfg.scene.camera
-    if tuple(info.image_size) != (cam.height, cam.width):
-        raise ValueError(
-            f"model {model} expects {info.image_size[0]} x {info.image_size[1]} images, the "
-            f"camera renders {cam.height} x {cam.width}"
-        )
     task = MeasureTask(str(model), cfg.scene, cfg.pnp, cfg.detector, cfg.keep_images)
     spec = JobSpec(states_from_grid(cfg.grid), cfg.samples_per_state, cfg.root_seed, cfg.shard_size)
     job_config = {k: v for k, v in to_dict(cfg).items() if k not in RUN_OPTIONS}

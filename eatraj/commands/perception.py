@@ -267,11 +267,6 @@ def eval_handler(args: argparse.Namespace) -> int:
             f"({train_seeds}); evaluate on a fresh seed"
         )
     cam = cfg.scene.camera
-    if tuple(info.image_size) != (cam.height, cam.width):
-        raise ValueError(
-            f"model {model} expects {info.image_size[0]} x {info.image_size[1]} images, the "
-            f"eval camera renders {cam.height} x {cam.width}"
-        )
     task = MeasureTask(str(model), cfg.scene, cfg.pnp, cfg.detector, keep_images=False)
     spec = JobSpec(states_from_grid(cfg.grid), cfg.samples_per_state, cfg.root_seed, cfg.shard_size)
     data_dir = Path(args.out) / "measurements"
