@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from eatraj.figures import save_error_figures
+
 
 @dataclass(frozen=True)
 class DubinsPlanConfig:
@@ -221,22 +223,12 @@ def _figures(run, sc, runs) -> None:
     fig.savefig(run.path("trajectories.png"), dpi=120, bbox_inches="tight")
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for r, c, lab in zip(runs, colors, labels, strict=True):
-        ax.plot(time, r.mc.err_max, color=c, label=f"{lab} max")
-        ax.plot(time, r.mc.err_mean, "--", color=c)
-    ax.set(xlabel="t [s]", ylabel="||e_t||", title="Estimation error (max solid, mean dashed)")
-    ax.legend(fontsize=7)
-    fig.savefig(run.path("errors.png"), dpi=120, bbox_inches="tight")
-    plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for r, c, lab in zip(runs, colors, labels, strict=True):
-        ax.plot(time, r.mc.cov_trace, color=c, label=lab)
-    ax.set(xlabel="t [s]", ylabel="trace Cov(xhat_t)", title="Covariance trace", yscale="log")
-    ax.legend(fontsize=7)
-    fig.savefig(run.path("covariance.png"), dpi=120, bbox_inches="tight")
-    plt.close(fig)
+    save_error_figures(
+        run.path("errors.png"),
+        run.path("covariance.png"),
+        time,
+        [(lab, c, r.mc) for r, c, lab in zip(runs, colors, labels, strict=True)],
+    )
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
     for r, c, lab in zip(runs, colors, labels, strict=True):

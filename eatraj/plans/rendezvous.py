@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from eatraj.figures import save_error_figures
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
 
@@ -205,22 +206,12 @@ def _figures(run: Any, rz: Any, plans: list) -> None:
     fig.savefig(run.path("trajectories.png"), dpi=120, bbox_inches="tight")
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for plan, c, lab in zip(plans, colors, labels, strict=True):
-        ax.plot(time, plan.mc.err_mean, color=c, label=f"{lab} mean")
-        ax.plot(time, plan.mc.err_max, ":", color=c)
-    ax.set(xlabel="t [s]", ylabel="||e_t||", title="Estimation error (mean solid, max dotted)")
-    ax.legend(fontsize=7)
-    fig.savefig(run.path("errors.png"), dpi=120, bbox_inches="tight")
-    plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for plan, c, lab in zip(plans, colors, labels, strict=True):
-        ax.plot(time, plan.mc.cov_trace, color=c, label=lab)
-    ax.set(xlabel="t [s]", ylabel="trace Cov(e_t)", title="Covariance trace", yscale="log")
-    ax.legend(fontsize=7)
-    fig.savefig(run.path("covariance.png"), dpi=120, bbox_inches="tight")
-    plt.close(fig)
+    save_error_figures(
+        run.path("errors.png"),
+        run.path("covariance.png"),
+        time,
+        [(lab, c, plan.mc) for plan, c, lab in zip(plans, colors, labels, strict=True)],
+    )
 
     fig, axes = plt.subplots(2, 2, figsize=(10, 7))
     panels = [

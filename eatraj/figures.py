@@ -1,0 +1,55 @@
+"""Figures shared by the planning commands and the pipeline report (matplotlib, Agg)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def save_error_figures(
+    errors_png: Path,
+    covariance_png: Path,
+    time: np.ndarray,
+    curves: Sequence[tuple[str, Any, Any]],
+    title: str = "",
+) -> None:
+    """Estimation error (max solid, mean dashed) and covariance trace over time, one curve each.
+
+    Parameters
+    ----------
+    errors_png, covariance_png
+        Output paths of the two figures.
+    time : ``[T+1]`` seconds.
+    curves
+        ``(label, colour, mc)`` per run, where ``mc`` has ``err_mean``, ``err_max`` and
+        ``cov_trace`` of shape ``[T+1]`` (e.g. :class:`planner.observer.MonteCarloResult`).
+    title
+        Prefix of both figure titles.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    prefix = f"{title}: " if title else ""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for label, color, mc in curves:
+        ax.plot(time, mc.err_max, color=color, label=label)
+        ax.plot(time, mc.err_mean, "--", color=color)
+    ax.set(
+        xlabel="t [s]", ylabel="||e_t||", title=f"{prefix}estimation error (max solid, mean dashed)"
+    )
+    ax.legend(fontsize=7)
+    fig.savefig(errors_png, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for label, color, mc in curves:
+        ax.plot(time, mc.cov_trace, color=color, label=label)
+    ax.set(xlabel="t [s]", ylabel="trace Cov(e_t)", title=f"{prefix}covariance trace", yscale="log")
+    ax.legend(fontsize=7)
+    fig.savefig(covariance_png, dpi=120, bbox_inches="tight")
+    plt.close(fig)
