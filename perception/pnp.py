@@ -121,16 +121,19 @@ def estimate_pose(
     img = np.ascontiguousarray(uv[confident]).reshape(-1, 1, 2)
     Kc = np.asarray(camera_matrix, dtype=np.float64)
     dist = np.zeros(4)
-    found, rvec, tvec, inliers = cv2.solvePnPRansac(
-        obj,
-        img,
-        Kc,
-        dist,
-        iterationsCount=cfg.ransac_iterations,
-        reprojectionError=cfg.ransac_px,
-        confidence=0.999,
-        flags=METHODS[cfg.method],
-    )
+    try:
+        found, rvec, tvec, inliers = cv2.solvePnPRansac(
+            obj,
+            img,
+            Kc,
+            dist,
+            iterationsCount=cfg.ransac_iterations,
+            reprojectionError=cfg.ransac_px,
+            confidence=0.999,
+            flags=METHODS[cfg.method],
+        )
+    except cv2.error:  # degenerate input, e.g. SQPnP's assertion on collapsed image points
+        return _failure("pnp_failed", n_conf)
     if not found or inliers is None:
         return _failure("pnp_failed", n_conf)
     idx = inliers.ravel()

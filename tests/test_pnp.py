@@ -86,6 +86,10 @@ def test_rejection_rule_reasons() -> None:
     est = estimate_pose(noisy, np.ones(len(uv)), BODY, KC, R_CH, strict)
     assert not est.ok and est.reason == "reprojection" and est.reproj_px > 0.2
 
+    collapsed = np.full(uv.shape, 64.0) + 1e-4 * np.arange(len(uv))[:, None]
+    est = estimate_pose(collapsed, np.ones(len(uv)), BODY, KC, R_CH)
+    assert not est.ok and est.reason == "pnp_failed"  # OpenCV raises on it; not an exception
+
     narrow = PnPConfig(range_min_m=20.0, range_max_m=50.0)
     est = estimate_pose(uv, np.ones(len(uv)), BODY, KC, R_CH, narrow)
     assert not est.ok and est.reason == "implausible_range"
