@@ -53,3 +53,22 @@ def save_error_figures(
     ax.legend(fontsize=7)
     fig.savefig(covariance_png, dpi=120, bbox_inches="tight")
     plt.close(fig)
+
+
+def draw_keepout_and_sun(ax: Any, radius: float, sun: np.ndarray) -> None:
+    """Draw the keep-out sphere (``radius`` m, at the target) and the Sun direction on a 3D axis.
+
+    ``sun: [3]`` is the unit vector from the target towards the Sun (Hill frame).
+    """
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 40), np.linspace(0, np.pi, 20))
+    ax.plot_surface(
+        radius * np.cos(u) * np.sin(v),
+        radius * np.sin(u) * np.sin(v),
+        radius * np.cos(v),
+        color="tab:blue",
+        alpha=0.15,
+        linewidth=0,
+    )
+    tip = 1.8 * radius * np.asarray(sun)
+    ax.quiver(0, 0, 0, *tip, color="orange", linewidth=2, arrow_length_ratio=0.15)
+    ax.text(*(1.9 * radius * np.asarray(sun)), "Sun", color="darkorange")

@@ -24,6 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from eatraj.figures import draw_keepout_and_sun  # noqa: E402
 from eatraj.outputs import RunWriter  # noqa: E402
 from eatraj.report import Report  # noqa: E402
 from eatraj.stages import MARKER  # noqa: E402
@@ -159,17 +160,7 @@ def plot_trajectories(
     d, s = scenario.keepout_radius, scenario.sun_unit
     fig = plt.figure(figsize=(15, 4.8), constrained_layout=True)
     ax3 = fig.add_subplot(1, 3, 1, projection="3d")
-    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 40), np.linspace(0, np.pi, 20))
-    ax3.plot_surface(
-        d * np.cos(u) * np.sin(v),
-        d * np.sin(u) * np.sin(v),
-        d * np.cos(v),
-        color="tab:blue",
-        alpha=0.12,
-        linewidth=0,
-    )
-    ax3.quiver(0, 0, 0, *(1.8 * d * s), color="orange", linewidth=2, arrow_length_ratio=0.15)
-    ax3.text(*(1.9 * d * s), "Sun", color="darkorange")
+    draw_keepout_and_sun(ax3, d, s)
     ax2 = fig.add_subplot(1, 3, 2)
     ax2.add_patch(plt.Circle((0, 0), d, color="tab:blue", alpha=0.12, label="keep-out sphere"))
     ax2.annotate(

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from eatraj.figures import save_error_figures
+from eatraj.figures import draw_keepout_and_sun, save_error_figures
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
 
@@ -180,19 +180,7 @@ def _figures(run: Any, rz: Any, plans: list) -> None:
 
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
-    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 40), np.linspace(0, np.pi, 20))
-    d = sc.keepout_radius
-    ax.plot_surface(
-        d * np.cos(u) * np.sin(v),
-        d * np.sin(u) * np.sin(v),
-        d * np.cos(v),
-        color="tab:blue",
-        alpha=0.15,
-        linewidth=0,
-    )
-    s = sc.sun_unit
-    ax.quiver(0, 0, 0, *(1.8 * d * s), color="red", linewidth=2, arrow_length_ratio=0.15)
-    ax.text(*(1.9 * d * s), "Sun", color="red")
+    draw_keepout_and_sun(ax, sc.keepout_radius, sc.sun_unit)
     for plan, c, lab in zip(plans, colors, labels, strict=True):
         P = plan.X[:, :3]
         ax.plot(P[:, 0], P[:, 1], P[:, 2], color=c, label=lab)
