@@ -17,12 +17,12 @@ from pathlib import Path
 from typing import Literal
 
 from eatraj.config import resolve, to_dict
+from eatraj.job_options import add_job_arguments, job_config, job_overrides
 from eatraj.outputs import RunWriter, package_version
 from perception.options import DetectorConfig, PnPConfig
 from render.grids import GridConfig
 from render.scene import SceneConfig
 
-RUN_OPTIONS = ("workers", "engine", "scheduler")
 DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "data" / "models" / "keypoint_cnn.safetensors"
 
 
@@ -78,9 +78,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--config", type=Path, default=None, help="TOML file (docs/perception.md)")
     parser.add_argument("--model", type=Path, default=None, help="weights file (default: shipped)")
     parser.add_argument("--out", type=Path, required=True, help="dataset directory")
-    parser.add_argument("--workers", type=int, default=None, help="worker processes (0: inline)")
-    parser.add_argument("--engine", choices=["local", "dask"], default=None)
-    parser.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://...)")
+    add_job_arguments(parser)
     parser.set_defaults(func=handler)
 
 
@@ -93,16 +91,13 @@ def handler(args: argparse.Namespace) -> int:
 
     overrides = {
         "model": args.model,
-        "workers": args.workers,
-        "engine": args.engine,
-        "scheduler": args.scheduler,
+        **job_overrides(args),
     }
     cfg = resolve(MeasureConfig, args.config, overrides)
     model = cfg.model or DEFAULT_MODEL
     cam = cfg.scene.camera
     task = MeasureTask(str(model), cfg.scene, cfg.pnp, cfg.detector, cfg.keep_images)
     spec = JobSpec(states_from_grid(cfg.grid), cfg.samples_per_state, cfg.root_seed, cfg.shard_size)
-    job_config = {k: v for k, v in to_dict(cfg).items() if k not in RUN_OPTIONS}
     result = run_job(
         task,
         spec,
@@ -110,7 +105,7 @@ def handler(args: argparse.Namespace) -> int:
         engine=cfg.engine,
         workers=cfg.workers,
         scheduler=cfg.scheduler,
-        config=job_config,
+        config=job_config(to_dict(cfg)),
         image_compression=cfg.image_compression,
     )
     rows = read_rows(args.out)

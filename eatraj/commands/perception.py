@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Literal
 
 from eatraj.config import config_hash, resolve, to_dict
+from eatraj.job_options import add_job_arguments, job_overrides
 from eatraj.outputs import RunWriter, package_version
 from perception.options import DetectorConfig, PnPConfig, TrainConfig
 from render.grids import GridConfig
@@ -109,9 +110,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     evaluate.add_argument("--out", type=Path, required=True, help="run directory")
     evaluate.add_argument("--config", type=Path, default=None, help="TOML file (eval options)")
     evaluate.add_argument("--seed", type=int, default=None, help="root seed of the eval set")
-    evaluate.add_argument("--workers", type=int, default=None, help="worker processes")
-    evaluate.add_argument("--engine", choices=["local", "dask"], default=None)
-    evaluate.add_argument("--scheduler", default=None, help="Dask scheduler address")
+    add_job_arguments(evaluate)
     evaluate.set_defaults(func=eval_handler)
 
 
@@ -251,9 +250,7 @@ def eval_handler(args: argparse.Namespace) -> int:
     overrides = {
         "model": args.model,
         "root_seed": args.seed,
-        "workers": args.workers,
-        "engine": args.engine,
-        "scheduler": args.scheduler,
+        **job_overrides(args),
     }
     cfg = resolve(EvalConfig, args.config, overrides)
     model = cfg.model or DEFAULT_MODEL

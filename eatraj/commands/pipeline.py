@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from eatraj.job_options import add_job_arguments, job_overrides
+
 STAGES = ("measure", "envelope", "plan", "evaluate", "report")
 
 
@@ -36,11 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="rerun from this stage on (earlier stages are reused when unchanged)",
     )
-    parser.add_argument(
-        "--workers", type=int, default=None, help="worker processes of the jobs (0: inline)"
-    )
-    parser.add_argument("--engine", choices=["local", "dask"], default=None)
-    parser.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://...)")
+    add_job_arguments(parser)
     parser.add_argument("--out", type=Path, required=True, help="run directory")
     parser.set_defaults(func=handler)
 
@@ -51,7 +49,7 @@ def handler(args: argparse.Namespace) -> int:
     from eatraj.pipeline import run_pipeline
     from eatraj.pipeline_config import PipelineConfig
 
-    overrides = {"workers": args.workers, "engine": args.engine, "scheduler": args.scheduler}
+    overrides = job_overrides(args)
     cfg = resolve(PipelineConfig, args.config, overrides)
     summary = run_pipeline(cfg, args.out, args.from_stage)
     for name, stage in summary["stages"].items():

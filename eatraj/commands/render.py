@@ -8,10 +8,9 @@ from pathlib import Path
 from typing import Literal
 
 from eatraj.config import resolve, to_dict
+from eatraj.job_options import add_job_arguments, job_config, job_overrides
 from render.grids import GridConfig
 from render.scene import SceneConfig
-
-RUN_OPTIONS = ("workers", "engine", "scheduler")
 
 
 @dataclass(frozen=True)
@@ -57,9 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--config", type=Path, default=None, help="TOML file (see docs/render.md)")
     parser.add_argument("--out", type=Path, required=True, help="dataset directory")
-    parser.add_argument("--workers", type=int, default=None, help="worker processes (0: inline)")
-    parser.add_argument("--engine", choices=["local", "dask"], default=None)
-    parser.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://...)")
+    add_job_arguments(parser)
     parser.set_defaults(func=handler)
 
 
@@ -69,10 +66,10 @@ def handler(args: argparse.Namespace) -> int:
     from render.job import JobSpec, run_job
     from render.task import RenderTask
 
-    overrides = {"workers": args.workers, "engine": args.engine, "scheduler": args.scheduler}
+    overrides = job_overrides(args)
     cfg = resolve(RenderConfig, args.config, overrides)
     spec = JobSpec(states_from_grid(cfg.grid), cfg.samples_per_state, cfg.root_seed, cfg.shard_size)
-    data_config = {k: v for k, v in to_dict(cfg).items() if k not in RUN_OPTIONS}
+    data_config = job_config(to_dict(cfg))
     result = run_job(
         RenderTask(cfg.scene, cfg.keep_images),
         spec,
