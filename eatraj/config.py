@@ -175,3 +175,13 @@ def config_hash(config: Any) -> str:
     """Stable SHA-256 hex digest of a config (canonical JSON of ``to_dict``)."""
     text = json.dumps(to_dict(config), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def check_sweep(key: str, values: list[float]) -> None:
+    """Raise ``ValueError`` unless ``values`` (a swept option, e.g. ``gamma``) is a non-empty
+    list of finite, non-negative numbers."""
+    if not values:
+        raise ValueError(f"{key}: give at least one value")
+    bad = [v for v in values if not (math.isfinite(v) and v >= 0)]
+    if bad:
+        raise ValueError(f"{key} must be finite and >= 0, got {bad[0]}")

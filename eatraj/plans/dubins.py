@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from eatraj.config import check_sweep
 from eatraj.figures import save_error_figures
 
 
@@ -44,11 +44,7 @@ class DubinsPlanConfig:
     u2_max: float = 1.0
 
     def __post_init__(self) -> None:
-        if not self.gamma:
-            raise ValueError("gamma: give at least one value")
-        bad = [g for g in self.gamma if not (math.isfinite(g) and g >= 0)]
-        if bad:
-            raise ValueError(f"gamma must be finite and >= 0, got {bad[0]}")
+        check_sweep("gamma", self.gamma)
         if self.rollouts < 1:
             raise ValueError(f"rollouts must be >= 1, got {self.rollouts}")
         positive = {"dt": self.dt, "epsilon": self.epsilon, "alpha": self.alpha}

@@ -8,13 +8,13 @@ with the observer Monte Carlo, and writes ``summary.json``, ``trajectories.parqu
 from __future__ import annotations
 
 import argparse
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from eatraj.config import check_sweep
 from eatraj.figures import draw_keepout_and_sun, save_error_figures
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
@@ -39,11 +39,7 @@ class RendezvousPlanConfig:
     scvx: SCvxSettings = field(default_factory=lambda: RENDEZVOUS_SCVX)
 
     def __post_init__(self) -> None:
-        if not self.lambda_obs:
-            raise ValueError("lambda_obs: give at least one value")
-        bad = [v for v in self.lambda_obs if not (math.isfinite(v) and v >= 0)]
-        if bad:
-            raise ValueError(f"lambda_obs must be finite and >= 0, got {bad[0]}")
+        check_sweep("lambda_obs", self.lambda_obs)
         if self.rollouts < 1:
             raise ValueError(f"rollouts must be >= 1, got {self.rollouts}")
         if self.seed < 0:
