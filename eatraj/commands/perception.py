@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Literal
 
 from eatraj.config import config_hash, resolve, to_dict
-from eatraj.job_options import add_job_arguments, job_overrides
+from eatraj.job_options import add_job_arguments, job_config, job_overrides
 from eatraj.outputs import RunWriter, package_version
 from perception.options import DetectorConfig, PnPConfig, TrainConfig
 from render.grids import GridConfig
@@ -267,8 +267,6 @@ def eval_handler(args: argparse.Namespace) -> int:
     task = MeasureTask(str(model), cfg.scene, cfg.pnp, cfg.detector, keep_images=False)
     spec = JobSpec(states_from_grid(cfg.grid), cfg.samples_per_state, cfg.root_seed, cfg.shard_size)
     data_dir = Path(args.out) / "measurements"
-    run_options = {"workers", "engine", "scheduler"}
-    job_config = {k: v for k, v in to_dict(cfg).items() if k not in run_options}
     result = run_job(
         task,
         spec,
@@ -276,7 +274,7 @@ def eval_handler(args: argparse.Namespace) -> int:
         engine=cfg.engine,
         workers=cfg.workers,
         scheduler=cfg.scheduler,
-        config=job_config,
+        config=job_config(to_dict(cfg)),
     )
     rows = read_rows(data_dir)
     metrics = summarize(
