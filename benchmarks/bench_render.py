@@ -18,6 +18,7 @@ the best kept. Prints a Markdown table. Nothing is asserted: machines are noisy.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import tempfile
@@ -31,7 +32,7 @@ from render.camera import look_at, view_matrix
 from render.grids import spherical_grid
 from render.job import JobSpec, run_job
 from render.randomization import random_attitude
-from render.scene import Scene
+from render.scene import Scene, SceneConfig
 from render.task import RenderTask
 
 
@@ -50,8 +51,14 @@ def _timed(n: int, run: Callable[[], None]) -> dict[str, float]:
 
 
 def raw(scene: Scene, states: np.ndarray, per_state: int) -> dict[str, float]:
-    """Bare ``getCameraImage`` calls (target re-posed each frame)."""
-    cam, sun = scene.config.camera, scene.config.sun
+    """Bare ``getCameraImage`` calls (target re-posed each frame) at the scene's render size
+    (``supersample`` times the image size)."""
+    s, sun = scene.config.supersample, scene.config.sun
+    cam = dataclasses.replace(
+        scene.config.camera,
+        width=s * scene.config.camera.width,
+        height=s * scene.config.camera.height,
+    )
     views = [view_matrix(look_at(x[:3]), x[:3]) for x in states]
     rng = np.random.default_rng(0)
     quats = [random_attitude(rng) for _ in range(len(states) * per_state)]
@@ -74,11 +81,13 @@ def in_process(scene: Scene, states: np.ndarray, per_state: int) -> dict[str, fl
     return _timed(len(states) * per_state, run)
 
 
-def job(spec: JobSpec, engine: str, workers: int, level: int) -> dict[str, float]:
+def job(
+    spec: JobSpec, scene: SceneConfig, engine: str, workers: int, level: int
+) -> dict[str, float]:
     """A render job: wall rate, worker and coordinator CPU per sample."""
     with tempfile.TemporaryDirectory(prefix="bench-render-") as tmp:
         r = run_job(
-            RenderTask(),
+            RenderTask(scene),
             spec,
             Path(tmp) / "d",
             engine=engine,
@@ -100,19 +109,23 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=1200)
     parser.add_argument("--per-state", type=int, default=8)
     parser.add_argument("--repeats", type=int, default=2, help="best of this many runs")
+    parser.add_argument("--supersample", type=int, default=None, help="scene anti-aliasing")
     parser.add_argument("--json", type=Path, default=None, help="also write the numbers here")
     args = parser.parse_args()
     states = _states(args.samples, args.per_state)
     spec = JobSpec(states, args.per_state, root_seed=0, shard_size=64)
-    scene = Scene()
+    config = SceneConfig()
+    if args.supersample is not None:
+        config = dataclasses.replace(config, supersample=args.supersample)
+    scene = Scene(config)
     scene.render(states[0], seed=0)  # warm-up (texture, lookup tables)
     cases: dict[str, Callable[[], dict[str, float]]] = {
         "raw getCameraImage, target re-posed (1 process)": lambda: raw(scene, states, 8),
         "full sample in-process (Scene.render)": lambda: in_process(scene, states, 8),
-        "job, local, 1 worker (npz deflate 1)": lambda: job(spec, "local", 1, 1),
-        "job, local, 1 worker (npz stored)": lambda: job(spec, "local", 1, 0),
-        "job, local, 2 workers (npz deflate 1)": lambda: job(spec, "local", 2, 1),
-        "job, dask LocalCluster, 2 workers (deflate 1)": lambda: job(spec, "dask", 2, 1),
+        "job, local, 1 worker (npz deflate 1)": lambda: job(spec, config, "local", 1, 1),
+        "job, local, 1 worker (npz stored)": lambda: job(spec, config, "local", 1, 0),
+        "job, local, 2 workers (npz deflate 1)": lambda: job(spec, config, "local", 2, 1),
+        "job, dask LocalCluster, 2 workers (deflate 1)": lambda: job(spec, config, "dask", 2, 1),
     }
     best: dict[str, dict[str, float]] = {}
     for _ in range(args.repeats):  # interleaved repeats, best of each: the machine is shared
@@ -129,7 +142,11 @@ def main() -> None:
     names = list(cases)
     base = best[names[0]]
     load = os.getloadavg()[0]
-    print(f"{spec.n_items} samples at 128x128, {os.cpu_count()} CPUs, load average {load:.1f}")
+    size = f"{config.camera.width}x{config.camera.height}"
+    print(
+        f"{spec.n_items} samples at {size} (supersample {config.supersample}), "
+        f"{os.cpu_count()} CPUs, load average {load:.1f}"
+    )
     print("| measurement | samples/s (wall) | vs raw | CPU ms/sample | raw CPU / this CPU |")
     print("| --- | ---: | ---: | ---: | ---: |")
     for name in names:

@@ -35,7 +35,7 @@ from eatraj.commands.measure import DEFAULT_MODEL
 from perception.options import DetectorConfig, PnPConfig
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
-from render.grids import GridConfig
+from render.grids import GridConfig, states_from_grid
 from render.scene import SceneConfig
 
 
@@ -59,13 +59,16 @@ class PipelineGrid(GridConfig):
 @dataclass(frozen=True)
 class PipelineEnvelope(EnvelopeFitConfig):
     """``[envelope]``: ``eatraj envelope fit``'s options and defaults (estimator ``max``, ``lp``,
-    20% held out) with two changes: the quadratic is in the position only, because the image
-    does not depend on the velocity and velocity coefficients fitted to sample noise let the
-    planner lower ``Lambda`` (even below 0) by choosing velocities; and no lsq comparison fit
-    (a diagnostic, not needed downstream)."""
+    20% held out) with these changes: the quadratic is in the position only, because the image does not depend on the velocity and velocity
+    coefficients fitted to sample noise let the planner lower ``Lambda`` (even below 0) by
+    choosing velocities; no lsq comparison fit
+    (a diagnostic, not needed downstream); and grid states whose samples were all rejected (the
+    sensor sees nothing there, e.g. the unlit target far away) are left out of the fit and
+    counted in the envelope stage's summary, instead of stopping the pipeline."""
 
     coords: list[str] = field(default_factory=lambda: ["x0", "x1", "x2"])
     compare: bool = False
+    empty_states: Literal["error", "drop"] = "drop"
 
 
 @dataclass(frozen=True)
@@ -93,11 +96,16 @@ class MeasureStageConfig:
 @dataclass(frozen=True)
 class PlanStageConfig:
     """``[plan]``: one rendezvous plan per ``lambda_obs`` with the learned envelope; the
-    ``[plan.scenario]`` and ``[plan.scvx]`` tables are those of ``eatraj plan rendezvous``."""
+    ``[plan.scenario]`` and ``[plan.scvx]`` tables are those of ``eatraj plan rendezvous``.
+
+    ``within_measured_range`` (default true) sets ``scenario.max_range``, when it is not given,
+    to the largest range of the measure grid: the learned envelope is an extrapolation beyond it,
+    and plans that fly there to lower ``Lambda`` meet a sensor worse than predicted."""
 
     lambda_obs: list[float] = field(default_factory=lambda: [0.0, 1.0, 2.0, 3.0])
     scenario: RendezvousScenario = field(default_factory=RendezvousScenario)
     scvx: SCvxSettings = field(default_factory=lambda: RENDEZVOUS_SCVX)
+    within_measured_range: bool = True
 
     def __post_init__(self) -> None:
         if not self.lambda_obs:
@@ -178,8 +186,14 @@ class PipelineConfig:
 
     @property
     def scenario(self) -> RendezvousScenario:
-        """The rendezvous scenario with the rendered Sun."""
-        return dataclasses.replace(self.plan.scenario, sun=tuple(self.scene.sun.direction))
+        """The rendezvous scenario with the rendered Sun (and, with ``plan.within_measured_range``,
+        ``max_range`` at the measure grid's largest range unless the scenario sets one)."""
+        scenario = dataclasses.replace(self.plan.scenario, sun=tuple(self.scene.sun.direction))
+        if self.plan.within_measured_range and scenario.max_range is None:
+            states = states_from_grid(self.measure.grid)
+            max_range = float(np.max(np.linalg.norm(states[:, :3], axis=1)))
+            scenario = dataclasses.replace(scenario, max_range=max_range)
+        return scenario
 
 
 def _parallel(a: np.ndarray, b: np.ndarray) -> bool:

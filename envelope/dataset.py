@@ -9,14 +9,15 @@ Every problem is reported as a ``ValueError`` with one line naming it: a missing
 manifest, a job that has not finished (``complete: false``), a listed shard that is missing or
 does not match its row count or checksum, no shards or no rows, missing columns, non-finite states, NaN or inf errors in
 accepted samples, a ``z_norm`` that is not the norm of ``z``, rows of one state with different
-``x``, and states without any accepted sample. Rejected samples (``ok`` false) may carry NaN
+``x``, and states without any accepted sample (unless ``drop_empty_states``: then those states
+are left out and listed in ``dropped_states``). Rejected samples (``ok`` false) may carry NaN
 errors; they only count towards the rejection rate.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -51,12 +52,17 @@ class MeasurementDataset:
     manifest : the parsed ``manifest.json``.
     manifest_hash : SHA-256 of ``manifest.json``.
     frame : one row per sample, the :data:`REQUIRED_COLUMNS` (``ok`` as bool).
+    dropped_states : ``state_index`` of the states left out because none of their samples was
+        accepted (only with ``drop_empty_states``).
+    n_dropped_rows : the samples of those states.
     """
 
     path: Path
     manifest: dict[str, Any]
     manifest_hash: str
     frame: pd.DataFrame
+    dropped_states: list[int] = field(default_factory=list)
+    n_dropped_rows: int = 0
 
 
 def _shard_name(k: int) -> str:
@@ -134,7 +140,9 @@ def _read_shards(path: Path, manifest: dict[str, Any]) -> pd.DataFrame:
     return pa.concat_tables(tables, promote_options="permissive").to_pandas()
 
 
-def _check_frame(path: Path, frame: pd.DataFrame) -> pd.DataFrame:
+def _check_frame(
+    path: Path, frame: pd.DataFrame, drop_empty: bool
+) -> tuple[pd.DataFrame, list[int]]:
     if len(frame) == 0:
         raise ValueError(f"dataset {path} is empty: the shards hold no rows")
     for col in REQUIRED_COLUMNS:
@@ -183,17 +191,24 @@ def _check_frame(path: Path, frame: pd.DataFrame) -> pd.DataFrame:
         )
     n_ok = frame.groupby("state_index")["ok"].agg(["sum", "size"])
     empty = n_ok.index[n_ok["sum"].to_numpy() == 0]
-    if len(empty):
+    if len(empty) and not drop_empty:
         rows = int(n_ok.loc[empty[0], "size"])
         raise ValueError(
             f"dataset {path}: state {empty[0]} has no accepted samples (all {rows} rejected; "
             f"{len(empty)} such states)"
         )
-    return frame
+    if len(empty) == len(n_ok):
+        raise ValueError(f"dataset {path}: no state has an accepted sample")
+    keep = ~frame["state_index"].isin(empty).to_numpy()
+    return frame.loc[keep].reset_index(drop=True), [int(i) for i in empty]
 
 
-def read_dataset(path: Path) -> MeasurementDataset:
-    """Read and validate the measurement dataset in ``path`` (see the module docstring)."""
+def read_dataset(path: Path, drop_empty_states: bool = False) -> MeasurementDataset:
+    """Read and validate the measurement dataset in ``path`` (see the module docstring).
+
+    ``drop_empty_states`` leaves out the states none of whose samples was accepted instead of
+    raising.
+    """
     path = Path(path)
     if not path.is_dir():
         raise ValueError(f"dataset directory not found: {path}")
@@ -206,5 +221,8 @@ def read_dataset(path: Path) -> MeasurementDataset:
         raise ValueError(f"dataset {path}: manifest.json is not valid JSON ({exc})") from exc
     if not isinstance(manifest, dict):
         raise ValueError(f"dataset {path}: manifest.json must hold a JSON object")
-    frame = _check_frame(path, _read_shards(path, manifest))
-    return MeasurementDataset(path, manifest, file_sha256(manifest_path), frame)
+    full = _read_shards(path, manifest)
+    frame, dropped = _check_frame(path, full, drop_empty_states)
+    return MeasurementDataset(
+        path, manifest, file_sha256(manifest_path), frame, dropped, len(full) - len(frame)
+    )

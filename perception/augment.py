@@ -34,7 +34,8 @@ def _uniform(gen: torch.Generator, n: int, lo: float, hi: float) -> Tensor:
     return lo + (hi - lo) * torch.rand(n, generator=gen)
 
 
-def _rotation(theta: Tensor) -> Tensor:
+def rotation(theta: Tensor) -> Tensor:
+    """In-plane rotation matrices ``[B, 2, 2]`` of angles ``theta: [B]`` (radians)."""
     cos, sin = torch.cos(theta), torch.sin(theta)
     return torch.stack([torch.stack([cos, -sin], -1), torch.stack([sin, cos], -1)], -2)
 
@@ -43,7 +44,7 @@ def map_points(uv: Tensor, theta: Tensor, scale: Tensor, shift: Tensor, size: in
     """``uv' = s R(theta) (uv - c) + c + d`` for ``uv: [B, K, 2]``, per-image ``theta, s: [B]``,
     ``d: [B, 2]``, on a square image of side ``size``."""
     c = (size - 1) / 2.0
-    return scale[:, None, None] * torch.einsum("bij,bkj->bki", _rotation(theta), uv - c) + (
+    return scale[:, None, None] * torch.einsum("bij,bkj->bki", rotation(theta), uv - c) + (
         c + shift[:, None, :]
     )
 
@@ -52,7 +53,7 @@ def unmap_points(uv: Tensor, theta: Tensor, scale: Tensor, shift: Tensor, size: 
     """Inverse of :func:`map_points`: ``uv = R(theta)' (uv' - c - d) / s + c``."""
     c = (size - 1) / 2.0
     local = (uv - c - shift[:, None, :]) / scale[:, None, None]
-    return torch.einsum("bji,bkj->bki", _rotation(theta), local) + c
+    return torch.einsum("bji,bkj->bki", rotation(theta), local) + c
 
 
 def warp_images(images: Tensor, theta: Tensor, scale: Tensor, shift: Tensor) -> Tensor:
@@ -62,7 +63,7 @@ def warp_images(images: Tensor, theta: Tensor, scale: Tensor, shift: Tensor) -> 
     b, ch, h, w = images.shape
     if h != w:
         raise ValueError(f"images must be square, got {h} x {w}")
-    Rt = _rotation(theta).transpose(1, 2) / scale[:, None, None]
+    Rt = rotation(theta).transpose(1, 2) / scale[:, None, None]
     t = -(Rt @ (2.0 * shift[:, :, None] / w))
     grid = F.affine_grid(torch.cat([Rt, t], dim=2), [b, ch, h, w], align_corners=False)
     return F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
@@ -114,7 +115,7 @@ def augment_batch(
     z_scale, z_shift = zoom_parameters(jittered, size, fill, config.zoom_max)
     scale = torch.where(zoom, z_scale, scale)
     # The zoom shift centres the box before rotation; rotating about the centre keeps it there.
-    shift = torch.where(zoom[:, None], torch.einsum("bij,bj->bi", _rotation(theta), z_shift), shift)
+    shift = torch.where(zoom[:, None], torch.einsum("bij,bj->bi", rotation(theta), z_shift), shift)
     uv_out = map_points(uv, theta, scale, shift, size)
     out = warp_images(images, theta, scale, shift)
     inside = ((uv_out >= -0.5) & (uv_out <= size - 0.5)).all(dim=-1)

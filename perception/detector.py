@@ -1,27 +1,70 @@
-"""Keypoint detection on camera images: full-frame pass, then a zoom-in pass on the target.
+"""Keypoint detection on camera images: a full-frame pass, then a zoomed pass (or several views).
 
 Pass 1 runs the network on the whole image and gives coarse keypoints ``uv_1: [B, K, 2]``.
-When the target is small (the box of ``uv_1`` is below ``zoom_fill`` of the frame by more than
-``min_zoom``), pass 2 warps the image so that this box fills ``zoom_fill`` of the frame at the
-centre (scale at most ``zoom_max``; no rotation), runs the network again and maps the keypoints
-back with the inverse warp (:func:`perception.augment.unmap_points`). The zoom makes the
-heatmaps see a far target at several times its pixel size, which is what keeps the keypoint
-error small at long range; the network is trained on both views (:mod:`perception.augment`).
+Pass 2 (with the default single view: only for images whose target gets zoomed) warps the image
+once per angle of ``view_angles_deg`` (default one view, angle 0):
+centred on the box of ``uv_1``, rotated in-plane by the angle and, when the target is small (the
+box is below ``zoom_fill`` of the frame by more than ``min_zoom``), scaled so that the box fills
+``zoom_fill`` of the frame (scale at most ``zoom_max``). Each view's keypoints are mapped back with
+the inverse warp (:func:`perception.augment.unmap_points`); several views are combined by a
+per-keypoint median (coordinates and confidences). The zoom makes the heatmaps see a far target at
+several times its pixel size. Extra rotated views average out part of the network's pixel error
+at the cost of one network pass each: with the shipped model, on the validation renders of
+docs/perception.md, three views at -12, 0 and 12 degrees lowered the well-lit keypoint error
+from 0.77 to 0.69 px but not the position error (2.44% -> 2.51% of range), so the default is one
+view. The network is trained on such views (:mod:`perception.augment`: zooms and rotations).
+
+The target is nearly symmetric (:mod:`perception.symmetry`), so two views can answer with the
+two labelings; each view is brought to the labeling of the first before the median (swap every
+keypoint with its twin when that fits the first view better).
+
+Confidence (``confidence``): by default (``"learned"``) the sigmoid of the network's confidence
+head, trained on visibility from pooled features; ``"heatmap"`` is the probability mass of each
+heatmap within the decoding window around its peak (:func:`perception.network.peak_mass`: near 1
+for one sharp peak, low for a dark, hidden or ambiguous keypoint). With the dark-scene model on
+its validation renders the learned head (threshold 0.1) had 6.6% of the well-lit images rejected,
+mostly for fewer than five confident keypoints, the heatmap mass (threshold 0.3) 0.5%; but the
+heatmap mass also accepts gross PnP outliers on dark images (see docs/perception.md).
 
 Images are uint8 ``[B, H, W, 3]`` with ``H = W`` equal to the size the network was trained on.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from perception.augment import unmap_points, warp_images, zoom_parameters
-from perception.network import cells_to_pixels, local_soft_argmax
+from perception.augment import rotation, unmap_points, warp_images, zoom_parameters
+from perception.network import cells_to_pixels, local_soft_argmax, peak_mass
 from perception.options import DetectorConfig
+from perception.symmetry import twin_indices
 from perception.weights import ModelInfo, load_weights, to_inference
+from render.target import load_target
+
+
+def _twins(info: ModelInfo) -> np.ndarray:
+    """Twin indices ``[K]`` of the model's keypoints (identity if not the shipped target's)."""
+    target = load_target()
+    if tuple(info.keypoints) != tuple(target.keypoint_names):
+        return np.arange(len(info.keypoints))
+    return twin_indices(target.keypoints)
+
+
+def align_labelings(uv: np.ndarray, conf: np.ndarray, twin: np.ndarray) -> None:
+    """Relabel views to the labeling of view 0, in place; ``uv: [B, V, K, 2]``, ``conf: [B, V, K]``.
+
+    A view is relabelled (keypoint ``k`` takes its twin's estimate) when that brings its
+    keypoints closer to view 0's on average.
+    """
+    ref = uv[:, :1]
+    same = np.linalg.norm(uv - ref, axis=-1).mean(axis=-1)
+    swapped = np.linalg.norm(uv[:, :, twin] - ref, axis=-1).mean(axis=-1)
+    swap = swapped < same
+    uv[swap] = uv[swap][:, twin]
+    conf[swap] = conf[swap][:, twin]
 
 
 class KeypointDetector:
@@ -39,6 +82,7 @@ class KeypointDetector:
         net, self.info = load_weights(Path(model_path))
         self.net = to_inference(net)
         self.config = config or DetectorConfig()
+        self.twin = _twins(self.info)
 
     @classmethod
     def from_network(
@@ -48,6 +92,7 @@ class KeypointDetector:
         self = cls.__new__(cls)
         self.net, self.info = to_inference(net), info
         self.config = config or DetectorConfig()
+        self.twin = _twins(info)
         return self
 
     @property
@@ -60,6 +105,8 @@ class KeypointDetector:
         uv = out["uv"].float()
         if self.config.window:
             uv = cells_to_pixels(local_soft_argmax(out["heatmaps"].float(), self.config.window))
+        if self.config.confidence == "heatmap":
+            return uv, peak_mass(out["prob"].float(), max(self.config.window, 1))
         return uv, torch.sigmoid(out["confidence_logit"]).float()
 
     @torch.inference_mode()
@@ -82,16 +129,41 @@ class KeypointDetector:
         for start in range(0, len(images), self.config.batch_size):
             chunk = images[start : start + self.config.batch_size]
             x = torch.from_numpy(np.ascontiguousarray(chunk)).permute(0, 3, 1, 2).float() / 255.0
-            uv, conf = self._run(x)
-            fill = torch.full((len(x),), self.config.zoom_fill)
-            scale, shift = zoom_parameters(uv, w, fill, self.config.zoom_max)
-            zoom = scale >= self.config.min_zoom
-            if zoom.any():
-                theta = torch.zeros(int(zoom.sum()))
-                s, d = scale[zoom], shift[zoom]
-                uv_z, conf_z = self._run(warp_images(x[zoom], theta, s, d))
-                uv[zoom] = unmap_points(uv_z, theta, s, d, w)
-                conf[zoom] = conf_z
-            uvs.append(uv.numpy())
-            confs.append(conf.numpy())
+            uv_1, conf_1 = self._run(x)
+            uv, conf = uv_1.numpy(), conf_1.numpy()
+            views = self._second_pass(uv_1)
+            if views.any():
+                uv[views], conf[views] = self._views(x[views], uv_1[views])
+            uvs.append(uv)
+            confs.append(conf)
         return np.concatenate(uvs), np.concatenate(confs)
+
+    def _second_pass(self, uv_1: torch.Tensor) -> np.ndarray:
+        """Which images ``[B]`` get pass 2: all with rotated views; with the single unrotated
+        view only those whose target is zoomed (for the others it would repeat pass 1)."""
+        cfg, b = self.config, len(uv_1)
+        if tuple(cfg.view_angles_deg) != (0.0,):
+            return np.ones(b, dtype=bool)
+        fill = torch.full((b,), cfg.zoom_fill)
+        scale, _ = zoom_parameters(uv_1, self.image_size[1], fill, cfg.zoom_max)
+        return (scale >= cfg.min_zoom).numpy()
+
+    def _views(self, x: torch.Tensor, uv_1: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        """Pass 2 on images ``x: [B, 3, S, S]`` around the pass-1 keypoints ``uv_1: [B, K, 2]``:
+        the median over the views of ``uv: [B, K, 2]`` and confidences ``[B, K]``."""
+        cfg, b, size = self.config, len(x), x.shape[-1]
+        scale, shift = zoom_parameters(uv_1, size, torch.full((b,), cfg.zoom_fill), cfg.zoom_max)
+        scale = torch.where(scale >= cfg.min_zoom, scale, torch.ones_like(scale))
+        # Centre the box (the zoom's shift at the chosen scale), then rotate about the centre.
+        centre = 0.5 * (uv_1.amin(dim=1) + uv_1.amax(dim=1))
+        shift = -scale[:, None] * (centre - (size - 1) / 2.0)
+        uv_v, conf_v = [], []
+        for angle in cfg.view_angles_deg:
+            theta = torch.full((b,), math.radians(angle))
+            d = torch.einsum("bij,bj->bi", rotation(theta), shift)
+            uv, conf = self._run(warp_images(x, theta, scale, d))
+            uv_v.append(unmap_points(uv, theta, scale, d, size).numpy())
+            conf_v.append(conf.numpy())
+        uv_all, conf_all = np.stack(uv_v, axis=1), np.stack(conf_v, axis=1)
+        align_labelings(uv_all, conf_all, self.twin)
+        return np.median(uv_all, axis=1), np.median(conf_all, axis=1)

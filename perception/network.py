@@ -61,6 +61,16 @@ def soft_argmax(heatmaps: Tensor) -> tuple[Tensor, Tensor]:
     return torch.stack([u, v], dim=-1), prob
 
 
+def peak_window(heatmaps: Tensor, radius: int) -> Tensor:
+    """Boolean mask ``[B, K, h, w]`` of the ``(2 radius + 1)^2`` cells around each peak."""
+    b, k, h, w = heatmaps.shape
+    peak = heatmaps.reshape(b, k, h * w).argmax(dim=-1)
+    pu, pv = (peak % w)[..., None, None], (peak // w)[..., None, None]
+    cols = torch.arange(w, device=heatmaps.device).view(1, 1, 1, w)
+    rows = torch.arange(h, device=heatmaps.device).view(1, 1, h, 1)
+    return ((cols - pu).abs() <= radius) & ((rows - pv).abs() <= radius)
+
+
 def local_soft_argmax(heatmaps: Tensor, radius: int) -> Tensor:
     """Soft-argmax restricted to a ``(2 radius + 1)^2`` window around each heatmap's peak.
 
@@ -80,15 +90,15 @@ def local_soft_argmax(heatmaps: Tensor, radius: int) -> Tensor:
     Tensor
         Coordinates in heatmap cells ``[B, K, 2]``.
     """
-    b, k, h, w = heatmaps.shape
-    flat = heatmaps.reshape(b, k, h * w)
-    peak = flat.argmax(dim=-1)
-    pu, pv = (peak % w)[..., None, None], (peak // w)[..., None, None]
-    cols = torch.arange(w, device=heatmaps.device).view(1, 1, 1, w)
-    rows = torch.arange(h, device=heatmaps.device).view(1, 1, h, 1)
-    window = ((cols - pu).abs() <= radius) & ((rows - pv).abs() <= radius)
-    masked = heatmaps.masked_fill(~window, float("-inf"))
+    masked = heatmaps.masked_fill(~peak_window(heatmaps, radius), float("-inf"))
     return soft_argmax(masked)[0]
+
+
+def peak_mass(prob: Tensor, radius: int) -> Tensor:
+    """Probability mass of normalised heatmaps ``prob: [B, K, h, w]`` within ``radius`` cells of
+    each peak, ``[B, K]`` in 0..1: near 1 for a sharp single peak, small for a diffuse or
+    multimodal heatmap (a keypoint that is dark, hidden or ambiguous)."""
+    return (prob * peak_window(prob, radius)).sum(dim=(2, 3))
 
 
 def cells_to_pixels(uv_cells: Tensor) -> Tensor:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 PNP_METHODS = ("sqpnp", "epnp")
+CONFIDENCES = ("heatmap", "learned")
 
 
 @dataclass(frozen=True)
@@ -111,16 +112,23 @@ class PnPConfig:
 
 @dataclass(frozen=True)
 class DetectorConfig:
-    """Decoding and zoom-in settings of the detector.
+    """Decoding, zoom-in and multi-view settings of the detector (:mod:`perception.detector`).
 
     ``window`` is the half-width (heatmap cells) of the local soft-argmax around each peak;
     0 means the global soft-argmax of training (see :func:`perception.network.local_soft_argmax`).
+    ``view_angles_deg`` are the in-plane rotations of the second pass's views (their keypoints
+    are combined by a per-keypoint median); ``(0.0,)`` is a single second pass.
+    ``confidence``: ``"heatmap"``, the probability mass of the heatmap within ``max(window, 1)``
+    cells of its peak (:func:`perception.network.peak_mass`), or ``"learned"``, the sigmoid of
+    the network's confidence head.
     """
 
     window: int = 2
+    confidence: str = "learned"
     zoom_fill: float = 0.7
     zoom_max: float = 5.0
     min_zoom: float = 1.25
+    view_angles_deg: tuple[float, ...] = (0.0,)
     batch_size: int = 256
 
     def __post_init__(self) -> None:
@@ -130,3 +138,7 @@ class DetectorConfig:
             raise ValueError("batch_size must be at least 1")
         if self.window < 0:
             raise ValueError("window must be non-negative (0: global soft-argmax)")
+        if self.confidence not in CONFIDENCES:
+            raise ValueError(f"confidence: {self.confidence!r} is not one of {list(CONFIDENCES)}")
+        if not self.view_angles_deg or not all(abs(a) <= 45.0 for a in self.view_angles_deg):
+            raise ValueError("view_angles_deg must hold 1 or more angles within +-45 degrees")

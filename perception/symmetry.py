@@ -25,6 +25,12 @@ from render.rotations import quaternion_matrix
 S = np.diag([-1.0, -1.0, 1.0])
 
 
+def twin_indices(body_points: np.ndarray) -> np.ndarray:
+    """Index of each keypoint's symmetric twin: the keypoint nearest to ``S P_B[k]``, ``[K]``."""
+    rotated = np.asarray(body_points, dtype=float) @ S.T
+    return np.argmin(np.linalg.norm(rotated[:, None] - body_points[None], axis=-1), axis=1)
+
+
 def alternative_labels(
     body_points: np.ndarray,
     q_target: np.ndarray,
@@ -58,7 +64,7 @@ def alternative_labels(
         ``[N, K, 2]`` and ``[N, K]``.
     """
     rotated = body_points @ S.T
-    twin = np.argmin(np.linalg.norm(rotated[:, None] - body_points[None], axis=-1), axis=1)
+    twin = twin_indices(body_points)
     h, w = image_size
     n = len(q_target)
     uv_alt = np.empty((n, len(body_points), 2))

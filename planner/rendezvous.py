@@ -291,6 +291,8 @@ class Rendezvous:
             + sc.r_input * cp.sum_squares(U)
         )
         D_hat, aux = surrogate_cvx(self.sensor, X, self._s1_eps, self._r, sc.lipschitz)
+        if sc.max_range is not None:
+            aux = [*aux, cp.norm(X[:, :3], 2, axis=1) <= sc.max_range]
         return sc.lambda1 * task - sc.lambda2 * self.lambda_obs * D_hat, aux
 
     def _cost_value(self, X: np.ndarray, U: np.ndarray) -> float:
@@ -301,16 +303,22 @@ class Rendezvous:
 
     # -------------------------------------------------------------- planning
     def check_start(self, x0: np.ndarray) -> np.ndarray:
-        """Validate an initial state (finite, 6 entries, outside the keep-out sphere)."""
+        """Validate an initial state (finite, 6 entries, outside the keep-out sphere, within
+        ``max_range``)."""
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (6,) or not np.all(np.isfinite(x0)):
             raise ValueError(f"initial state must be 6 finite numbers, got {x0.tolist()}")
         rng = float(np.linalg.norm(x0[:3]))
-        d = self.scenario.keepout_radius
+        d, R = self.scenario.keepout_radius, self.scenario.max_range
         if rng <= d:
             raise ValueError(
                 f"initial position {x0[:3].tolist()} is inside the keep-out sphere "
                 f"(range {rng:.3g} m <= radius {d:.3g} m)"
+            )
+        if R is not None and rng > R:
+            raise ValueError(
+                f"initial position {x0[:3].tolist()} is beyond max_range (range {rng:.3g} m > "
+                f"{R:.3g} m)"
             )
         return x0
 

@@ -31,6 +31,9 @@ class RendezvousScenario:
     mean_motion : CW ``n`` in 1/s.
     x0 : initial state ``[p (m), v (m/s)]``.
     keepout_radius : ``d`` in metres.
+    max_range : ``R`` in metres, or ``None``: every node keeps ``||p_t|| <= R`` (a convex
+        constraint of the subproblem), e.g. the largest range where the sensor envelope was
+        measured, so that the plan does not exploit the envelope's extrapolation.
     sun : unit vector from the target towards the Sun (Hill frame); normalized on use.
     q_position : task weights on ``(x, y, z)`` position, 1/m^2.
     q_velocity : task weight on velocity, s^2/m^2.
@@ -52,6 +55,7 @@ class RendezvousScenario:
     mean_motion: float = 0.00113  # planner.cw.MEAN_MOTION (not imported: keeps this light)
     x0: tuple[float, ...] = (7.0, 20.0, 10.0, 0.1, -0.05, -0.05)
     keepout_radius: float = 10.0
+    max_range: float | None = None
     sun: tuple[float, ...] = (-1.0, 0.0, 0.0)
     q_position: tuple[float, ...] = (3e-3, 1e-3, 3e-3)
     q_velocity: float = 1.0
@@ -91,6 +95,10 @@ class RendezvousScenario:
                 raise ValueError(f"{key} must be positive, got {value}")
         if self.q_velocity < 0 or self.lambda2 < 0:
             raise ValueError("q_velocity and lambda2 must be nonnegative")
+        if self.max_range is not None and not self.max_range > self.keepout_radius:
+            raise ValueError(
+                f"max_range ({self.max_range}) must exceed keepout_radius ({self.keepout_radius})"
+            )
 
     @property
     def sun_unit(self) -> np.ndarray:

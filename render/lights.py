@@ -7,6 +7,13 @@
 PyBullet's TinyRenderer takes ``lightDirection`` as the light's position (light shines from it
 towards the origin), so ``s`` is passed as is. A low ambient coefficient leaves unlit faces dark,
 which is what makes the perception error grow with the Sun angle.
+
+TinyRenderer adds its specular term without testing that the face is turned towards the light,
+so with a specular coefficient faces turned away from the Sun still get highlights: the target
+15 m away seen from the anti-Sun side reads 19 DN (mean over its pixels) with these defaults
+(ambient 0.08, specular 0.25; the scene of the shipped keypoint model), 12 DN with ambient 0.02
+and specular 0.25, and 5.6 DN with ambient 0.03 and specular 0 (the dark scene of
+``data/configs/perception_dark.toml``), against 54-64 DN seen from the Sun side.
 """
 
 from __future__ import annotations

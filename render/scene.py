@@ -84,12 +84,14 @@ class Sample:
 
 def on_mask(uv: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Whether each pixel ``uv: [K, 2]`` has a ``mask: [H, W]`` pixel within 1 px, ``[K]``."""
+    import cv2  # OpenCV on first use: keeps the scene schema light for the CLI
+
     h, w = mask.shape
-    padded = np.pad(mask, 2)  # rounded pixels are clipped to [-1, size], neighbours to +-1 more
-    cols = np.clip(np.rint(uv[:, 0]).astype(int), -1, w) + 2
-    rows = np.clip(np.rint(uv[:, 1]).astype(int), -1, h) + 2
-    offsets = [(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)]
-    return np.any([padded[rows + dr, cols + dc] for dr, dc in offsets], axis=0)
+    # Pad by one, dilate 3 x 3: a lookup at a rounded pixel (clipped to [-1, size]) answers it.
+    near = cv2.dilate(np.pad(mask.astype(np.uint8), 1), np.ones((3, 3), np.uint8))
+    cols = np.clip(np.rint(uv[:, 0]).astype(int), -1, w) + 1
+    rows = np.clip(np.rint(uv[:, 1]).astype(int), -1, h) + 1
+    return near[rows, cols] > 0
 
 
 class Scene:
@@ -180,9 +182,12 @@ class Scene:
         image = rgb * (covered[..., None] * np.float32(1.0 / 255.0))
         if s == 1:
             return image, covered.astype(np.float32)
-        h, w = cam.height, cam.width
-        coverage = covered.reshape(h, s, w, s).mean(axis=(1, 3), dtype=np.float32)
-        return image.reshape(h, s, w, s, 3).mean(axis=(1, 3)), coverage
+        import cv2
+
+        # INTER_AREA at an integer factor is the s x s block mean (float32 in, float32 out).
+        size = (cam.width, cam.height)
+        coverage = cv2.resize(covered.astype(np.float32), size, interpolation=cv2.INTER_AREA)
+        return cv2.resize(image, size, interpolation=cv2.INTER_AREA), coverage
 
     def render(self, x: np.ndarray, seed: int, attitude: np.ndarray | None = None) -> Sample:
         """Render the state ``x: [6]`` (or ``[3]``, the position) with the sample ``seed``.

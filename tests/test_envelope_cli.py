@@ -188,3 +188,37 @@ def test_grid_without_velocities_drops_them(
     env = load_envelope(out / "envelope.json", state_dim=6)
     assert np.all(env.Q[3:] == 0) and np.all(env.b[3:] == 0) and env.fit["form"] == "lsq"
     assert not any(p.name.endswith(".png") for p in out.iterdir())
+
+
+def test_states_without_accepted_samples_can_be_left_out(
+    tmp_path: Path, grid: np.ndarray, capsys: pytest.CaptureFixture[str]
+) -> None:
+    frame = synthetic_frame(grid[:40], SunRangeSize(), 4, seed=5)
+    dark = frame["state_index"].isin([3, 7])
+    frame.loc[dark, "ok"] = False
+    frame.loc[dark, ["z0", "z1", "z2", "z_norm"]] = np.nan
+    data = _write(tmp_path / "dark", frame)
+    out = tmp_path / "run"
+    argv = ["envelope", "fit", "--data", str(data), "--out", str(out), "--no-figures"]
+    assert main([*argv, "--empty-states", "drop", "--holdout", "0"]) == 0
+    summary = json.loads((out / "summary.json").read_text())["dataset"]
+    assert summary["states_without_accepted"] == [3, 7]
+    assert summary["n_states"] == 38 and summary["n_rows"] == 160
+    assert summary["rejection_rate"] == pytest.approx(1.0 - summary["n_accepted"] / 160)
+    assert summary["rejection_rate"] >= 8 / 160
+    everything = frame.assign(ok=False, z_norm=np.nan)
+    _fails(
+        [
+            "envelope",
+            "fit",
+            "--data",
+            str(_write(tmp_path / "all", everything)),
+            "--out",
+            str(tmp_path / "none"),
+            "--empty-states",
+            "drop",
+        ],
+        capsys,
+        tmp_path / "none",
+        "no state has an accepted sample",
+    )

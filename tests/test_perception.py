@@ -9,7 +9,14 @@ from safetensors.torch import save_file
 
 from perception.augment import augment_batch
 from perception.dataset import KeypointData
-from perception.network import KeypointNet, cells_to_pixels, local_soft_argmax, soft_argmax
+from perception.detector import align_labelings
+from perception.network import (
+    KeypointNet,
+    cells_to_pixels,
+    local_soft_argmax,
+    peak_mass,
+    soft_argmax,
+)
 from perception.options import AugmentConfig, TrainConfig
 from perception.train import predict, train
 from perception.weights import ModelInfo, load_weights, read_info, save_weights, to_inference
@@ -47,6 +54,33 @@ def test_soft_argmax_recovers_a_peak_with_sub_cell_accuracy() -> None:
     bimodal[0, 0, 4, 4], bimodal[0, 0, 24, 20] = 0.0, 0.5
     assert soft_argmax(bimodal)[0][0, 0, 0] > 10.0
     assert torch.allclose(local_soft_argmax(bimodal, 2)[0, 0], torch.tensor([20.0, 24.0]))
+
+
+def test_peak_mass_separates_sharp_from_diffuse_heatmaps() -> None:
+    logits = torch.full((1, 3, 32, 32), -1e4)
+    logits[0, 0, 10, 10] = 0.0  # one sharp cell
+    logits[0, 1] = 0.0  # flat (peak in the middle): 25 of 1024 cells in the window
+    logits[0, 1, 16, 16] = 1e-6
+    logits[0, 2, 4, 4], logits[0, 2, 24, 24] = 0.0, 0.1  # two equal-ish modes
+    _, prob = soft_argmax(logits)
+    mass = peak_mass(prob, 2)[0]
+    assert mass[0] == pytest.approx(1.0)
+    assert mass[1] == pytest.approx(25 / 1024)
+    assert 0.45 < mass[2] < 0.55
+    assert (mass <= 1.0 + 1e-6).all()
+
+
+def test_views_are_brought_to_one_labeling_before_the_median() -> None:
+    rng = np.random.default_rng(0)
+    twin = np.array([1, 0, 3, 2, 4])  # 0<->1, 2<->3, 4 its own twin
+    uv = rng.uniform(0, 128, size=(2, 1, 5, 2)).repeat(3, axis=1)
+    conf = rng.uniform(size=(2, 1, 5)).repeat(3, axis=1)
+    expected_uv, expected_conf = uv[:, 0].copy(), conf[:, 0].copy()
+    uv[0, 1], conf[0, 1] = uv[0, 1][twin], conf[0, 1][twin]  # view 1 of image 0: other labels
+    uv[1, 2] += 0.3  # a small disagreement is not a relabelling
+    align_labelings(uv, conf, twin)
+    assert np.allclose(uv[0], expected_uv[0]) and np.allclose(conf[0], expected_conf[0])
+    assert np.allclose(uv[1, :2], expected_uv[1]) and np.allclose(uv[1, 2], expected_uv[1] + 0.3)
 
 
 def test_network_shapes_gradients_and_fast_copy_agree() -> None:

@@ -1,18 +1,23 @@
-"""The shipped model: loads, and reproduces its recorded well-lit accuracy on a fresh render set.
+"""The shipped models: load, and reproduce their recorded well-lit accuracy on a fresh render set.
 
 The recorded numbers are the well-lit group of ``eatraj perception eval`` on the default
-held-out set (``data/models/keypoint_cnn.eval.json``). Here a small fresh set (its own root
-seed, 96 well-lit samples over the same ranges) must reproduce them within sampling tolerance.
+held-out set (``data/models/keypoint_cnn.eval.json``; for the dark-scene sensor of
+``data/configs/perception_dark.toml``, ``keypoint_cnn_dark.eval.json``). Here a small fresh set
+(its own root seed, 96 well-lit samples over the same ranges) must reproduce them within
+sampling tolerance.
 """
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from eatraj.commands.measure import DEFAULT_MODEL
+from eatraj.commands.perception import EvalConfig
+from eatraj.config import resolve
 from perception.evaluate import summarize
 from perception.measure import MeasureTask
 from perception.weights import read_info
@@ -21,33 +26,46 @@ from render.grids import spherical_grid
 from render.job import JobSpec, read_rows, run_job
 from render.target import load_target
 
-RECORDED = DEFAULT_MODEL.with_name("keypoint_cnn.eval.json")
+DARK = resolve(EvalConfig, DEFAULT_MODEL.parents[1] / "configs" / "perception_dark.toml")
+SENSORS = {"default": EvalConfig(), "dark": DARK}
 
 
-def test_shipped_model_metadata() -> None:
-    info = read_info(DEFAULT_MODEL)
+def _model(cfg: EvalConfig) -> Path:
+    if cfg.model is None:
+        return DEFAULT_MODEL
+    return cfg.model if cfg.model.is_absolute() else DEFAULT_MODEL.parents[2] / cfg.model
+
+
+@pytest.mark.parametrize(("name", "seeds"), [("default", {101, 102}), ("dark", {101, 102, 103})])
+def test_shipped_model_metadata(name: str, seeds: set[int]) -> None:
+    model = _model(SENSORS[name])
+    info = read_info(model)
     assert info.architecture == "keypoint-cnn-v1"
     assert info.keypoints == load_target().keypoint_names
     assert tuple(info.image_size) == (128, 128)
-    assert set(info.provenance["dataset_root_seeds"]) == {101, 102}
-    assert DEFAULT_MODEL.stat().st_size < 5_000_000
+    assert set(info.provenance["dataset_root_seeds"]) == seeds
+    assert model.stat().st_size < 5_000_000
 
 
-@pytest.fixture(scope="module")
-def fresh_rows(tmp_path_factory: pytest.TempPathFactory):
+@pytest.fixture(scope="module", params=["default", "dark"])
+def fresh_rows(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
     # Sun angle < 60 deg: azimuths around 180 deg at low elevation (Sun along -x).
     states = spherical_grid(
         np.array([10.5, 16.5, 22.5, 28.5, 34.5, 39.0]),
         np.radians([150.0, 170.0, 190.0, 210.0]),
         np.radians([-25.0, 25.0]),
     )
+    cfg = SENSORS[request.param]
+    model = _model(cfg)
+    task = MeasureTask(str(model), cfg.scene, cfg.pnp, cfg.detector)
     out = tmp_path_factory.mktemp("shipped") / "m"
-    run_job(MeasureTask(str(DEFAULT_MODEL)), JobSpec(states, 2, 8123, 48), out, workers=0)
-    return read_rows(out)
+    run_job(task, JobSpec(states, 2, 8123, 48), out, workers=0)
+    return model.with_suffix(".eval.json"), read_rows(out)
 
 
 def test_shipped_model_reproduces_recorded_accuracy(fresh_rows) -> None:
-    recorded = json.loads(RECORDED.read_text())["well_lit"]
+    recorded_file, fresh_rows = fresh_rows
+    recorded = json.loads(recorded_file.read_text())["well_lit"]
     assert np.degrees(fresh_rows["sun_angle_rad"]).max() < 60
     cam = Intrinsics()
     got = summarize(fresh_rows, [8.0, 40.0], cam.K, (cam.height, cam.width))["well_lit"]

@@ -193,3 +193,24 @@ def test_bad_inputs() -> None:
     with pytest.raises(ValueError, match="x0 must have 6"):
         RendezvousScenario(x0=(1.0, 2.0))
     assert RendezvousScenario().mean_motion == MEAN_MOTION
+
+
+def test_max_range_keeps_every_node_where_the_envelope_was_measured() -> None:
+    # Lambda = 1e-2 ||p - p*||^2 + 0.05 with its minimum at 35 m on the Sun side lures the plan
+    # outwards; max_range = 25 m (a measure grid's largest range) holds it.
+    centre = np.array([-35.0, 0.0, 0.0])
+    Q = np.zeros((6, 6))
+    Q[:3, :3] = 1e-2 * np.eye(3)
+    b = np.zeros(6)
+    b[:3] = -2 * 1e-2 * centre
+    lure = QuadraticEnvelope(Q=Q, b=b, c=1e-2 * centre @ centre + 0.05)
+    free = Rendezvous(RendezvousScenario(nodes=30, dt=10.0), lure).plan(3.0)
+    bounded = Rendezvous(RendezvousScenario(nodes=30, dt=10.0, max_range=25.0), lure).plan(3.0)
+    assert free.converged and bounded.converged
+    assert np.linalg.norm(free.X[:, :3], axis=1).max() > 26.0
+    assert np.linalg.norm(bounded.X[:, :3], axis=1).max() <= 25.0 + 1e-6
+    rz = Rendezvous(RendezvousScenario(nodes=20, dt=15.0, max_range=15.0), lure)
+    with pytest.raises(ValueError, match="beyond max_range"):
+        rz.plan(1.0)
+    with pytest.raises(ValueError, match="must exceed keepout_radius"):
+        RendezvousScenario(max_range=5.0)

@@ -36,6 +36,7 @@ class EnvelopeFitConfig:
     margin: float = 0.0
     max_gap: float | None = None
     weight: Literal["uniform", "samples"] = "uniform"
+    empty_states: Literal["error", "drop"] = "error"
     method: Literal["auto", "direct", "cg"] = "auto"
     compare: bool = True
     seed: int = 0
@@ -126,6 +127,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="per-state weight in the objective (samples: accepted sample count)",
     )
     fit.add_argument(
+        "--empty-states",
+        dest="empty_states",
+        choices=["error", "drop"],
+        help="grid states whose samples were all rejected: an error (default) or left out of "
+        "the fit (counted in summary.json)",
+    )
+    fit.add_argument(
         "--method",
         choices=["auto", "direct", "cg"],
         help="direct solve or constraint generation (auto: cg above 2000 states)",
@@ -203,7 +211,7 @@ def run_fit(args: argparse.Namespace) -> int:
     from envelope.fit import FitOptions, fit_envelope
     from envelope.statistics import ESTIMATORS, EstimatorSettings, state_statistics
 
-    dataset = read_dataset(cfg.data)
+    dataset = read_dataset(cfg.data, drop_empty_states=cfg.empty_states == "drop")
     settings = EstimatorSettings(cfg.quantile_level, cfg.bound_level, cfg.bound_confidence)
     stats = state_statistics(dataset.frame, cfg.estimators, settings)
     M = len(stats.states)
@@ -274,12 +282,17 @@ def run_fit(args: argparse.Namespace) -> int:
         "dataset": {
             "path": provenance["dataset"],
             "manifest_hash": dataset.manifest_hash,
-            "n_rows": len(dataset.frame),
+            "n_rows": len(dataset.frame) + dataset.n_dropped_rows,
             "n_states": M,
             "n_train": int(train.size),
             "n_holdout": int(hold.size),
             "n_accepted": int(stats.states["n_accepted"].sum()),
-            "rejection_rate": float(1.0 - stats.states["n_accepted"].sum() / len(dataset.frame)),
+            "n_states_without_accepted": len(dataset.dropped_states),
+            "states_without_accepted": dataset.dropped_states,
+            "rejection_rate": float(
+                1.0
+                - stats.states["n_accepted"].sum() / (len(dataset.frame) + dataset.n_dropped_rows)
+            ),
         },
         "primary_estimator": cfg.estimators[0],
         "envelope_file": "envelope.json",
