@@ -179,3 +179,14 @@ def test_training_is_deterministic_resumes_and_learns(tmp_path) -> None:
         train(data, tmp_path / "b", cfg, "other-digest")
     uv, conf = predict(net_a, data.images[:4])
     assert uv.shape == (4, 3, 2) and conf.shape == (4, 3) and np.all((conf >= 0) & (conf <= 1))
+
+
+def test_detector_options_are_checked() -> None:
+    from perception.options import DetectorConfig
+
+    with pytest.raises(ValueError, match="confidence"):
+        DetectorConfig(confidence="sharpness")
+    with pytest.raises(ValueError, match="view_angles_deg"):
+        DetectorConfig(view_angles_deg=())
+    with pytest.raises(ValueError, match="view_angles_deg"):
+        DetectorConfig(view_angles_deg=(0.0, 90.0))
