@@ -241,7 +241,9 @@ def build_stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
                     "fuel": fuel,
                     "delta_v_mps": fuel * scenario.dt,
                     "max_range_m": float(ranges.max()),
-                    "leaves_measured_ranges": bool(ranges.min() < lo - 1e-6 or ranges.max() > hi + 1e-6),
+                    "leaves_measured_ranges": bool(
+                        ranges.min() < lo - 1e-6 or ranges.max() > hi + 1e-6
+                    ),
                 }
             )
         with RunWriter(stage_dir) as writer:

@@ -59,10 +59,10 @@ class PipelineGrid(GridConfig):
 @dataclass(frozen=True)
 class PipelineEnvelope(EnvelopeFitConfig):
     """``[envelope]``: ``eatraj envelope fit``'s options and defaults (estimator ``max``, ``lp``,
-    20% held out) with these changes: the quadratic is in the position only, because the image does not depend on the velocity and velocity
-    coefficients fitted to sample noise let the planner lower ``Lambda`` (even below 0) by
-    choosing velocities; no lsq comparison fit
-    (a diagnostic, not needed downstream); and grid states whose samples were all rejected (the
+    20% held out) with these changes: the quadratic is in the position only, because the image
+    does not depend on the velocity and velocity coefficients fitted to sample noise let the
+    planner lower ``Lambda`` (even below 0) by choosing velocities; no lsq comparison fit (a
+    diagnostic, not needed downstream); and grid states whose samples were all rejected (the
     sensor sees nothing there, e.g. the unlit target far away) are left out of the fit and
     counted in the envelope stage's summary, instead of stopping the pipeline."""
 

@@ -9,10 +9,11 @@ box is below ``zoom_fill`` of the frame by more than ``min_zoom``), scaled so th
 the inverse warp (:func:`perception.augment.unmap_points`); several views are combined by a
 per-keypoint median (coordinates and confidences). The zoom makes the heatmaps see a far target at
 several times its pixel size. Extra rotated views average out part of the network's pixel error
-at the cost of one network pass each: with the shipped model, on the validation renders of
-docs/perception.md, three views at -12, 0 and 12 degrees lowered the well-lit keypoint error
-from 0.77 to 0.69 px but not the position error (2.44% -> 2.51% of range), so the default is one
-view. The network is trained on such views (:mod:`perception.augment`: zooms and rotations).
+at the cost of one network pass each: with the dark-scene model, on its validation renders
+(docs/perception.md), three views at -12, 0 and 12 degrees lowered the well-lit keypoint error
+from 0.77 to 0.69 px and the position error from 2.69% to 2.51% of range (the dark-scene sensor
+uses them; the default stays one view, the behaviour the shipped model was evaluated with). The
+network is trained on such views (:mod:`perception.augment`: zooms and rotations).
 
 The target is nearly symmetric (:mod:`perception.symmetry`), so two views can answer with the
 two labelings; each view is brought to the labeling of the first before the median (swap every
@@ -23,7 +24,7 @@ head, trained on visibility from pooled features; ``"heatmap"`` is the probabili
 heatmap within the decoding window around its peak (:func:`perception.network.peak_mass`: near 1
 for one sharp peak, low for a dark, hidden or ambiguous keypoint). With the dark-scene model on
 its validation renders the learned head (threshold 0.1) had 6.6% of the well-lit images rejected,
-mostly for fewer than five confident keypoints, the heatmap mass (threshold 0.3) 0.5%; but the
+mostly for fewer than five confident keypoints, the heatmap mass (threshold 0.3) 0.2%; but the
 heatmap mass also accepts gross PnP outliers on dark images (see docs/perception.md).
 
 Images are uint8 ``[B, H, W, 3]`` with ``H = W`` equal to the size the network was trained on.
@@ -131,29 +132,25 @@ class KeypointDetector:
             x = torch.from_numpy(np.ascontiguousarray(chunk)).permute(0, 3, 1, 2).float() / 255.0
             uv_1, conf_1 = self._run(x)
             uv, conf = uv_1.numpy(), conf_1.numpy()
-            views = self._second_pass(uv_1)
+            fill = torch.full((len(x),), self.config.zoom_fill)
+            scale, _ = zoom_parameters(uv_1, w, fill, self.config.zoom_max)
+            zoom = scale >= self.config.min_zoom
+            # The single unrotated view of an unzoomed image would repeat pass 1: skip it.
+            views = zoom.numpy() | (tuple(self.config.view_angles_deg) != (0.0,))
             if views.any():
-                uv[views], conf[views] = self._views(x[views], uv_1[views])
+                s = torch.where(zoom, scale, torch.ones_like(scale))[views]
+                uv[views], conf[views] = self._views(x[views], uv_1[views], s)
             uvs.append(uv)
             confs.append(conf)
         return np.concatenate(uvs), np.concatenate(confs)
 
-    def _second_pass(self, uv_1: torch.Tensor) -> np.ndarray:
-        """Which images ``[B]`` get pass 2: all with rotated views; with the single unrotated
-        view only those whose target is zoomed (for the others it would repeat pass 1)."""
-        cfg, b = self.config, len(uv_1)
-        if tuple(cfg.view_angles_deg) != (0.0,):
-            return np.ones(b, dtype=bool)
-        fill = torch.full((b,), cfg.zoom_fill)
-        scale, _ = zoom_parameters(uv_1, self.image_size[1], fill, cfg.zoom_max)
-        return (scale >= cfg.min_zoom).numpy()
-
-    def _views(self, x: torch.Tensor, uv_1: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
-        """Pass 2 on images ``x: [B, 3, S, S]`` around the pass-1 keypoints ``uv_1: [B, K, 2]``:
-        the median over the views of ``uv: [B, K, 2]`` and confidences ``[B, K]``."""
+    def _views(
+        self, x: torch.Tensor, uv_1: torch.Tensor, scale: torch.Tensor
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Pass 2 on images ``x: [B, 3, S, S]`` around the pass-1 keypoints ``uv_1: [B, K, 2]``
+        at zoom ``scale: [B]``: the median over the views of ``uv: [B, K, 2]`` and confidences
+        ``[B, K]``."""
         cfg, b, size = self.config, len(x), x.shape[-1]
-        scale, shift = zoom_parameters(uv_1, size, torch.full((b,), cfg.zoom_fill), cfg.zoom_max)
-        scale = torch.where(scale >= cfg.min_zoom, scale, torch.ones_like(scale))
         # Centre the box (the zoom's shift at the chosen scale), then rotate about the centre.
         centre = 0.5 * (uv_1.amin(dim=1) + uv_1.amax(dim=1))
         shift = -scale[:, None] * (centre - (size - 1) / 2.0)
