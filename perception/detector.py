@@ -12,7 +12,8 @@ several times its pixel size. Extra rotated views average out part of the networ
 at the cost of one network pass each: with the dark-scene model, on its validation renders
 (docs/perception.md), three views at -12, 0 and 12 degrees lowered the well-lit keypoint error
 from 0.77 to 0.69 px and the position error from 2.69% to 2.51% of range (the dark-scene sensor
-uses them; the default stays one view, the behaviour the shipped model was evaluated with). The
+uses them; the default stays one view: with the shipped model they gain less, 1.74% -> 1.69% of
+range on its two validation sets, for 1.5 times the detector's time). The
 network is trained on such views (:mod:`perception.augment`: zooms and rotations).
 
 The target is nearly symmetric (:mod:`perception.symmetry`), so two views can answer with the

@@ -14,14 +14,24 @@ render's look-at rule); the estimate comes from the image only through ``R_cb, t
 
 Procedure: keep keypoints with ``c >= conf_min``; ``cv2.solvePnPRansac`` (SQPnP by default,
 EPnP selectable) with a pixel threshold; Levenberg-Marquardt refinement
-(``cv2.solvePnPRefineLM``) on the RANSAC inliers; then the reprojection check.
+(``cv2.solvePnPRefineLM``) on the RANSAC inliers; then (``refine = "weighted"``, the default)
+a confidence-weighted robust refinement on the same inliers (:func:`refine_weighted`); then the
+reprojection check.
+
+Why the weighted refinement: the network's confidence tracks its keypoint error (on the
+validation renders of the shipped model, median error 0.42 px at ``c >= 0.9``, 0.65 px at
+``0.5 <= c < 0.7``, 1.1 px at ``0.1 <= c < 0.3``), and errors have a heavy tail inside the RANSAC
+threshold. Weighting residuals by ``c`` (standard deviation taken as proportional to ``1 / c``)
+under a Cauchy loss took the well-lit median ``||z|| / range`` from 2.20% to 1.83% there
+(docs/perception.md).
 
 Outlier rule (the boundedness assumption of sec:experiment needs failed or implausible
 estimates removed). An estimate is rejected (``ok = False``, with ``reason``) when
 
 1. fewer than ``min_points`` keypoints are confident (``too_few_keypoints``),
 2. RANSAC finds no model (``pnp_failed``) or fewer than ``min_points`` inliers
-   (``too_few_inliers``),
+   (``too_few_inliers``; with the weighted refinement the inliers are counted again for the
+   refined pose: confident keypoints within ``ransac_px`` of their reprojection),
 3. the RMS reprojection error over the inliers after refinement exceeds ``max_reproj_px``
    (``reprojection``),
 4. the target is not in front of the camera or the estimated range is outside
@@ -37,6 +47,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from perception.options import PnPConfig
@@ -73,6 +84,60 @@ class PoseEstimate:
     n_confident: int
     n_inliers: int
     reproj_px: float
+
+
+def refine_weighted(
+    obj: np.ndarray,
+    img: np.ndarray,
+    weights: np.ndarray,
+    camera_matrix: np.ndarray,
+    rvec: np.ndarray,
+    tvec: np.ndarray,
+    scale_px: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Refine a pose by weighted robust least squares on the reprojection residuals.
+
+    Minimises ``sum_k rho((w_k ||pi(R_cb P_k + t_c) - uv_k|| / s)^2)`` with the Cauchy loss
+    ``rho(z) = log(1 + z)`` (``scipy.optimize.least_squares``, trust-region reflective, with the
+    analytic Jacobian of ``cv2.projectPoints``), starting from ``(rvec, tvec)``.
+
+    Parameters
+    ----------
+    obj
+        Body points ``[N, 1, 3]``.
+    img
+        Their pixels ``[N, 1, 2]``.
+    weights
+        ``w: [N]``, inverse relative standard deviations (here the keypoint confidences).
+    camera_matrix
+        Intrinsics ``[3, 3]``.
+    rvec, tvec
+        Initial pose ``[3, 1]`` each (Rodrigues vector, translation).
+    scale_px
+        ``s``, the residual (pixels, weighted) where the loss turns from quadratic to log.
+
+    Returns
+    -------
+    rvec, tvec
+        Refined pose, ``[3, 1]`` each.
+    """
+    dist = np.zeros(4)
+    w2 = np.repeat(np.asarray(weights, dtype=np.float64), 2)
+    target = img.reshape(-1)
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        proj, _ = cv2.projectPoints(obj, x[:3], x[3:], camera_matrix, dist)
+        return w2 * (proj.reshape(-1) - target)
+
+    def jacobian(x: np.ndarray) -> np.ndarray:
+        _, jac = cv2.projectPoints(obj, x[:3], x[3:], camera_matrix, dist)
+        return w2[:, None] * jac[:, :6]
+
+    x0 = np.concatenate([np.ravel(rvec), np.ravel(tvec)])
+    sol = least_squares(
+        residuals, x0, jac=jacobian, loss="cauchy", f_scale=scale_px, method="trf", x_scale="jac"
+    )
+    return sol.x[:3].reshape(3, 1), sol.x[3:].reshape(3, 1)
 
 
 def _failure(reason: str, n_confident: int, n_inliers: int = 0) -> PoseEstimate:
@@ -140,6 +205,15 @@ def estimate_pose(
     if idx.size < cfg.min_points:
         return _failure("too_few_inliers", n_conf, int(idx.size))
     rvec, tvec = cv2.solvePnPRefineLM(obj[idx], img[idx], Kc, dist, rvec, tvec)
+    if cfg.refine == "weighted":
+        w = np.asarray(confidence, dtype=np.float64)[confident][idx]
+        rvec, tvec = refine_weighted(obj[idx], img[idx], w, Kc, rvec, tvec, cfg.robust_px)
+        # The robust loss may leave some RANSAC inliers far off: the final pose's inliers
+        # are the confident keypoints within the RANSAC threshold of it.
+        proj, _ = cv2.projectPoints(obj, rvec, tvec, Kc, dist)
+        idx = np.flatnonzero(np.linalg.norm(proj - img, axis=-1).ravel() < cfg.ransac_px)
+        if idx.size < cfg.min_points:
+            return _failure("too_few_inliers", n_conf, int(idx.size))
     proj, _ = cv2.projectPoints(obj[idx], rvec, tvec, Kc, dist)
     reproj = float(np.sqrt(np.mean(np.sum((proj - img[idx]) ** 2, axis=-1))))
     t_c = tvec.ravel()

@@ -96,9 +96,35 @@ def test_rejection_rule_reasons() -> None:
     assert np.linalg.norm(est.y - p) < 1e-6 * np.linalg.norm(p)
 
 
+def test_weighted_refinement_trusts_confident_keypoints() -> None:
+    # Four keypoints 2 px off at confidence 0.2, the rest 0.2 px off at confidence 1: the
+    # confidence-weighted refinement is more accurate than OpenCV's unweighted LM.
+    rng = np.random.default_rng(4)
+    errors: dict[str, list[float]] = {"weighted": [], "lm": []}
+    for _ in range(40):
+        d = rng.normal(size=3)
+        p = d / np.linalg.norm(d) * 20.0
+        uv, R_CH = _project(p, Rotation.random(random_state=rng).as_quat())
+        conf = np.ones(len(uv))
+        bad = rng.choice(len(uv), size=4, replace=False)
+        conf[bad] = 0.2
+        noise = rng.normal(scale=0.2, size=uv.shape)
+        noise[bad] = 2.0 * rng.normal(size=(4, 2)) / np.sqrt(2)
+        for refine in errors:
+            est = estimate_pose(uv + noise, conf, BODY, KC, R_CH, PnPConfig(refine=refine))
+            if est.ok:
+                errors[refine].append(np.linalg.norm(est.y - p) / 20.0)
+    assert len(errors["weighted"]) >= 36 and len(errors["lm"]) >= 36
+    assert np.median(errors["weighted"]) < 0.75 * np.median(errors["lm"])
+
+
 def test_config_validation_names_the_key() -> None:
     with pytest.raises(ValueError, match="method"):
         PnPConfig(method="p3p")
+    with pytest.raises(ValueError, match="refine"):
+        PnPConfig(refine="gauss")
+    with pytest.raises(ValueError, match="robust_px"):
+        PnPConfig(robust_px=0.0)
     with pytest.raises(ValueError, match="min_points"):
         PnPConfig(min_points=3)
 
