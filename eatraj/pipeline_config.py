@@ -32,6 +32,7 @@ import numpy as np
 
 from eatraj.commands.envelope import EnvelopeFitConfig
 from eatraj.commands.measure import DEFAULT_MODEL
+from eatraj.job_options import check_job_fields
 from perception.options import DetectorConfig, PnPConfig
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
@@ -82,15 +83,7 @@ class MeasureStageConfig:
     range_edges_m: list[float] = field(default_factory=lambda: [10.0, 15.0, 20.0, 26.0])
 
     def __post_init__(self) -> None:
-        if self.samples_per_state < 1:
-            raise ValueError("samples_per_state must be at least 1")
-        if self.shard_size < 1:
-            raise ValueError("shard_size must be at least 1")
-        if self.root_seed < 0:
-            raise ValueError("root_seed must be non-negative")
-        edges = self.range_edges_m
-        if len(edges) < 2 or any(b <= a for a, b in zip(edges, edges[1:], strict=False)):
-            raise ValueError("range_edges_m must be at least two increasing values")
+        check_job_fields(self)
 
 
 @dataclass(frozen=True)

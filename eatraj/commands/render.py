@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Literal
 
 from eatraj.config import resolve, to_dict
-from eatraj.job_options import add_job_arguments, job_config, job_overrides
+from eatraj.job_options import add_job_arguments, check_job_fields, job_config, job_overrides
 from render.grids import GridConfig
 from render.scene import SceneConfig
 
@@ -33,16 +33,7 @@ class RenderConfig:
     scheduler: str | None = None
 
     def __post_init__(self) -> None:
-        if self.samples_per_state < 1:
-            raise ValueError("samples_per_state must be at least 1")
-        if self.shard_size < 1:
-            raise ValueError("shard_size must be at least 1")
-        if not 0 <= self.image_compression <= 9:
-            raise ValueError("image_compression must be in 0..9")
-        if self.workers < 0:
-            raise ValueError("workers must be non-negative")
-        if self.root_seed < 0:
-            raise ValueError("root_seed must be non-negative")
+        check_job_fields(self)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
