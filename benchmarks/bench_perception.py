@@ -13,7 +13,7 @@ Prints (and writes as JSON with ``--json FILE``):
 Usage::
 
     python benchmarks/bench_perception.py [--model data/models/keypoint_cnn.safetensors]
-        [--samples 512] [--json data/runs/bench_perception.json]
+        [--samples 512] [--json data/runs/bench_perception.json] [--view-angles 0]
 
 No timing is asserted anywhere; the numbers are for BENCHMARKS.md.
 """
@@ -32,6 +32,7 @@ import torch
 
 from perception.detector import KeypointDetector
 from perception.measure import MeasureTask
+from perception.options import DetectorConfig
 from perception.pnp import estimate_pose
 from render.grids import spherical_grid
 from render.job import JobSpec, run_job
@@ -79,7 +80,16 @@ def main() -> None:
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     parser.add_argument("--samples", type=int, default=512, help="measurement-job samples")
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument(
+        "--view-angles",
+        type=float,
+        nargs="+",
+        default=None,
+        help="detector pass-2 views in degrees (default: the detector's default)",
+    )
     args = parser.parse_args()
+    views = DetectorConfig().view_angles_deg if args.view_angles is None else args.view_angles
+    config = DetectorConfig(view_angles_deg=tuple(views))
 
     states = spherical_grid(
         np.linspace(10.0, 38.0, 8), np.radians(np.arange(0.0, 360.0, 45.0)), np.radians([0.0])
@@ -95,7 +105,7 @@ def main() -> None:
     samples = [scene.render(np.asarray(it.x), it.seed) for it in items]
     t_render = (time.perf_counter() - start) / len(items)
     images = np.stack([s.image for s in samples])
-    detector = KeypointDetector(args.model)
+    detector = KeypointDetector(args.model, config)
     detector.detect(images[:8])
     start = time.perf_counter()
     uv, conf = detector.detect(images)
@@ -116,7 +126,11 @@ def main() -> None:
         out = Path(tempfile.mkdtemp(prefix="bench-measure-"))
         try:
             res = run_job(
-                MeasureTask(str(args.model)), spec, out / "d", workers=workers, progress=False
+                MeasureTask(str(args.model), detector=config),
+                spec,
+                out / "d",
+                workers=workers,
+                progress=False,
             )
             job[f"workers{workers}"] = res.n_rows / res.seconds
         finally:
@@ -134,6 +148,7 @@ def main() -> None:
         "measure_job_samples_per_s": job,
         "job_vs_parts": {k: v / parts_rate for k, v in job.items()},
         "job_samples": spec.n_items,
+        "view_angles_deg": list(config.view_angles_deg),
     }
     print(json.dumps(result, indent=2))
     if args.json:

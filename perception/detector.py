@@ -1,7 +1,7 @@
 """Keypoint detection on camera images: a full-frame pass, then a zoomed pass (or several views).
 
 Pass 1 runs the network on the whole image and gives coarse keypoints ``uv_1: [B, K, 2]``.
-Pass 2 (with the default single view: only for images whose target gets zoomed) warps the image
+Pass 2 (with a single view at angle 0: only for images whose target gets zoomed) warps the image
 once per angle of ``view_angles_deg`` (default one view, angle 0):
 centred on the box of ``uv_1``, rotated in-plane by the angle and, when the target is small (the
 box is below ``zoom_fill`` of the frame by more than ``min_zoom``), scaled so that the box fills
@@ -9,12 +9,11 @@ box is below ``zoom_fill`` of the frame by more than ``min_zoom``), scaled so th
 the inverse warp (:func:`perception.augment.unmap_points`); several views are combined by a
 per-keypoint median (coordinates and confidences). The zoom makes the heatmaps see a far target at
 several times its pixel size. Extra rotated views average out part of the network's pixel error
-at the cost of one network pass each: with the dark-scene model, on its validation renders
-(docs/perception.md), three views at -12, 0 and 12 degrees lowered the well-lit keypoint error
-from 0.77 to 0.69 px and the position error from 2.69% to 2.51% of range (the dark-scene sensor
-uses them; the default stays one view: with the shipped model they gain less, 1.74% -> 1.69% of
-range on its two validation sets, for 1.5 times the detector's time). The
-network is trained on such views (:mod:`perception.augment`: zooms and rotations).
+at the cost of one network pass each: with the shipped model on its two validation sets
+(docs/perception.md) three views at -12, 0 and 12 degrees lowered the well-lit position error
+from 1.75% and 1.70% of range (one view) to 1.50% and 1.52%; with the dark-scene model from 2.69%
+to 2.51%; three views cost 3.6 times the detector's time of one. The network is trained on
+such views (:mod:`perception.augment`: zooms and rotations).
 
 The target is nearly symmetric (:mod:`perception.symmetry`), so two views can answer with the
 two labelings; each view is brought to the labeling of the first before the median (swap every

@@ -128,13 +128,18 @@ class DetectorConfig:
     ``window`` is the half-width (heatmap cells) of the local soft-argmax around each peak;
     0 means the global soft-argmax of training (see :func:`perception.network.local_soft_argmax`).
     ``view_angles_deg`` are the in-plane rotations of the second pass's views (their keypoints
-    are combined by a per-keypoint median); ``(0.0,)`` is a single second pass.
+    are combined by a per-keypoint median); ``(0.0,)``, the default, is a single second pass,
+    run only on images whose target gets zoomed. ``(-12, 0, 12)`` is the accurate choice: with
+    the shipped model on its two validation sets (seeds 7002, 7003) the well-lit median position
+    error fell from 1.75% and 1.70% (one view) to 1.50% and 1.52% of range (five views, -20..20
+    deg: 1.53%, 1.46%), but the detector takes 3.6 times as long per image (12.2 ms instead of
+    3.4 ms on one thread) and the measurement job 1.7 times as long per sample.
     ``confidence``: ``"heatmap"``, the probability mass of the heatmap within ``max(window, 1)``
     cells of its peak (:func:`perception.network.peak_mass`), or ``"learned"``, the sigmoid of
     the network's confidence head.
-    ``zoom_fill`` 0.55 (was 0.7): on two validation sets of the shipped model (seeds 7002, 7003)
-    well-lit acceptance 93.0% -> 96.6% and median position error 1.89% -> 1.74% of range; a
-    fuller zoom cuts off keypoints that the first pass placed too far in.
+    ``zoom_fill`` 0.55 (was 0.7): on two validation sets of the phase-2 model (seeds 7002, 7003;
+    one view) well-lit acceptance 93.0% -> 96.6% and median position error 1.89% -> 1.74% of
+    range; a fuller zoom cuts off keypoints that the first pass placed too far in.
     """
 
     window: int = 2

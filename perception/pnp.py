@@ -19,7 +19,7 @@ a confidence-weighted robust refinement on the same inliers (:func:`refine_weigh
 reprojection check.
 
 Why the weighted refinement: the network's confidence tracks its keypoint error (on the
-validation renders of the shipped model, median error 0.42 px at ``c >= 0.9``, 0.65 px at
+validation renders of the phase-2 model, median error 0.42 px at ``c >= 0.9``, 0.65 px at
 ``0.5 <= c < 0.7``, 1.1 px at ``0.1 <= c < 0.3``), and errors have a heavy tail inside the RANSAC
 threshold. Weighting residuals by ``c`` (standard deviation taken as proportional to ``1 / c``)
 under a Cauchy loss took the well-lit median ``||z|| / range`` from 2.20% to 1.83% there

@@ -36,7 +36,9 @@ def _model(cfg: EvalConfig) -> Path:
     return cfg.model if cfg.model.is_absolute() else DEFAULT_MODEL.parents[2] / cfg.model
 
 
-@pytest.mark.parametrize(("name", "seeds"), [("default", {101, 102}), ("dark", {101, 102, 103})])
+@pytest.mark.parametrize(
+    ("name", "seeds"), [("default", {101, 102, 104}), ("dark", {101, 102, 103})]
+)
 def test_shipped_model_metadata(name: str, seeds: set[int]) -> None:
     model = _model(SENSORS[name])
     info = read_info(model)
