@@ -97,9 +97,10 @@ def refine_weighted(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Refine a pose by weighted robust least squares on the reprojection residuals.
 
-    Minimises ``sum_k rho((w_k ||pi(R_cb P_k + t_c) - uv_k|| / s)^2)`` with the Cauchy loss
-    ``rho(z) = log(1 + z)`` (``scipy.optimize.least_squares``, trust-region reflective, with the
-    analytic Jacobian of ``cv2.projectPoints``), starting from ``(rvec, tvec)``.
+    Minimises ``sum_{k, a} rho((w_k r_ka / s)^2)`` over the pose, where ``r_k = pi(R_cb P_k +
+    t_c) - uv_k: [2]`` is keypoint ``k``'s reprojection residual (``a`` its two pixel axes) and
+    ``rho(z) = log(1 + z)`` the Cauchy loss (``scipy.optimize.least_squares``, trust-region
+    reflective, with the analytic Jacobian of ``cv2.projectPoints``), from ``(rvec, tvec)``.
 
     Parameters
     ----------
