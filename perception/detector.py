@@ -9,7 +9,7 @@ box is below ``zoom_fill`` of the frame by more than ``min_zoom``), scaled so th
 the inverse warp (:func:`perception.augment.unmap_points`); several views are combined by a
 per-keypoint median (coordinates and confidences). The zoom makes the heatmaps see a far target at
 several times its pixel size. Extra rotated views average out part of the network's pixel error
-at the cost of one network pass each: with the shipped model on its two validation sets
+at the cost of one network pass each: with the phase-4 model on its two validation sets
 (docs/perception.md) three views at -12, 0 and 12 degrees lowered the well-lit position error
 from 1.75% and 1.70% of range (one view) to 1.50% and 1.52%; with the dark-scene model from 2.69%
 to 2.51%; three views cost 3.6 times the detector's time of one. The network is trained on

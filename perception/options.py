@@ -130,7 +130,7 @@ class DetectorConfig:
     ``view_angles_deg`` are the in-plane rotations of the second pass's views (their keypoints
     are combined by a per-keypoint median); ``(0.0,)``, the default, is a single second pass,
     run only on images whose target gets zoomed. ``(-12, 0, 12)`` is the accurate choice: with
-    the shipped model on its two validation sets (seeds 7002, 7003) the well-lit median position
+    the phase-4 model on its two validation sets (seeds 7002, 7003) the well-lit median position
     error fell from 1.75% and 1.70% (one view) to 1.50% and 1.52% of range (five views, -20..20
     deg: 1.53%, 1.46%), but the detector takes 3.6 times as long per image (12.2 ms instead of
     3.4 ms on one thread) and the measurement job 1.7 times as long per sample.
