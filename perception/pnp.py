@@ -209,14 +209,15 @@ def estimate_pose(
     if cfg.refine == "weighted":
         w = np.asarray(confidence, dtype=np.float64)[confident][idx]
         rvec, tvec = refine_weighted(obj[idx], img[idx], w, Kc, rvec, tvec, cfg.robust_px)
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, Kc, dist)
+    sq_err = np.sum((proj - img) ** 2, axis=-1).ravel()  # [N] squared reprojection errors
+    if cfg.refine == "weighted":
         # The robust loss may leave some RANSAC inliers far off: the final pose's inliers
         # are the confident keypoints within the RANSAC threshold of it.
-        proj, _ = cv2.projectPoints(obj, rvec, tvec, Kc, dist)
-        idx = np.flatnonzero(np.linalg.norm(proj - img, axis=-1).ravel() < cfg.ransac_px)
+        idx = np.flatnonzero(np.sqrt(sq_err) < cfg.ransac_px)
         if idx.size < cfg.min_points:
             return _failure("too_few_inliers", n_conf, int(idx.size))
-    proj, _ = cv2.projectPoints(obj[idx], rvec, tvec, Kc, dist)
-    reproj = float(np.sqrt(np.mean(np.sum((proj - img[idx]) ** 2, axis=-1))))
+    reproj = float(np.sqrt(np.mean(sq_err[idx])))
     t_c = tvec.ravel()
     R_cb, _ = cv2.Rodrigues(rvec)
     R_CH = np.asarray(R_CH, dtype=np.float64)
