@@ -59,14 +59,18 @@ class PipelineGrid(GridConfig):
 
 @dataclass(frozen=True)
 class PipelineEnvelope(EnvelopeFitConfig):
-    """``[envelope]``: ``eatraj envelope fit``'s options and defaults (estimator ``max``, ``lp``,
-    20% held out) with these changes: the quadratic is in the position only, because the image
+    """``[envelope]``: ``eatraj envelope fit``'s options and defaults (``lp``, 20% held out) with
+    these changes: the per-state size is the 95% ``quantile`` of ``||z||`` instead of the ``max``
+    (the worst of 16 samples is set by rare PnP outliers, which are more frequent on the unlit
+    side, so it exaggerates the lighting against the range; docs/pipeline.md has both outcomes);
+    the quadratic is in the position only, because the image
     does not depend on the velocity and velocity coefficients fitted to sample noise let the
     planner lower ``Lambda`` (even below 0) by choosing velocities; no lsq comparison fit (a
     diagnostic, not needed downstream); and grid states whose samples were all rejected (the
     sensor sees nothing there, e.g. the unlit target far away) are left out of the fit and
     counted in the envelope stage's summary, instead of stopping the pipeline."""
 
+    estimators: list[str] = field(default_factory=lambda: ["quantile"])
     coords: list[str] = field(default_factory=lambda: ["x0", "x1", "x2"])
     compare: bool = False
     empty_states: Literal["error", "drop"] = "drop"

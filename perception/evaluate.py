@@ -13,6 +13,10 @@ From the rows of a measurement job (:mod:`perception.measure`), per group of sam
 Groups: ``well_lit`` (Sun angle below ``lit_deg``, default 60 degrees), ``poorly_lit`` (above
 ``dark_deg``, default 120 degrees), ``all``, and range bins ``[edges[i], edges[i+1])``, each
 also split into the two lighting groups.
+
+The state dependence that the planner exploits is summarised by :func:`state_dependence`: the
+ratios ``poorly_lit / well_lit`` and ``far / near`` (last / first range bin) of ``rel_median``,
+``rel_p90`` and ``kp_median_px``, and the drop in acceptance between the same groups.
 """
 
 from __future__ import annotations
@@ -141,6 +145,45 @@ def summarize(
         )
     reasons = rows.loc[~rows["ok"].to_numpy(bool), "reason"].value_counts()
     out["rejections"] = {str(r): int(c) for r, c in reasons.items()}
+    out["state_dependence"] = state_dependence(out)
+    return out
+
+
+def _contrast(worse: dict[str, Any], better: dict[str, Any]) -> dict[str, float | None]:
+    """Ratios ``worse / better`` of the error metrics and the acceptance drop of two groups."""
+
+    def ratio(key: str) -> float | None:
+        a, b = worse.get(key), better.get(key)
+        return float(a / b) if a is not None and b else None
+
+    drop = (
+        float(better["acceptance"] - worse["acceptance"])
+        if "acceptance" in worse and "acceptance" in better
+        else None
+    )
+    return {
+        "rel_median_ratio": ratio("rel_median"),
+        "rel_p90_ratio": ratio("rel_p90"),
+        "kp_median_ratio": ratio("kp_median_px"),
+        "acceptance_drop": drop,
+    }
+
+
+def state_dependence(metrics: dict[str, Any]) -> dict[str, Any]:
+    """How much worse the sensor is when poorly lit and far away (module docstring).
+
+    ``metrics`` is the output of :func:`summarize` (its ``well_lit``, ``poorly_lit`` and
+    ``by_range`` entries); ratios are ``None`` where a group has no accepted sample.
+    """
+    bins = metrics["by_range"]
+    out: dict[str, Any] = {
+        "poorly_vs_well_lit": _contrast(metrics["poorly_lit"], metrics["well_lit"])
+    }
+    if len(bins) >= 2:
+        out["far_vs_near"] = {
+            "ranges_m": [bins[-1]["range_m"], bins[0]["range_m"]],
+            **_contrast(bins[-1]["all"], bins[0]["all"]),
+        }
     return out
 
 

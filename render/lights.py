@@ -9,11 +9,12 @@ towards the origin), so ``s`` is passed as is. A low ambient coefficient leaves 
 which is what makes the perception error grow with the Sun angle.
 
 TinyRenderer adds its specular term without testing that the face is turned towards the light,
-so with a specular coefficient faces turned away from the Sun still get highlights: the target
-15 m away seen from the anti-Sun side reads 19 DN (mean over its pixels) with these defaults
-(ambient 0.08, specular 0.25; the scene of the shipped keypoint model), 12 DN with ambient 0.02
-and specular 0.25, and 5.6 DN with ambient 0.03 and specular 0 (the dark scene of
-``data/configs/perception_dark.toml``), against 54-64 DN seen from the Sun side.
+so with a specular coefficient faces turned away from the Sun still get highlights. The default
+therefore has no specular term and ambient 0.05. The target 15 m away seen from the anti-Sun
+side (mean over its pixels and 40 random attitudes) reads 6.9 DN with it, against 62 DN seen
+from the Sun side; 14.1 DN (69 DN) with ambient 0.08 and specular 0.25, the scene of the first
+five training phases of the shipped keypoint model; 4.5 DN (60 DN) with ambient 0.03 and no
+specular term, the dark scene of ``data/configs/perception_dark.toml``.
 """
 
 from __future__ import annotations
@@ -28,9 +29,9 @@ class Sun:
     """Directional light: ``direction`` (target to Sun, Hill frame) and shading coefficients."""
 
     direction: tuple[float, float, float] = (-1.0, 0.0, 0.0)
-    ambient: float = 0.08
+    ambient: float = 0.05
     diffuse: float = 0.9
-    specular: float = 0.25
+    specular: float = 0.0
     shadows: bool = True
 
     def __post_init__(self) -> None:

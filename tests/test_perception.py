@@ -10,6 +10,7 @@ from safetensors.torch import save_file
 from perception.augment import augment_batch
 from perception.dataset import KeypointData
 from perception.detector import align_labelings
+from perception.evaluate import state_dependence
 from perception.network import (
     KeypointNet,
     cells_to_pixels,
@@ -190,3 +191,34 @@ def test_detector_options_are_checked() -> None:
         DetectorConfig(view_angles_deg=())
     with pytest.raises(ValueError, match="view_angles_deg"):
         DetectorConfig(view_angles_deg=(0.0, 90.0))
+
+
+def test_state_dependence_compares_dark_with_lit_and_far_with_near() -> None:
+    def group(rel: float | None, acc: float) -> dict:
+        return {
+            "n": 10,
+            "kp_median_px": 1.0,
+            "kp_p90_px": 2.0,
+            "acceptance": acc,
+            "rel_median": rel,
+            "rel_p90": None if rel is None else 3 * rel,
+        }
+
+    metrics = {
+        "well_lit": group(0.01, 0.99),
+        "poorly_lit": group(0.025, 0.90),
+        "by_range": [
+            {"range_m": [8.0, 16.0], "all": group(0.01, 0.98)},
+            {"range_m": [16.0, 24.0], "all": group(0.02, 0.97)},
+            {"range_m": [32.0, 40.0], "all": group(None, 0.0)},
+        ],
+    }
+    dep = state_dependence(metrics)
+    lit = dep["poorly_vs_well_lit"]
+    assert lit["rel_median_ratio"] == pytest.approx(2.5)
+    assert lit["rel_p90_ratio"] == pytest.approx(2.5)
+    assert lit["kp_median_ratio"] == pytest.approx(1.0)
+    assert lit["acceptance_drop"] == pytest.approx(0.09)
+    far = dep["far_vs_near"]
+    assert far["ranges_m"] == [[32.0, 40.0], [8.0, 16.0]]
+    assert far["rel_median_ratio"] is None and far["acceptance_drop"] == pytest.approx(0.98)

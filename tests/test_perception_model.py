@@ -37,7 +37,7 @@ def _model(cfg: EvalConfig) -> Path:
 
 
 @pytest.mark.parametrize(
-    ("name", "seeds"), [("default", {101, 102, 104, 105}), ("dark", {101, 102, 103})]
+    ("name", "seeds"), [("default", {101, 102, 104, 105, 106, 107}), ("dark", {101, 102, 103})]
 )
 def test_shipped_model_metadata(name: str, seeds: set[int]) -> None:
     model = _model(SENSORS[name])

@@ -305,11 +305,12 @@ def eval_handler(args: argparse.Namespace) -> int:
                 "targets": targets,
             },
         )
+    dark_ratio = metrics["state_dependence"]["poorly_vs_well_lit"]["rel_median_ratio"]
     print(
         f"well-lit: acceptance {lit.get('acceptance', float('nan')):.3f}, median ||z||/range "
         f"{100 * (lit.get('rel_median') or float('nan')):.2f}%; poorly lit: acceptance "
         f"{metrics['poorly_lit'].get('acceptance', float('nan')):.3f}, median ||z||/range "
-        f"{100 * (metrics['poorly_lit'].get('rel_median') or float('nan')):.2f}% -> "
-        f"{Path(args.out) / 'summary.json'}"
+        f"{100 * (metrics['poorly_lit'].get('rel_median') or float('nan')):.2f}% "
+        f"({dark_ratio or float('nan'):.2f}x) -> {Path(args.out) / 'summary.json'}"
     )
     return 0
