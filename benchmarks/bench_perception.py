@@ -3,7 +3,7 @@
 Prints (and writes as JSON with ``--json FILE``):
 
 1. network inference images/s at 128 x 128: batched (batch 128) and single images, with 2 and 1
-   torch threads, for the raw network and for the detector (full-frame pass + zoom-in pass);
+   torch threads, for the raw network and for the detector (full-frame pass + zoomed pass-2 views);
 2. PnP time per sample (``solvePnPRansac`` SQPnP + LM refinement + checks) on the detector's
    keypoints of rendered images;
 3. the measurement job (``eatraj measure`` machinery, local engine) in samples/s on 1 and 2
@@ -14,6 +14,7 @@ Usage::
 
     python benchmarks/bench_perception.py [--model data/models/keypoint_cnn.safetensors]
         [--samples 512] [--json data/runs/bench_perception.json] [--view-angles 0]
+        [--zoom-fill 0.55 0.7]
 
 No timing is asserted anywhere; the numbers are for BENCHMARKS.md.
 """
@@ -87,9 +88,19 @@ def main() -> None:
         default=None,
         help="detector pass-2 views in degrees (default: the detector's default)",
     )
+    parser.add_argument(
+        "--zoom-fill",
+        type=float,
+        nargs="+",
+        default=None,
+        help="detector pass-2 zoom fills (default: the detector's default)",
+    )
     args = parser.parse_args()
-    views = DetectorConfig().view_angles_deg if args.view_angles is None else args.view_angles
-    config = DetectorConfig(view_angles_deg=tuple(views))
+    default = DetectorConfig()
+    config = DetectorConfig(
+        view_angles_deg=tuple(args.view_angles or default.view_angles_deg),
+        zoom_fill=tuple(args.zoom_fill or default.zoom_fill),
+    )
 
     states = spherical_grid(
         np.linspace(10.0, 38.0, 8), np.radians(np.arange(0.0, 360.0, 45.0)), np.radians([0.0])
@@ -149,6 +160,7 @@ def main() -> None:
         "job_vs_parts": {k: v / parts_rate for k, v in job.items()},
         "job_samples": spec.n_items,
         "view_angles_deg": list(config.view_angles_deg),
+        "zoom_fill": list(config.zoom_fill),
     }
     print(json.dumps(result, indent=2))
     if args.json:

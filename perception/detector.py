@@ -1,23 +1,30 @@
-"""Keypoint detection on camera images: a full-frame pass, then a zoomed pass (or several views).
+"""Keypoint detection on camera images: a full-frame pass, then zoomed views of the target.
 
 Pass 1 runs the network on the whole image and gives coarse keypoints ``uv_1: [B, K, 2]``.
-Pass 2 (with a single view at angle 0: only for images whose target gets zoomed) warps the image
-once per angle of ``view_angles_deg`` (default one view, angle 0):
-centred on the box of ``uv_1``, rotated in-plane by the angle and, when the target is small (the
-box is below ``zoom_fill`` of the frame by more than ``min_zoom``), scaled so that the box fills
-``zoom_fill`` of the frame (scale at most ``zoom_max``). Each view's keypoints are mapped back with
-the inverse warp (:func:`perception.augment.unmap_points`); several views are combined by a
-per-keypoint median (coordinates and confidences). The zoom makes the heatmaps see a far target at
-several times its pixel size. Extra rotated views average out part of the network's pixel error
-at the cost of one network pass each: with the phase-4 model on its two validation sets
-(docs/perception.md) three views at -12, 0 and 12 degrees lowered the well-lit position error
-from 1.75% and 1.70% of range (one view) to 1.50% and 1.52%; with the dark-scene model from 2.69%
-to 2.51%; three views cost 3.6 times the detector's time of one. The network is trained on
-such views (:mod:`perception.augment`: zooms and rotations).
+Pass 2 warps the image once per view, a view being a pair (fill ``f`` of ``zoom_fill``, angle of
+``view_angles_deg``): centred on the box of ``uv_1``, rotated in-plane by the angle and, when the
+target is small (the box is below ``f`` of the frame by more than ``min_zoom``), scaled so that
+the box fills ``f`` of the frame (scale at most ``zoom_max``). Each view's keypoints are mapped
+back with the inverse warp (:func:`perception.augment.unmap_points`); several views are combined
+per keypoint, by consensus (:func:`combine_views`, the default) or by the median (coordinates
+and confidences). An image whose target is too large to be
+zoomed at any fill, with the single angle 0, keeps its pass-1 keypoints (the views would repeat
+pass 1).
+
+The zoom makes the heatmaps see a far target at several times its pixel size. Views at two
+fills (default ``(0.55, 0.7)``) average out part of the network's pixel error, which differs
+between two scales of the same target: with the shipped model on its two validation sets
+(docs/perception.md) the well-lit position error fell from 1.57% and 1.52% of range (one view
+at 0.55) to 1.49% and 1.33% (consensus), at the cost of one more network pass on the zoomed
+images. Consensus rather than the plain average, because two views that disagree (one took a
+twin keypoint) average to a plausible wrong point that RANSAC keeps. Rotated
+views (``view_angles_deg``, e.g. ``(-12, 0, 12)``) do the same with in-plane rotations, less
+well per pass. The network is trained on such views (:mod:`perception.augment`: zooms of fill
+0.55-0.8 and rotations).
 
 The target is nearly symmetric (:mod:`perception.symmetry`), so two views can answer with the
-two labelings; each view is brought to the labeling of the first before the median (swap every
-keypoint with its twin when that fits the first view better).
+two labelings; each view is brought to the labeling of the first before they are combined (swap
+every keypoint with its twin when that fits the first view better).
 
 Confidence (``confidence``): by default (``"learned"``) the sigmoid of the network's confidence
 head, trained on visibility from pooled features; ``"heatmap"`` is the probability mass of each
@@ -66,6 +73,27 @@ def align_labelings(uv: np.ndarray, conf: np.ndarray, twin: np.ndarray) -> None:
     swap = swapped < same
     uv[swap] = uv[swap][:, twin]
     conf[swap] = conf[swap][:, twin]
+
+
+def combine_views(
+    uv: np.ndarray, conf: np.ndarray, agreement_px: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Consensus of the views of each keypoint: ``uv: [B, V, K, 2]``, ``conf: [B, V, K]`` (one
+    labeling) to ``uv: [B, K, 2]`` and ``conf: [B, K]``.
+
+    The most confident view of a keypoint is its anchor; the views within ``agreement_px`` of
+    the anchor (the anchor among them) are averaged, coordinates and confidences. Views that
+    disagree, typically one that took a wrong keypoint (a twin, the other corner of an array),
+    are left out instead of pulling the average to a plausible point in between, which RANSAC
+    could not reject.
+    """
+    anchor = np.take_along_axis(uv, conf.argmax(axis=1)[:, None, :, None], axis=1)
+    agree = np.linalg.norm(uv - anchor, axis=-1) <= agreement_px  # [B, V, K]
+    n = agree.sum(axis=1)
+    return (
+        np.where(agree[..., None], uv, 0.0).sum(axis=1) / n[..., None],
+        np.where(agree, conf, 0.0).sum(axis=1) / n,
+    )
 
 
 class KeypointDetector:
@@ -132,35 +160,42 @@ class KeypointDetector:
             x = torch.from_numpy(np.ascontiguousarray(chunk)).permute(0, 3, 1, 2).float() / 255.0
             uv_1, conf_1 = self._run(x)
             uv, conf = uv_1.numpy(), conf_1.numpy()
-            fill = torch.full((len(x),), self.config.zoom_fill)
-            scale, _ = zoom_parameters(uv_1, w, fill, self.config.zoom_max)
-            zoom = scale >= self.config.min_zoom
-            # The single unrotated view of an unzoomed image would repeat pass 1: skip it.
-            views = zoom.numpy() | (tuple(self.config.view_angles_deg) != (0.0,))
+            scales = torch.stack(
+                [
+                    zoom_parameters(uv_1, w, torch.full((len(x),), fill), self.config.zoom_max)[0]
+                    for fill in self.config.zoom_fill
+                ]
+            )  # [F, B]
+            zoom = scales >= self.config.min_zoom
+            # Unzoomed views at the single angle 0 would repeat pass 1: skip such images.
+            views = zoom.any(dim=0).numpy() | (tuple(self.config.view_angles_deg) != (0.0,))
             if views.any():
-                s = torch.where(zoom, scale, torch.ones_like(scale))[views]
+                s = torch.where(zoom, scales, torch.ones_like(scales))[:, views]
                 uv[views], conf[views] = self._views(x[views], uv_1[views], s)
             uvs.append(uv)
             confs.append(conf)
         return np.concatenate(uvs), np.concatenate(confs)
 
     def _views(
-        self, x: torch.Tensor, uv_1: torch.Tensor, scale: torch.Tensor
+        self, x: torch.Tensor, uv_1: torch.Tensor, scales: torch.Tensor
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pass 2 on images ``x: [B, 3, S, S]`` around the pass-1 keypoints ``uv_1: [B, K, 2]``
-        at zoom ``scale: [B]``: the median over the views of ``uv: [B, K, 2]`` and confidences
-        ``[B, K]``."""
-        cfg, b, size = self.config, len(x), x.shape[-1]
-        # Centre the box (the zoom's shift at the chosen scale), then rotate about the centre.
+        at the zooms ``scales: [F, B]`` (one row per fill): the median over the views (every
+        zoom at every angle) of ``uv: [B, K, 2]`` and confidences ``[B, K]``."""
+        b, size = len(x), x.shape[-1]
         centre = 0.5 * (uv_1.amin(dim=1) + uv_1.amax(dim=1))
-        shift = -scale[:, None] * (centre - (size - 1) / 2.0)
         uv_v, conf_v = [], []
-        for angle in cfg.view_angles_deg:
-            theta = torch.full((b,), math.radians(angle))
-            d = torch.einsum("bij,bj->bi", rotation(theta), shift)
-            uv, conf = self._run(warp_images(x, theta, scale, d))
-            uv_v.append(unmap_points(uv, theta, scale, d, size).numpy())
-            conf_v.append(conf.numpy())
+        for scale in scales:
+            # Centre the box (the zoom's shift at this scale), then rotate about the centre.
+            shift = -scale[:, None] * (centre - (size - 1) / 2.0)
+            for angle in self.config.view_angles_deg:
+                theta = torch.full((b,), math.radians(angle))
+                d = torch.einsum("bij,bj->bi", rotation(theta), shift)
+                uv, conf = self._run(warp_images(x, theta, scale, d))
+                uv_v.append(unmap_points(uv, theta, scale, d, size).numpy())
+                conf_v.append(conf.numpy())
         uv_all, conf_all = np.stack(uv_v, axis=1), np.stack(conf_v, axis=1)
         align_labelings(uv_all, conf_all, self.twin)
-        return np.median(uv_all, axis=1), np.median(conf_all, axis=1)
+        if self.config.combine == "median":
+            return np.median(uv_all, axis=1), np.median(conf_all, axis=1)
+        return combine_views(uv_all, conf_all, self.config.agreement_px)

@@ -14,6 +14,7 @@ from pathlib import Path
 PNP_METHODS = ("sqpnp", "epnp")
 PNP_REFINEMENTS = ("weighted", "lm")
 CONFIDENCES = ("heatmap", "learned")
+VIEW_COMBINATIONS = ("consensus", "median")
 
 
 @dataclass(frozen=True)
@@ -127,36 +128,49 @@ class DetectorConfig:
 
     ``window`` is the half-width (heatmap cells) of the local soft-argmax around each peak;
     0 means the global soft-argmax of training (see :func:`perception.network.local_soft_argmax`).
-    ``view_angles_deg`` are the in-plane rotations of the second pass's views (their keypoints
-    are combined by a per-keypoint median); ``(0.0,)``, the default, is a single second pass,
-    run only on images whose target gets zoomed. ``(-12, 0, 12)`` is the accurate choice: with
-    the phase-4 model on its two validation sets (seeds 7002, 7003) the well-lit median position
-    error fell from 1.75% and 1.70% (one view) to 1.50% and 1.52% of range (five views, -20..20
-    deg: 1.53%, 1.46%), but the detector takes 3.6 times as long per image (12.2 ms instead of
-    3.4 ms on one thread) and the measurement job 1.7 times as long per sample.
+    ``zoom_fill`` and ``view_angles_deg`` define the second pass's views, one per (fill,
+    angle) pair: each view centres the pass-1 box, rotates it in-plane by the angle and, when
+    the target is small, scales the box to fill that fraction of the frame. The default, fills
+    ``(0.55, 0.7)`` at the single angle 0, is two zoomed views, run only on images whose target
+    gets zoomed at one of the fills: with the shipped (phase-7) model on its two validation sets
+    (seeds 7002, 7003) the well-lit median position error was 1.57% and 1.52% of range with the
+    one fill 0.55 (the default before), 1.49% and 1.33% with ``(0.55, 0.7)``; one fill of 0.65
+    or 0.7 instead lowers the poorly lit acceptance (a fuller zoom cuts off keypoints that the
+    first pass placed too far in). Rotated views are the other option: with the phase-4 model
+    three angles ``(-12, 0, 12)`` lowered the well-lit error from 1.75% and 1.70% to 1.50% and
+    1.52% at 3.6 times the detector's time (with phase 7: 1.51% and 1.50%).
+    ``combine``: ``"consensus"`` (per keypoint, the views within ``agreement_px`` of the most
+    confident one, averaged; :func:`perception.detector.combine_views`) or ``"median"``. The
+    plain average of two disagreeing views is a plausible wrong point: on the pipeline's
+    measure grid it more than doubled the estimates off by over 20% of range, consensus did not.
     ``confidence``: ``"heatmap"``, the probability mass of the heatmap within ``max(window, 1)``
     cells of its peak (:func:`perception.network.peak_mass`), or ``"learned"``, the sigmoid of
     the network's confidence head.
-    ``zoom_fill`` 0.55 (was 0.7): on two validation sets of the phase-2 model (seeds 7002, 7003;
-    one view) well-lit acceptance 93.0% -> 96.6% and median position error 1.89% -> 1.74% of
-    range; a fuller zoom cuts off keypoints that the first pass placed too far in.
     """
 
     window: int = 2
     confidence: str = "learned"
-    zoom_fill: float = 0.55
+    zoom_fill: tuple[float, ...] = (0.55, 0.7)
     zoom_max: float = 5.0
     min_zoom: float = 1.25
     view_angles_deg: tuple[float, ...] = (0.0,)
+    combine: str = "consensus"
+    agreement_px: float = 1.0
     batch_size: int = 256
 
     def __post_init__(self) -> None:
-        if not 0 < self.zoom_fill <= 1 or self.zoom_max < 1 or self.min_zoom < 1:
-            raise ValueError("zoom_fill must be in (0, 1], zoom_max and min_zoom >= 1")
+        if not self.zoom_fill or not all(0 < f <= 1 for f in self.zoom_fill):
+            raise ValueError("zoom_fill must hold 1 or more fills in (0, 1]")
+        if self.zoom_max < 1 or self.min_zoom < 1:
+            raise ValueError("zoom_max and min_zoom must be >= 1")
         if self.batch_size < 1:
             raise ValueError("batch_size must be at least 1")
         if self.window < 0:
             raise ValueError("window must be non-negative (0: global soft-argmax)")
+        if self.combine not in VIEW_COMBINATIONS:
+            raise ValueError(f"combine: {self.combine!r} is not one of {list(VIEW_COMBINATIONS)}")
+        if not self.agreement_px > 0:
+            raise ValueError("agreement_px must be positive")
         if self.confidence not in CONFIDENCES:
             raise ValueError(f"confidence: {self.confidence!r} is not one of {list(CONFIDENCES)}")
         if not self.view_angles_deg or not all(abs(a) <= 45.0 for a in self.view_angles_deg):

@@ -9,7 +9,7 @@ from safetensors.torch import save_file
 
 from perception.augment import augment_batch
 from perception.dataset import KeypointData
-from perception.detector import align_labelings
+from perception.detector import align_labelings, combine_views
 from perception.evaluate import state_dependence
 from perception.network import (
     KeypointNet,
@@ -191,6 +191,64 @@ def test_detector_options_are_checked() -> None:
         DetectorConfig(view_angles_deg=())
     with pytest.raises(ValueError, match="view_angles_deg"):
         DetectorConfig(view_angles_deg=(0.0, 90.0))
+    with pytest.raises(ValueError, match="zoom_fill"):
+        DetectorConfig(zoom_fill=())
+    with pytest.raises(ValueError, match="zoom_fill"):
+        DetectorConfig(zoom_fill=(0.55, 1.2))
+    with pytest.raises(ValueError, match="combine"):
+        DetectorConfig(combine="mean")
+    with pytest.raises(ValueError, match="agreement_px"):
+        DetectorConfig(agreement_px=0.0)
+
+
+def test_consensus_averages_agreeing_views_and_drops_the_odd_one() -> None:
+    uv = np.zeros((1, 3, 2, 2))
+    conf = np.array([[[0.5, 0.9], [0.8, 0.2], [0.3, 0.1]]])  # [B, V, K]
+    uv[0, :, 0] = [[10.0, 10.0], [10.4, 10.0], [14.0, 10.0]]  # view 2 took another point
+    uv[0, :, 1] = [[50.0, 50.0], [53.0, 50.0], [50.2, 50.4]]  # view 1 is off, view 0 anchors
+    got_uv, got_conf = combine_views(uv, conf, agreement_px=1.0)
+    assert np.allclose(got_uv[0, 0], [10.2, 10.0]) and np.isclose(got_conf[0, 0], 0.65)
+    assert np.allclose(got_uv[0, 1], [50.1, 50.2]) and np.isclose(got_conf[0, 1], 0.5)
+    # A wide agreement radius is the plain average.
+    wide_uv, wide_conf = combine_views(uv, conf, agreement_px=100.0)
+    assert np.allclose(wide_uv, uv.mean(axis=1)) and np.allclose(wide_conf, conf.mean(axis=1))
+
+
+def test_two_fill_views_are_the_median_of_each_fill_and_skip_large_targets() -> None:
+    from eatraj.commands.measure import DEFAULT_MODEL
+    from perception.detector import KeypointDetector
+    from perception.options import DetectorConfig
+    from render.scene import Scene
+
+    scene = Scene()
+    try:
+        far, near = (scene.render(np.array([-r, 0.4 * r, 0.2 * r]), 5).image for r in (30.0, 8.0))
+    finally:
+        scene.close()
+    images = np.stack([far, near])
+
+    def detect(fills: tuple[float, ...]) -> np.ndarray:
+        return KeypointDetector(DEFAULT_MODEL, DetectorConfig(zoom_fill=fills)).detect(images)
+
+    (uv_a, conf_a), (uv_b, conf_b), (uv_ab, conf_ab) = (
+        detect(f) for f in ((0.55,), (0.7,), (0.55, 0.7))
+    )
+    det = KeypointDetector(DEFAULT_MODEL)
+    with torch.inference_mode():
+        pass_1 = det._run(torch.from_numpy(images).permute(0, 3, 1, 2).float() / 255.0)
+    views = np.stack([uv_a[:1], uv_b[:1]], axis=1)
+    confs = np.stack([conf_a[:1], conf_b[:1]], axis=1)
+    align_labelings(views, confs, det.twin)
+    # The far target: zoomed at both fills; the views differ, and most keypoints agree.
+    gap = np.linalg.norm(views[0, 0] - views[0, 1], axis=-1)
+    assert gap.min() > 0 and np.median(gap) < 1.0
+    expected_uv, expected_conf = combine_views(views, confs, DetectorConfig().agreement_px)
+    assert np.allclose(uv_ab[:1], expected_uv, atol=1e-4)
+    assert np.allclose(conf_ab[:1], expected_conf, atol=1e-5)
+    # The near target fills the frame: no zoom at either fill, pass 1 is kept.
+    for uv, conf in ((uv_a, conf_a), (uv_ab, conf_ab)):
+        assert np.allclose(uv[1], pass_1[0][1].numpy(), atol=1e-4)
+        assert np.allclose(conf[1], pass_1[1][1].numpy(), atol=1e-5)
 
 
 def test_state_dependence_compares_dark_with_lit_and_far_with_near() -> None:
