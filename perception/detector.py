@@ -7,9 +7,8 @@ target is small (the box is below ``f`` of the frame by more than ``min_zoom``),
 the box fills ``f`` of the frame (scale at most ``zoom_max``). Each view's keypoints are mapped
 back with the inverse warp (:func:`perception.augment.unmap_points`); several views are combined
 per keypoint, by consensus (:func:`combine_views`, the default) or by the median (coordinates
-and confidences). An image whose target is too large to be
-zoomed at any fill, with the single angle 0, keeps its pass-1 keypoints (the views would repeat
-pass 1).
+and confidences). An image whose target is too large to be zoomed at any fill, with the single
+angle 0, keeps its pass-1 keypoints (the views would repeat pass 1).
 
 The zoom makes the heatmaps see a far target at several times its pixel size. Views at two
 fills (default ``(0.55, 0.7)``) average out part of the network's pixel error, which differs
@@ -17,9 +16,9 @@ between two scales of the same target: with the shipped model on its two validat
 (docs/perception.md) the well-lit position error fell from 1.57% and 1.52% of range (one view
 at 0.55) to 1.49% and 1.33% (consensus), at the cost of one more network pass on the zoomed
 images. Consensus rather than the plain average, because two views that disagree (one took a
-twin keypoint) average to a plausible wrong point that RANSAC keeps. Rotated
-views (``view_angles_deg``, e.g. ``(-12, 0, 12)``) do the same with in-plane rotations, less
-well per pass. The network is trained on such views (:mod:`perception.augment`: zooms of fill
+twin keypoint) average to a plausible wrong point that RANSAC keeps. Rotated views
+(``view_angles_deg``, e.g. ``(-12, 0, 12)``) do the same with in-plane rotations, less well per
+pass. The network is trained on such views (:mod:`perception.augment`: zooms of fill
 0.55-0.8 and rotations).
 
 The target is nearly symmetric (:mod:`perception.symmetry`), so two views can answer with the
@@ -180,8 +179,8 @@ class KeypointDetector:
         self, x: torch.Tensor, uv_1: torch.Tensor, scales: torch.Tensor
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pass 2 on images ``x: [B, 3, S, S]`` around the pass-1 keypoints ``uv_1: [B, K, 2]``
-        at the zooms ``scales: [F, B]`` (one row per fill): the median over the views (every
-        zoom at every angle) of ``uv: [B, K, 2]`` and confidences ``[B, K]``."""
+        at the zooms ``scales: [F, B]`` (one row per fill): the views (every zoom at every
+        angle) combined per ``config.combine``, ``uv: [B, K, 2]`` and confidences ``[B, K]``."""
         b, size = len(x), x.shape[-1]
         centre = 0.5 * (uv_1.amin(dim=1) + uv_1.amax(dim=1))
         uv_v, conf_v = [], []
