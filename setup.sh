@@ -1,11 +1,16 @@
 #!/usr/bin/env bash
-# Creates .venv (once) and installs eatraj with its dependencies into it.
-# torch is installed first at the pinned CPU build so that no CUDA build is pulled.
+# Creates .venv (once) and installs eatraj with the locked, hash-checked versions of its
+# dependencies (requirements.lock; regenerate it with `.venv/bin/python tools/lock.py`).
+# The lock pins torch to the 2.13.0 CPU build, so no CUDA build is pulled.
 set -euo pipefail
 cd "$(dirname "$0")"
 if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
-.venv/bin/python -m pip install --quiet --upgrade pip
-.venv/bin/python -m pip install --quiet torch==2.13.0
-.venv/bin/python -m pip install --quiet -e '.[dev]'
+.venv/bin/python -m pip install --quiet --require-hashes --no-deps -r requirements.lock
+.venv/bin/python -m pip install --quiet --no-deps --no-build-isolation -e .
+if ! .venv/bin/python -m pip check > /dev/null; then
+  .venv/bin/python -m pip check >&2 || true
+  echo "setup.sh: requirements.lock does not satisfy pyproject.toml; run .venv/bin/python tools/lock.py" >&2
+  exit 1
+fi
