@@ -62,7 +62,6 @@ from __future__ import annotations
 
 import logging
 import time
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -70,6 +69,13 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
+from convex.solve import (
+    SolveReport,
+    StatusPolicy,
+    check_solvers,
+    solve_path,
+    solver_options,
+)
 from planner.model import LinearModel, Model
 from planner.scvx_settings import SCvxSettings
 
@@ -143,6 +149,13 @@ class SCvxResult:
     history: list[dict[str, Any]] = field(default_factory=list)
 
 
+def solver_options_for(settings: SCvxSettings, solver: str) -> dict[str, Any]:
+    """The options of ``solver`` on the SCvx path: the settings' iteration cap, and Clarabel's
+    equilibration switch (:func:`convex.solve.solver_options` holds the one option table)."""
+    extra = {"equilibrate_enable": settings.equilibrate} if solver == "CLARABEL" else {}
+    return solver_options(solver, max_iter=settings.solver_max_iterations, **extra)
+
+
 def linearize_dynamics(
     model: Model, Xbar: np.ndarray, Ubar: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -199,13 +212,9 @@ class SCvx:
         self.model = model
         self.T = int(T)
         self.settings = settings or SCvxSettings()
-        installed = cp.installed_solvers()
-        names = (self.settings.solver, *self.settings.fallback_solvers)
-        unknown = [name for name in names if name not in installed]
-        if unknown:
-            raise ValueError(
-                f"solver {unknown[0]} is not installed (installed: {', '.join(installed)})"
-            )
+        check_solvers((self.settings.solver,), "solver")
+        check_solvers(self.settings.fallback_solvers or ("CLARABEL",), "fallback_solvers")
+        self._path = [(name, solver_options_for(self.settings, name)) for name in self._names()]
         self.cost_value = cost_value
         self.constraints = tuple(constraints)
         n, m = model.n, model.m
@@ -303,7 +312,7 @@ class SCvx:
             if not problem.is_dpp():
                 raise ValueError("SCvx subproblem is not DPP (the cost must be parameter-affine)")
             # Compiles and caches the DPP parameter map (the cache key includes the options).
-            problem.get_problem_data(solver, solver_opts=self.settings.solver_options(solver))
+            problem.get_problem_data(solver, solver_opts=solver_options_for(self.settings, solver))
             self._problems[solver] = problem
         return self._problems[solver]
 
@@ -344,53 +353,34 @@ class SCvx:
         )
         return value + self.settings.penalty * float(np.maximum(self._g(X), 0.0).sum())
 
-    def _solve_subproblem(
-        self, iteration: int
-    ) -> tuple[cp.Problem, str, float, float, int, list[str]]:
-        """Solve with the primary solver, then the fallbacks.
+    def _names(self) -> tuple[str, ...]:
+        """The solver path: the primary solver, then the fallbacks (each once)."""
+        return tuple(dict.fromkeys((self.settings.solver, *self.settings.fallback_solvers)))
 
-        The steps of ``Problem.solve`` are run one by one so that they can be timed: applying
-        the parameters to the compiled problem and unpacking the solution (cvxpy), and the
-        solver call itself.
+    def _solve_subproblem(self, iteration: int) -> SolveReport:
+        """Solve on the one solver path (:func:`convex.solve.solve_path`), each solver on its own
+        compiled copy; a fallback is logged as a warning.
 
-        Returns
-        -------
-        The solved problem, the solver that succeeded, the seconds spent in the solver call,
-        the seconds spent in cvxpy, the solver's iteration count, and the ``"SOLVER: status"``
-        of each solver that failed before it.
+        Raises
+        ------
+        RuntimeError
+            When no solver ends with a status the settings accept (names every status).
         """
-        statuses = []
-        t_cvxpy = 0.0
-        for solver in (self.settings.solver, *self.settings.fallback_solvers):
-            options = self.settings.solver_options(solver)
-            t_start, t_call = time.perf_counter(), 0.0
-            try:
-                problem = self._problem(solver)
-                data, chain, inverse = problem.get_problem_data(solver, solver_opts=options)
-                t_before = time.perf_counter()
-                raw = chain.solve_via_data(problem, data, False, False, options)
-                t_call = time.perf_counter() - t_before
-                with warnings.catch_warnings():  # the status is checked (and logged) below
-                    warnings.simplefilter("ignore", UserWarning)
-                    problem.unpack_results(raw, chain, inverse)
-                status = problem.status
-            except cp.error.SolverError as exc:
-                status = f"solver error ({str(exc).splitlines()[0][:120]})"
-            t_cvxpy += time.perf_counter() - t_start - t_call
-            if status == cp.OPTIMAL:
-                if statuses:
-                    log.warning(
-                        "SCvx iteration %d: %s; used %s", iteration, "; ".join(statuses), solver
-                    )
-                stats = problem.solver_stats
-                iters = int(stats.num_iters) if stats is not None and stats.num_iters else 0
-                return problem, solver, t_call, t_cvxpy, iters, statuses
-            statuses.append(f"{solver}: {status}")
-            log.debug("SCvx iteration %d: %s returned %s", iteration, solver, status)
-        raise RuntimeError(
-            f"SCvx iteration {iteration}: subproblem not solved by any solver "
-            f"({'; '.join(statuses)})"
+        report = solve_path(
+            self._problem,
+            self._path,
+            StatusPolicy.INACCURATE if self.settings.accept_inaccurate else StatusPolicy.OPTIMAL,
+            f"SCvx iteration {iteration}: subproblem",
+            warm_start=self.settings.warm_start,
         )
+        if report.failures:
+            log.warning(
+                "SCvx iteration %d: %s; used %s",
+                iteration,
+                "; ".join(report.failures),
+                report.solver,
+            )
+        return report
 
     # ------------------------------------------------------------------ loop
     def solve(self, x_init: np.ndarray, X: np.ndarray, U: np.ndarray) -> SCvxResult:
@@ -428,7 +418,9 @@ class SCvx:
         for k in range(st.max_iterations):
             t_iter = time.perf_counter()
             self._set_reference(Xbar, Ubar, x_init, Delta)
-            problem, solver, t_solve, t_cvxpy, solver_iters, failures = self._solve_subproblem(k)
+            report = self._solve_subproblem(k)
+            problem = report.problem
+            t_solve = report.solve_seconds
             Xn, Un = self.Xh.value * self.x_scale, self.Uh.value * self.u_scale
             Vn = self.V.value.copy()
             Sn = np.maximum(self.S.value, 0.0) if self.S is not None else S0
@@ -451,11 +443,11 @@ class SCvx:
                 "virtual_control": v_max,
                 "slack": s_max,
                 "violation": self._violation(Xn),
-                "solver": solver,
-                "solver_failures": failures,
-                "solver_iterations": solver_iters,
+                "solver": report.solver,
+                "solver_failures": list(report.failures),
+                "solver_iterations": report.iterations,
                 "solve_seconds": t_solve,
-                "cvxpy_seconds": t_cvxpy,
+                "cvxpy_seconds": report.compile_seconds,
             }
             change = abs(actual) / max(1.0, abs(phi_ref))
             if accepted:

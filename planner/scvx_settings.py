@@ -8,7 +8,6 @@ built.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 
 @dataclass(frozen=True)
@@ -34,6 +33,10 @@ class SCvxSettings:
     equilibrate : Clarabel's own data equilibration. Off by default: the subproblem is
         already scaled by ``x_scale``/``u_scale``, and on the rendezvous equilibration raised
         the interior-point iterations per subproblem from about 20 to about 30.
+    accept_inaccurate : also accept ``optimal_inaccurate`` subproblem solutions (status policy
+        of :func:`convex.solve.solve_path`; default: ``optimal`` only).
+    warm_start : let the solvers reuse their previous data/factorization between iterations
+        (cvxpy's ``warm_start``).
     """
 
     penalty: float = 1e3
@@ -52,6 +55,8 @@ class SCvxSettings:
     fallback_solvers: tuple[str, ...] = ("SCS",)
     solver_max_iterations: int | None = None
     equilibrate: bool = False
+    accept_inaccurate: bool = False
+    warm_start: bool = True
 
     def __post_init__(self) -> None:
         if not self.penalty > 0:
@@ -74,18 +79,3 @@ class SCvxSettings:
             raise ValueError("solver_max_iterations must be at least 1")
         if not self.solver:
             raise ValueError("solver: give a cvxpy solver name")
-
-    def solver_options(self, solver: str) -> dict[str, Any]:
-        """Keyword options for ``solver``: iteration cap, accuracy, equilibration."""
-        cap = self.solver_max_iterations
-        if solver == "CLARABEL":
-            options: dict[str, Any] = {"equilibrate_enable": self.equilibrate}
-            if cap is not None:
-                options["max_iter"] = cap
-            return options
-        if solver == "SCS":
-            options = {"eps_abs": 1e-8, "eps_rel": 1e-8}
-            if cap is not None:
-                options["max_iters"] = cap
-            return options
-        return {} if cap is None else {"max_iter": cap}

@@ -1,20 +1,19 @@
-"""Solving a parametrized cvxpy problem with a fallback chain of installed conic solvers.
+"""The planner's conic solver order for BTR and the Dubins nominal, on the one solver path.
 
-A subproblem is solved with the first solver of ``SOLVER_ORDER`` that is installed; when it
-raises or ends without an optimal status, the next one is tried. When all fail, a
-``RuntimeError`` names the iteration and each solver's status, so the CLI prints one line.
+A subproblem is solved by :func:`convex.solve.solve_path` with the installed solvers of
+``SOLVER_ORDER``, accepting ``optimal`` and ``optimal_inaccurate`` (the policy these callers
+always had); when all fail, the ``RuntimeError`` names the iteration and each solver's status,
+so the CLI prints one line. SCvx (:mod:`planner.scvx`) uses the same path with its own order.
 """
 
 from __future__ import annotations
 
-import time
-
 import cvxpy as cp
+
+from convex.solve import StatusPolicy, solve_path
 
 SOLVER_ORDER = ("CLARABEL", "ECOS", "SCS")
 """Preference order of conic (SOCP-capable) solvers."""
-
-OK = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
 
 
 def available_solvers() -> list[str]:
@@ -36,19 +35,5 @@ def solve_with_fallback(problem: cp.Problem, what: str) -> tuple[str, float, flo
     RuntimeError
         When every available solver fails; the message lists each solver's status.
     """
-    failures = []
-    for solver in available_solvers():
-        start = time.perf_counter()
-        try:
-            problem.solve(solver=solver)
-        except cp.error.SolverError as exc:
-            failures.append(f"{solver}: error ({str(exc).splitlines()[0][:80]})")
-            continue
-        wall = time.perf_counter() - start
-        if problem.status in OK:
-            stats = problem.solver_stats
-            solve_s = float(stats.solve_time) if stats and stats.solve_time else wall
-            solve_s = min(solve_s, wall)
-            return solver, wall - solve_s, solve_s
-        failures.append(f"{solver}: {problem.status}")
-    raise RuntimeError(f"{what}: subproblem not solved ({'; '.join(failures)})")
+    report = solve_path(problem, available_solvers(), StatusPolicy.INACCURATE, what)
+    return report.solver, report.compile_seconds, report.solve_seconds

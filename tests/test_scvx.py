@@ -166,7 +166,7 @@ def test_fallback_solver_takes_over() -> None:
 
 
 def test_every_solver_failing_raises_with_statuses() -> None:
-    with pytest.raises(RuntimeError, match=r"SCvx iteration 0: subproblem not solved .*CLARABEL"):
+    with pytest.raises(RuntimeError, match=r"SCvx iteration 0: subproblem: not solved by any solver .*CLARABEL"):
         run(double_integrator(), replace(SETTINGS, solver_max_iterations=1))
 
 
