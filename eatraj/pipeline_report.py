@@ -280,9 +280,9 @@ def plot_scvx(path: Path, plans: list[dict[str, Any]], dpi: int) -> None:
     plt.close(fig)
 
 
-def _stage_times(out: Path) -> list[list[Any]]:
+def _stage_times(out: Path, names: list[str]) -> list[list[Any]]:
     rows = []
-    for name in ("measure", "envelope", "plan", "evaluate"):
+    for name in names:
         marker = json.loads((out / name / MARKER).read_text())
         rows.append([name, marker["seconds"]])
     return rows
@@ -439,7 +439,7 @@ def write_report(
         report.paragraph(
             "Wall seconds of each stage when it last ran (summary.json has this run's)."
         )
-        report.table(["stage", "seconds"], _stage_times(out))
+        report.table(["stage", "seconds"], _stage_times(out, list(results)))
         run.write_text("report.md", report.markdown())
         run.write_text("report.html", report.html())
     return {"headline": head, "files": ["report.md", "report.html"]}

@@ -13,10 +13,10 @@ import pytest
 
 from eatraj import closed_loop
 from eatraj.cli import main
+from eatraj.pipeline import STAGES
 from planner.cw import ClohessyWiltshire
 
 TINY = Path(__file__).resolve().parents[1] / "data" / "configs" / "pipeline_tiny.toml"
-STAGES = ["measure", "envelope", "plan", "evaluate", "report"]
 ROW_KEYS = {
     "lambda_obs",
     "final_sun_angle_deg",

@@ -15,8 +15,7 @@ import argparse
 from pathlib import Path
 
 from eatraj.job_options import add_job_arguments, job_overrides
-
-STAGES = ("measure", "envelope", "plan", "evaluate", "report")
+from eatraj.pipeline import STAGES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -46,7 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def handler(args: argparse.Namespace) -> int:
     """Resolve the config, run the chain, print where the report is."""
     from eatraj.config import resolve
-    from eatraj.pipeline import run_pipeline
+    from eatraj.pipeline.chain import run_pipeline
     from eatraj.pipeline_config import PipelineConfig
 
     overrides = job_overrides(args)

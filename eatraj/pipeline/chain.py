@@ -1,0 +1,70 @@
+"""Run (or resume) the pipeline: the stages of :data:`eatraj.pipeline.STAGES` chained.
+
+Each name in :data:`eatraj.pipeline.STAGES` is a module ``eatraj.pipeline.<name>`` whose
+``stage(ctx)`` gives the :class:`eatraj.stages.Stage`; :func:`eatraj.stages.run_chain` runs them
+in order, skipping the unchanged ones, and :func:`run_pipeline` writes ``out/summary.json``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+from typing import Any
+
+from eatraj import pipeline, pipeline_report
+from eatraj.config import to_dict
+from eatraj.outputs import RunWriter, package_version
+from eatraj.pipeline.context import Context
+from eatraj.pipeline_config import PipelineConfig
+from eatraj.stages import Stage, run_chain
+
+
+def build_stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
+    """The stage list for ``cfg`` writing under ``out``: one per :data:`eatraj.pipeline.STAGES`.
+
+    Raises
+    ------
+    OSError
+        If the target model or the keypoint model file is missing.
+    """
+    ctx = Context.create(cfg, out)
+    modules = [importlib.import_module(f"{pipeline.__name__}.{name}") for name in pipeline.STAGES]
+    return [module.stage(ctx) for module in modules]
+
+
+def _stage_records(records: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    return {
+        name: {
+            "seconds": 0.0 if rec["skipped"] else rec["seconds"],
+            "skipped": rec["skipped"],
+            "seconds_when_run": rec["seconds"],
+            "key": rec["key"],
+        }
+        for name, rec in records.items()
+    }
+
+
+def run_pipeline(cfg: PipelineConfig, out: Path, from_stage: str | None = None) -> dict[str, Any]:
+    """Run (or resume) the pipeline into ``out``; write and return ``out/summary.json``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``from_stage``; :class:`eatraj.stages.StageError` (a ``ValueError``)
+        naming the stage that failed, with the outputs of the earlier stages kept.
+    """
+    out = Path(out)
+    (out / "summary.json").unlink(missing_ok=True)  # it would describe an earlier run
+    records = run_chain(build_stages(cfg, out), out, from_stage)
+    stages = _stage_records(records)
+    summary = {
+        "version": package_version(),
+        "config": to_dict(cfg),
+        "stages": stages,
+        "total_seconds": sum(s["seconds"] for s in stages.values()),
+        "report": {"markdown": "report/report.md", "html": "report/report.html"},
+        **pipeline_report.headline({name: rec["summary"] for name, rec in records.items()}),
+    }
+    with RunWriter(out) as writer:
+        writer.write_json("summary.json", summary)
+    return summary

@@ -1,0 +1,110 @@
+"""What every pipeline stage is given: the configuration, the run directory and the sensor.
+
+:class:`Context` is built once per run (:meth:`Context.create`) and passed to each stage
+module's ``stage(ctx)``. It holds what several stages share: the resolved rendezvous scenario,
+the perception sensor identity (:class:`Sensor`, part of the measure and evaluate keys) and the
+measurement job on explicit states (:meth:`Context.measurement_job`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eatraj.config import config_hash
+from eatraj.pipeline_config import PipelineConfig
+from perception.options import DetectorConfig, PnPConfig
+from planner.rendezvous_scenario import RendezvousScenario
+from render.scene import SceneConfig
+from render.target import DEFAULT_TARGET
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """What the perception pipeline is: the target and the model (by content), the scene, PnP
+    and detector."""
+
+    target_sha256: str
+    model_sha256: str
+    scene: SceneConfig
+    pnp: PnPConfig
+    detector: DetectorConfig
+
+
+def _sha256(path: Path, what: str) -> str:
+    if not path.is_file():
+        raise OSError(f"{what} not found: {path}")
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@dataclass(frozen=True)
+class Context:
+    """One pipeline run: ``cfg`` written under ``out``.
+
+    Attributes
+    ----------
+    cfg : the pipeline configuration.
+    out : the run directory (``--out``).
+    sensor : the perception sensor's identity (hashed into the job keys).
+    scenario : the rendezvous scenario with the rendered Sun (:attr:`PipelineConfig.scenario`).
+    """
+
+    cfg: PipelineConfig
+    out: Path
+    sensor: Sensor
+    scenario: RendezvousScenario
+
+    @classmethod
+    def create(cls, cfg: PipelineConfig, out: Path) -> Context:
+        """The context of ``cfg`` under ``out``; reads the target and model files' digests.
+
+        Raises
+        ------
+        OSError
+            If the target model or the keypoint model file is missing.
+        """
+        sensor = Sensor(
+            _sha256(DEFAULT_TARGET, "target model"),
+            _sha256(cfg.model_path, "keypoint model"),
+            cfg.scene,
+            cfg.pnp,
+            cfg.detector,
+        )
+        return cls(cfg, Path(out), sensor, cfg.scenario)
+
+    def measurement_job(
+        self, states: np.ndarray, samples: int, seed: int, shard: int, out: Path
+    ) -> Any:
+        """The perception measurement job (render, CNN, PnP) on ``states: [N, 6]`` into ``out``;
+        returns the job's :class:`render.job.JobResult`."""
+        from perception.measure import MeasureTask
+        from render.job import JobSpec, run_job
+
+        cfg = self.cfg
+        task = MeasureTask(str(cfg.model_path), cfg.scene, cfg.pnp, cfg.detector)
+        spec = JobSpec(states, samples, seed, shard)
+        return run_job(
+            task, spec, out, engine=cfg.engine, workers=cfg.workers, scheduler=cfg.scheduler
+        )
+
+
+def job_name(prefix: str, key: Any, states: np.ndarray) -> str:
+    """``<prefix>-<12 hex>``: a job directory named by its key and its states ``[N, 6]``."""
+    digest = hashlib.sha256(f"{config_hash(key)}:".encode() + states.tobytes()).hexdigest()
+    return f"{prefix}-{digest[:12]}"
+
+
+def keep_only(stage_dir: Path, keep: set[str]) -> None:
+    """Remove what an earlier run of the stage left in ``stage_dir``, except ``keep``."""
+    for entry in stage_dir.iterdir():
+        if entry.name in keep:
+            continue
+        if entry.is_dir():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
