@@ -17,6 +17,12 @@ also split into the two lighting groups.
 The state dependence that the planner exploits is summarised by :func:`state_dependence`: the
 ratios ``poorly_lit / well_lit`` and ``far / near`` (last / first range bin) of ``rel_median``,
 ``rel_p90`` and ``kp_median_px``, and the drop in acceptance between the same groups.
+
+Uncertainty: with ``n_boot > 0`` each group also gets ``rel_median_ci`` and ``acceptance_ci``,
+percentile intervals of a cluster bootstrap over *states* (:func:`bootstrap_median`): samples
+of one state share its range and lighting, so they are not independent, and resampling states
+(with all their samples) is what a fresh grid of the same kind would vary. Pooled root seeds
+render the same states again; their samples join the state's cluster.
 """
 
 from __future__ import annotations
@@ -77,17 +83,90 @@ def keypoint_errors_of(
     )
 
 
+def _cluster_draws(
+    clusters: np.ndarray, n_boot: int, level: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cluster index of each value ``[N]`` and how often each of the ``C`` clusters is drawn in
+    each replicate, ``[n_boot, C]`` (``C`` draws with replacement per replicate)."""
+    if clusters.size == 0:
+        raise ValueError("bootstrap: no values")
+    if not 0 < level < 1:
+        raise ValueError(f"bootstrap: level must be in (0, 1), got {level}")
+    labels, idx = np.unique(clusters, return_inverse=True)
+    c = len(labels)
+    draws = np.random.default_rng(seed).multinomial(c, np.full(c, 1.0 / c), size=n_boot)
+    return idx, draws
+
+
+def _interval(replicates: np.ndarray, level: float) -> tuple[float, float]:
+    lo, hi = np.quantile(replicates, [(1 - level) / 2, (1 + level) / 2])
+    return float(lo), float(hi)
+
+
+def bootstrap_median(
+    values: np.ndarray,
+    clusters: np.ndarray,
+    n_boot: int = 2000,
+    level: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float]:
+    """Percentile interval of the median of ``values`` under a cluster bootstrap.
+
+    Each replicate draws the clusters (states) with replacement, each drawn cluster bringing
+    all its values; the replicate's statistic is the weighted median of the values, weighted by
+    how often their cluster was drawn. Vectorized: ``weights: [n_boot, N]``.
+
+    Parameters
+    ----------
+    values : ``[N]`` finite values (e.g. ``||z|| / range`` of accepted samples).
+    clusters : ``[N]`` cluster label of each value (e.g. ``state_index``).
+    n_boot : bootstrap replicates.
+    level : coverage of the interval, in (0, 1).
+    seed : seed of the replicates (the interval is deterministic for a seed).
+
+    Returns
+    -------
+    (lo, hi) : the ``(1 - level) / 2`` and ``(1 + level) / 2`` quantiles of the replicates.
+    """
+    order = np.argsort(values, kind="stable")
+    idx, draws = _cluster_draws(clusters[order], n_boot, level, seed)
+    cum = np.cumsum(draws[:, idx].astype(float), axis=1)  # [n_boot, N]
+    medians = values[order][np.argmax(cum >= cum[:, -1:] / 2.0, axis=1)]
+    return _interval(medians, level)
+
+
+def bootstrap_mean(
+    values: np.ndarray,
+    clusters: np.ndarray,
+    n_boot: int = 2000,
+    level: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float]:
+    """Percentile interval of the mean of ``values: [N]`` under the cluster bootstrap of
+    :func:`bootstrap_median` (e.g. the acceptance, with ``values`` the 0/1 ``ok`` flags)."""
+    idx, draws = _cluster_draws(clusters, n_boot, level, seed)
+    sums = np.bincount(idx, weights=values.astype(float), minlength=draws.shape[1])
+    counts = np.bincount(idx, minlength=draws.shape[1]).astype(float)
+    return _interval((draws @ sums) / (draws @ counts), level)
+
+
 def group_metrics(
-    rows: pd.DataFrame, err: np.ndarray, visible: np.ndarray, select: np.ndarray
+    rows: pd.DataFrame,
+    err: np.ndarray,
+    visible: np.ndarray,
+    select: np.ndarray,
+    n_boot: int = 0,
+    level: float = 0.95,
 ) -> dict[str, Any]:
-    """The metrics of the module docstring for the rows where ``select`` (``[N]`` bool)."""
+    """The metrics of the module docstring for the rows where ``select`` (``[N]`` bool); with
+    ``n_boot > 0`` also the state-bootstrap intervals ``rel_median_ci`` and ``acceptance_ci``."""
     n = int(select.sum())
     if n == 0:
         return {"n": 0}
     e = err[select][visible[select]]
     ok = rows["ok"].to_numpy(bool)[select]
     rel = (rows["z_norm"].to_numpy(float) / rows["range_m"].to_numpy(float))[select][ok]
-    return {
+    out: dict[str, Any] = {
         "n": n,
         "kp_median_px": float(np.median(e)) if e.size else None,
         "kp_p90_px": float(np.quantile(e, 0.9)) if e.size else None,
@@ -95,6 +174,14 @@ def group_metrics(
         "rel_median": float(np.median(rel)) if rel.size else None,
         "rel_p90": float(np.quantile(rel, 0.9)) if rel.size else None,
     }
+    if n_boot > 0:
+        states = rows["state_index"].to_numpy(int)[select]
+        out["n_states"] = int(np.unique(states).size)
+        out["acceptance_ci"] = list(bootstrap_mean(ok, states, n_boot, level))
+        out["rel_median_ci"] = (
+            list(bootstrap_median(rel, states[ok], n_boot, level)) if rel.size else None
+        )
+    return out
 
 
 def summarize(
@@ -104,6 +191,8 @@ def summarize(
     image_size: tuple[int, int],
     lit_deg: float = 60.0,
     dark_deg: float = 120.0,
+    n_boot: int = 0,
+    level: float = 0.95,
 ) -> dict[str, Any]:
     """Metrics for the lighting groups and range bins (module docstring).
 
@@ -117,6 +206,8 @@ def summarize(
         Intrinsics ``[3, 3]`` and ``(height, width)`` of the rendered images.
     lit_deg, dark_deg
         Sun-angle thresholds of the well-lit and poorly lit groups.
+    n_boot, level
+        State-bootstrap replicates and interval coverage (``n_boot = 0``: no intervals).
     """
     err, visible = keypoint_errors_of(rows, camera_matrix, image_size)
     sun = np.degrees(rows["sun_angle_rad"].to_numpy(float))
@@ -125,7 +216,7 @@ def summarize(
     every = np.ones(len(rows), dtype=bool)
 
     def metrics(select: np.ndarray) -> dict[str, Any]:
-        return group_metrics(rows, err, visible, select)
+        return group_metrics(rows, err, visible, select, n_boot, level)
 
     out: dict[str, Any] = {
         "all": metrics(every),
