@@ -33,6 +33,28 @@ the paper's formula is not a length):
     exceeds the bound with probability at most ``1 - bound_level`` (i.i.d. samples, any
     distribution). It exists only when ``bound_level^N <= 1 - bound_confidence``, i.e.
     ``N >= log(1 - bound_confidence) / log(bound_level)`` (59 for 0.95 and 0.95).
+``psi2``
+    the sub-Gaussian tail bound ``t = K sqrt(log(2 / alpha))`` (``alpha = psi2_alpha``) with
+    ``K`` an upper confidence bound on the Orlicz psi_2 norm ``||r||_psi2 = inf {K > 0 :
+    E exp(r^2 / K^2) <= 2}`` of the error norm (:func:`psi2_norm`, :func:`psi2_upper`).
+    Inequality (Markov's inequality applied to ``exp(r^2 / K^2)``): for every ``K >=
+    ||r||_psi2``, ``P(r > t) <= E exp(r^2 / K^2) exp(-t^2 / K^2) <= 2 exp(-t^2 / K^2)``, which
+    is ``alpha`` at ``t = K sqrt(log(2 / alpha))``. Assumptions: the samples of a state are
+    i.i.d. and ``r`` is sub-Gaussian (``||r||_psi2 < inf``: tails at most Gaussian). The plug-in
+    ``K_N`` (the psi_2 norm of the empirical distribution, the smallest ``K`` with
+    ``(1/N) sum_i exp(r_i^2 / K^2) <= 2``) makes the inequality hold exactly for the *observed*
+    samples, but it underestimates the true norm when the sample has not seen the tail. The
+    estimate of ``K`` therefore costs confidence: ``K`` is the ``psi2_confidence`` percentile of
+    ``K_N`` over ``psi2_resamples`` bootstrap resamples of the state's samples (seeded), an
+    asymptotic upper confidence bound at level ``psi2_confidence``, not an exact one (no
+    distribution-free upper bound on ``E exp(r^2 / K^2)`` exists for unbounded ``r``). Claim,
+    under the assumptions and with probability about ``psi2_confidence``: a new sample at that
+    state exceeds ``t`` with probability at most ``alpha``. Two facts bound what it costs in
+    tightness: ``K_N >= max_i r_i / sqrt(log(2 N))``, so ``t >= max_i r_i`` whenever
+    ``N <= 1 / alpha``; and for Gaussian errors (``z ~ N(0, sigma^2 I_3)``) ``||r||_psi2 =
+    2.31 sigma`` and ``t = 4.45 sigma`` at ``alpha = 0.05``, 1.59 times the true 95 % quantile
+    ``2.80 sigma``. It needs ``N >= 5`` accepted samples per state (fewer samples have fewer
+    than 100 distinct bootstrap resamples).
 """
 
 from __future__ import annotations
@@ -61,22 +83,44 @@ ESTIMATORS: dict[str, str] = {
     "above it; no finite-sample guarantee",
     "bound": "order-statistic upper confidence bound on the bound_level quantile of ||z||: with "
     "probability >= bound_confidence a new sample exceeds it with probability <= 1 - bound_level",
+    "psi2": "sub-Gaussian tail bound K sqrt(log(2 / psi2_alpha)) with K a bootstrap upper "
+    "confidence bound (psi2_confidence) on the psi_2 norm of ||z||: if ||z|| is sub-Gaussian, a "
+    "new sample exceeds it with probability <= psi2_alpha",
 }
+
+PSI2_MIN_SAMPLES = 5
+"""Fewest accepted samples per state for ``psi2``: ``N = 5`` has 126 distinct resamples."""
 
 
 @dataclass(frozen=True)
 class EstimatorSettings:
-    """Parameters of the ``quantile`` and ``bound`` estimators (all in ``(0, 1)``)."""
+    """Parameters of the ``quantile``, ``bound`` and ``psi2`` estimators.
+
+    Levels, confidences and ``psi2_alpha`` lie in ``(0, 1)``; ``psi2_resamples >= 1`` bootstrap
+    resamples drawn from ``SeedSequence([psi2_seed])``.
+    """
 
     quantile_level: float = 0.95
     bound_level: float = 0.95
     bound_confidence: float = 0.95
+    psi2_alpha: float = 0.05
+    psi2_confidence: float = 0.95
+    psi2_resamples: int = 200
+    psi2_seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("quantile_level", "bound_level", "bound_confidence"):
+        for name in (
+            "quantile_level",
+            "bound_level",
+            "bound_confidence",
+            "psi2_alpha",
+            "psi2_confidence",
+        ):
             value = getattr(self, name)
             if not 0.0 < value < 1.0:
                 raise ValueError(f"{name} must lie in (0, 1), got {value}")
+        if self.psi2_resamples < 1:
+            raise ValueError(f"psi2_resamples must be at least 1, got {self.psi2_resamples}")
 
     @property
     def bound_min_samples(self) -> int:
@@ -128,6 +172,69 @@ def order_statistic_rank(n: np.ndarray, level: float, confidence: float) -> np.n
     return stats.binom.ppf(confidence, n, level).astype(np.int64) + 1
 
 
+def psi2_norm(r: np.ndarray, group: np.ndarray, n_groups: int, iters: int = 60) -> np.ndarray:
+    """Empirical psi_2 norm of each group of samples: smallest ``K`` with mean ``exp(r^2/K^2) <= 2``.
+
+    Parameters
+    ----------
+    r : ``[S]`` non-negative samples; group : ``[S]`` group of each in ``0..n_groups - 1``
+        (every group non-empty).
+
+    Returns
+    -------
+    K : ``[n_groups]``. Solved for ``s = 1 / K^2`` by Newton's method on the convex, increasing
+    ``g(s) = mean exp(s r^2) - 2`` from ``s_0 = log(2 N) / max r^2`` (where ``g >= 0``), so the
+    iterates decrease monotonically to the root and never overflow (``s r^2 <= log(2 N)``). A
+    group of zeros has ``K = 0``.
+    """
+    r2 = np.asarray(r, dtype=float) ** 2
+    n = np.bincount(group, minlength=n_groups).astype(float)
+    top = np.zeros(n_groups)
+    np.maximum.at(top, group, r2)
+    zero = top == 0.0
+    s = np.log(2.0 * n) / np.where(zero, 1.0, top)
+    for _ in range(iters):
+        e = np.exp(s[group] * r2)
+        g = np.bincount(group, weights=e, minlength=n_groups) / n - 2.0
+        dg = np.bincount(group, weights=e * r2, minlength=n_groups) / n
+        step = np.where(dg > 0, g / np.where(dg > 0, dg, 1.0), 0.0)
+        s = s - step
+        if np.all(np.abs(step) <= 1e-13 * s):
+            break
+    return np.where(zero, 0.0, 1.0 / np.sqrt(np.where(zero, 1.0, s)))
+
+
+def psi2_upper(
+    r: np.ndarray,
+    start: np.ndarray,
+    n: np.ndarray,
+    confidence: float,
+    resamples: int,
+    seed: int,
+) -> np.ndarray:
+    """Bootstrap upper confidence bound on the psi_2 norm of each state's norms.
+
+    ``r: [S]`` norms sorted by state, ``start, n: [M]`` first row and count of each state. The
+    ``confidence`` percentile of :func:`psi2_norm` over ``resamples`` resamples (with
+    replacement, ``n_m`` draws each) of every state; returns ``[M]``.
+    """
+    M = n.size
+    rng = np.random.default_rng(np.random.SeedSequence([seed]))
+    group = np.repeat(np.arange(M), n)
+    K = np.empty((resamples, M))
+    for b in range(resamples):
+        pick = start[group] + np.floor(rng.uniform(size=group.size) * n[group]).astype(np.int64)
+        K[b] = psi2_norm(r[pick], group, M)
+    return np.quantile(K, confidence, axis=0, method="higher")
+
+
+def psi2_tail_size(K: np.ndarray, alpha: float) -> np.ndarray:
+    """Sub-Gaussian tail bound ``t = K sqrt(log(2 / alpha))`` (``P(r > t) <= alpha``)."""
+    if not 0.0 < alpha < 1.0:
+        raise ValueError(f"alpha must lie in (0, 1), got {alpha}")
+    return np.asarray(K, dtype=float) * math.sqrt(math.log(2.0 / alpha))
+
+
 def state_statistics(
     frame: pd.DataFrame,
     estimators: Sequence[str],
@@ -145,7 +252,8 @@ def state_statistics(
     Raises
     ------
     ValueError
-        For an unknown estimator, or ``bound`` at a state with too few accepted samples.
+        For an unknown estimator, or ``bound`` or ``psi2`` at a state with too few accepted
+        samples (the message names the state).
     """
     settings = settings or EstimatorSettings()
     unknown = [e for e in estimators if e not in ESTIMATORS]
@@ -181,6 +289,23 @@ def state_statistics(
             L = 2.0 * mean / math.sqrt(ERROR_DIM)
         elif name == "max":
             L = r[start + n - 1]
+        elif name == "psi2":
+            short = n < PSI2_MIN_SAMPLES
+            if short.any():
+                raise ValueError(
+                    f"estimator psi2 needs at least {PSI2_MIN_SAMPLES} accepted samples per "
+                    f"state; state {index[np.argmax(short)]} has {n[np.argmax(short)]}"
+                )
+            K = psi2_upper(
+                r,
+                start,
+                n,
+                settings.psi2_confidence,
+                settings.psi2_resamples,
+                settings.psi2_seed,
+            )
+            states["psi2_K"] = K
+            L = psi2_tail_size(K, settings.psi2_alpha)
         elif name == "quantile":
             L = _sorted_quantile(r, start, n, settings.quantile_level)
         else:
