@@ -1,32 +1,76 @@
 """The ``eatraj`` command line: discovers the subcommands in :mod:`eatraj.commands`.
 
-Errors caused by the input (bad config, bad file, infeasible problem, failed solver) surface as
-``ValueError``, ``RuntimeError`` or ``OSError`` from the stages; they are printed as one line
-on stderr, ``eatraj <command>: error: <message>``, and the exit code is 1.
+Every error a user can cause is one line on stderr, ``eatraj <command>: error: <message>``,
+and exit code 1:
+
+- command-line errors (unknown option, missing ``--out``, a value of the wrong type): the
+  parser's :meth:`Parser.error` (argparse's own usage block and exit code 2 are not used);
+- a file option naming a directory (``--config``, ``--model``, ``--envelope``, ``--init``,
+  ``envelope show FILE``), a directory option naming a file (``--data``, ``--out``):
+  :func:`check_paths`, before the command runs;
+- errors of the input found by the stages (bad config, bad file, infeasible problem, failed
+  solver), raised as ``ValueError``, ``RuntimeError`` or ``OSError``.
+
+Anything else is a bug: it is reported as one line ``eatraj <command>: internal error:
+<type>: <message>`` (exit 1); ``-v`` also logs its traceback.
+``eatraj --allow-large COMMAND ...`` lifts the size limits of :mod:`render.limits` and
+:mod:`eatraj.limits` for the command (the same as ``EATRAJ_ALLOW_LARGE=1``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
+import os
 import pkgutil
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import NoReturn
 
 from eatraj import commands
+from eatraj.job_options import dask_tls
 from eatraj.outputs import package_version
+from render.limits import ALLOW_LARGE_ENV
+
+FILE_OPTIONS = {"config": "--config", "model": "--model", "envelope": "--envelope", "init": "--init"}
+"""argparse destinations that name an input file, and their flags."""
+DIRECTORY_OPTIONS = {"data": "--data", "out": "--out"}
+"""argparse destinations that name a directory, and their flags."""
+
+log = logging.getLogger("eatraj")
 
 
-def build_parser() -> argparse.ArgumentParser:
+class UsageError(Exception):
+    """A command-line error found by the parser; the message is the whole error line."""
+
+
+class Parser(argparse.ArgumentParser):
+    """``argparse.ArgumentParser`` whose errors are one line and exit code 1 (see :func:`main`).
+
+    Subparsers are built with the same class, so every subcommand behaves alike.
+    """
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{self.prog}: error: {message.splitlines()[0] if message else ''}")
+
+
+def build_parser() -> Parser:
     """The top-level parser with every subcommand module's parsers registered."""
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="eatraj",
         description="Estimation-aware trajectory optimization with set-valued, state-dependent "
         "measurement uncertainty, and a perception-in-the-loop validation pipeline.",
     )
     parser.add_argument("--version", action="version", version=f"eatraj {package_version()}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument(
+        "--allow-large",
+        action="store_true",
+        help=f"lift the size limits (rows, shards, camera, memory, roll-outs; {ALLOW_LARGE_ENV})",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
         module = importlib.import_module(f"{commands.__name__}.{info.name}")
@@ -34,10 +78,57 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def check_paths(args: argparse.Namespace) -> None:
+    """Refuse a directory given where a file is expected and a file where a directory is.
+
+    Raises
+    ------
+    ValueError
+        Naming the option and the path.
+    """
+    files = {**FILE_OPTIONS, "file": "FILE"} if args.command == "envelope" else FILE_OPTIONS
+    for dest, flag in files.items():
+        value = getattr(args, dest, None)
+        if isinstance(value, Path) and value.is_dir():
+            raise ValueError(f"{flag}: {value} is a directory, not a file")
+    for dest, flag in DIRECTORY_OPTIONS.items():
+        value = getattr(args, dest, None)
+        if isinstance(value, Path) and value.exists() and not value.is_dir():
+            raise ValueError(f"{flag}: {value} is a file, not a directory")
+
+
+@contextlib.contextmanager
+def _allow_large(enabled: bool) -> Iterator[None]:
+    """Set ``EATRAJ_ALLOW_LARGE=1`` for the block when ``enabled`` (restored afterwards)."""
+    if not enabled:
+        yield
+        return
+    saved = os.environ.get(ALLOW_LARGE_ENV)
+    os.environ[ALLOW_LARGE_ENV] = "1"
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop(ALLOW_LARGE_ENV, None)
+        else:
+            os.environ[ALLOW_LARGE_ENV] = saved
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``eatraj`` console script; returns the exit code."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as exc:
+        print(str(exc), file=sys.stderr)
+        return 1
+    except SystemExit as exc:  # --help, --version
+        return int(exc.code or 0)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(name)s %(levelname)s: %(message)s",
@@ -45,14 +136,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     name = " ".join(part for part in (args.command, getattr(args, "subcommand", None)) if part)
     try:
-        return int(args.func(args) or 0)
+        check_paths(args)
+        with _allow_large(args.allow_large), dask_tls(args):
+            return int(args.func(args) or 0)
     except (ValueError, RuntimeError, OSError) as exc:
-        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f"eatraj {name}: error: {message}", file=sys.stderr)
+        print(f"eatraj {name}: error: {_first_line(exc)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"eatraj {name}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug: one line for the user, the traceback with -v
+        log.debug("internal error", exc_info=True)
+        print(
+            f"eatraj {name}: internal error: {type(exc).__name__}: {_first_line(exc)}",
+            file=sys.stderr,
+        )
+        return 1
 
 
 if __name__ == "__main__":

@@ -3,12 +3,24 @@
 They are shared by every command that runs render/measurement jobs. They never change the data,
 so they are kept out of the configuration that a job records and hashes (:data:`RUN_OPTIONS`).
 :func:`check_job_fields` validates the job fields that those commands' configs share.
+
+``--tls-ca-file``, ``--tls-cert`` and ``--tls-key`` (PEM files) secure the connection to a
+remote Dask scheduler (``--scheduler tls://HOST:PORT``): :func:`dask_tls` applies them as
+Dask's TLS configuration for the command (:func:`render.engines.tls_config`), so the client is
+built with ``distributed.security.Security`` and refuses unencrypted schedulers. They are not
+config keys (certificates are credentials, not part of a job).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
+
+TLS_OPTIONS = {"tls_ca_file": "--tls-ca-file", "tls_cert": "--tls-cert", "tls_key": "--tls-key"}
+"""argparse destinations of the TLS options and their flags."""
 
 RUN_OPTIONS = ("workers", "engine", "scheduler")
 """Config keys that only choose how a job runs."""
@@ -18,7 +30,43 @@ def add_job_arguments(parser: argparse.ArgumentParser) -> None:
     """Add ``--workers``, ``--engine`` and ``--scheduler`` (defaults ``None``: not given)."""
     parser.add_argument("--workers", type=int, default=None, help="worker processes (0: inline)")
     parser.add_argument("--engine", choices=["local", "dask"], default=None)
-    parser.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://...)")
+    parser.add_argument(
+        "--scheduler", default=None, help="Dask scheduler address (tcp://... or tls://...)"
+    )
+    parser.add_argument("--tls-ca-file", type=Path, default=None, help="Dask TLS: CA file (PEM)")
+    parser.add_argument(
+        "--tls-cert", type=Path, default=None, help="Dask TLS: client certificate (PEM)"
+    )
+    parser.add_argument("--tls-key", type=Path, default=None, help="Dask TLS: client key (PEM)")
+
+
+@contextlib.contextmanager
+def dask_tls(args: argparse.Namespace) -> Iterator[None]:
+    """Apply the command's TLS options (if any) as Dask's configuration for the block.
+
+    Raises
+    ------
+    ValueError
+        Only some of the three options are given, or one is not a readable file.
+    """
+    given = {dest: getattr(args, dest, None) for dest in TLS_OPTIONS}
+    if not any(v is not None for v in given.values()):
+        yield
+        return
+    missing = [TLS_OPTIONS[d] for d, v in given.items() if v is None]
+    if missing:
+        raise ValueError(
+            f"TLS needs --tls-ca-file, --tls-cert and --tls-key ({missing[0]} missing)"
+        )
+    for dest, path in given.items():
+        if not Path(path).is_file():
+            raise ValueError(f"{TLS_OPTIONS[dest]}: {path} is not a file")
+    import dask
+
+    from render.engines import tls_config
+
+    with dask.config.set(tls_config(given["tls_ca_file"], given["tls_cert"], given["tls_key"])):
+        yield
 
 
 def job_overrides(args: argparse.Namespace) -> dict[str, Any]:

@@ -23,6 +23,11 @@ import numpy as np
 
 PSD_TOL = 1e-9
 """Relative tolerance on the smallest eigenvalue of ``Q`` (relative to ``max |eig|``)."""
+MAX_ABS = 1e12
+"""Largest magnitude of an entry of ``Q``, ``b`` or ``c``: a size in metres evaluated on states
+of up to 1e3 m stays far from overflow (the planner squares and scales it)."""
+MAX_STATE_DIM = 64
+"""Largest state dimension an envelope file may declare."""
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,16 @@ def validate_envelope(env: QuadraticEnvelope, state_dim: int | None = None) -> N
         raise ValueError(f"envelope: state_dim is {d}, this problem needs {state_dim}")
     if not (np.all(np.isfinite(env.Q)) and np.all(np.isfinite(env.b)) and np.isfinite(env.c)):
         raise ValueError("envelope: Q, b and c must be finite (found NaN or inf)")
+    largest = max(
+        float(np.max(np.abs(env.Q), initial=0.0)),
+        float(np.max(np.abs(env.b), initial=0.0)),
+        abs(float(env.c)),
+    )
+    if largest > MAX_ABS:
+        raise ValueError(
+            f"envelope: entries of Q, b and c must be at most {MAX_ABS:g} in magnitude "
+            f"(found {largest:.3g})"
+        )
     if not np.allclose(env.Q, env.Q.T, rtol=1e-9, atol=1e-12):
         raise ValueError("envelope: Q is not symmetric")
     eig = np.linalg.eigvalsh(env.Q)
@@ -102,39 +117,82 @@ def envelope_from_dict(data: Any, state_dim: int | None = None) -> QuadraticEnve
     missing = [k for k in ("state_dim", "Q", "b", "c") if k not in data]
     if missing:
         raise ValueError(f"envelope: missing key '{missing[0]}'")
-    try:
-        Q = np.asarray(data["Q"], dtype=float)
-        b = np.asarray(data["b"], dtype=float)
-        c = float(data["c"])
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"envelope: Q, b and c must be numbers ({exc})") from exc
+    dim = data["state_dim"]
+    if type(dim) is not int or not 1 <= dim <= MAX_STATE_DIM:
+        raise ValueError(
+            f"envelope: state_dim must be an integer in 1..{MAX_STATE_DIM}, got {dim!r}"
+        )
+    Q = _numbers(f"Q (state_dim {dim})", data["Q"], (dim, dim))
+    b = _numbers(f"b (state_dim {dim})", data["b"], (dim,))
+    c = _numbers("c", data["c"], ())
+    for key in ("fit", "provenance"):
+        if not isinstance(data.get(key) or {}, dict):
+            raise ValueError(f"envelope: {key} must be a JSON object, got {_kind(data[key])}")
+    for key in ("estimator", "units", "frame"):
+        if key in data and not isinstance(data[key], str):
+            raise ValueError(f"envelope: {key} must be a string, got {_kind(data[key])}")
     env = QuadraticEnvelope(
         Q=Q,
         b=b,
-        c=c,
-        estimator=str(data.get("estimator", "unknown")),
-        units=str(data.get("units", "m")),
-        frame=str(data.get("frame", "hill")),
+        c=float(c),
+        estimator=data.get("estimator", "unknown"),
+        units=data.get("units", "m"),
+        frame=data.get("frame", "hill"),
         fit=dict(data.get("fit") or {}),
         provenance=dict(data.get("provenance") or {}),
     )
-    if data["state_dim"] != env.b.shape[0]:
-        raise ValueError(
-            f"envelope: state_dim {data['state_dim']} does not match b of length {b.shape[0]}"
-        )
     validate_envelope(env, state_dim)
     return env
+
+
+def _kind(value: Any) -> str:
+    """JSON type name of ``value`` for error messages."""
+    names = {bool: "a boolean", int: "a number", float: "a number", str: "a string"}
+    names |= {list: "a list", dict: "an object", type(None): "null"}
+    return names.get(type(value), type(value).__name__)
+
+
+def _numbers(key: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a float array of ``shape`` (JSON numbers only, no booleans or strings).
+
+    Raises
+    ------
+    ValueError
+        Naming ``key``, the expected shape and what was found.
+    """
+    want = "a number" if not shape else f"an array of shape {list(shape)}"
+
+    def numeric(v: Any) -> bool:
+        if isinstance(v, list):
+            return all(numeric(x) for x in v)
+        return isinstance(v, int | float) and not isinstance(v, bool)
+
+    if not numeric(value):
+        raise ValueError(f"envelope: {key} must be {want} of numbers, got {_kind(value)}")
+    try:
+        array = np.asarray(value, dtype=float)
+    except ValueError as exc:
+        raise ValueError(f"envelope: {key} must be {want} (ragged nesting)") from exc
+    if array.shape != shape:
+        raise ValueError(f"envelope: {key} must be {want}, got shape {list(array.shape)}")
+    return array
 
 
 def load_envelope(path: Path, state_dim: int | None = None) -> QuadraticEnvelope:
     """Load and validate an envelope JSON file (see :func:`envelope_from_dict`)."""
     path = Path(path)
     try:
-        data = json.loads(path.read_text())
+        data = json.loads(path.read_bytes())
     except FileNotFoundError as exc:
         raise ValueError(f"envelope file not found: {path}") from exc
+    except IsADirectoryError as exc:
+        raise ValueError(f"envelope file {path} is a directory, not a file") from exc
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"envelope file {path} is not UTF-8 JSON text") from exc
     except json.JSONDecodeError as exc:
         raise ValueError(f"envelope file {path} is not valid JSON: {exc}") from exc
+    except OSError as exc:
+        raise ValueError(f"envelope file {path} cannot be read: {exc.strerror}") from exc
     try:
         return envelope_from_dict(data, state_dim)
     except ValueError as exc:

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors import safe_open
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 from torch import Tensor
 from torch.nn import functional as F
@@ -220,24 +220,51 @@ def _save_checkpoint(
 def _load_checkpoint(
     path: Path, net: KeypointNet, opt: torch.optim.Adam, config_digest: str
 ) -> tuple[int, list[dict[str, Any]]]:
-    with safe_open(str(path), framework="pt") as fh:
-        meta = fh.metadata()
-        if meta.get("config_hash") != config_digest:
-            raise ValueError(
-                f"{path.parent} holds a training run with a different configuration or dataset; "
-                "use another --out directory"
-            )
-        tensors = {k: fh.get_tensor(k) for k in fh.keys()}
-    net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
-    steps = {int(k): v for k, v in json.loads(meta["steps"]).items()}
-    for i, p in enumerate(p for g in opt.param_groups for p in g["params"]):
-        if i in steps:
-            opt.state[p] = {
-                "step": torch.tensor(steps[i]),
-                "exp_avg": tensors[f"opt.{i}.exp_avg"],
-                "exp_avg_sq": tensors[f"opt.{i}.exp_avg_sq"],
-            }
-    return int(meta["epoch"]), json.loads(meta["history"])
+    """Restore ``net`` and ``opt`` from a checkpoint; returns ``(epoch, history)``.
+
+    Raises
+    ------
+    ValueError
+        The checkpoint belongs to another configuration, or it is truncated or damaged (one
+        line naming it; the run directory is left as it is).
+    """
+    damaged = ValueError(
+        f"checkpoint {path} is damaged or truncated; remove it to restart the training "
+        "from scratch, or use another --out"
+    )
+    try:
+        with safe_open(str(path), framework="pt") as fh:
+            meta = fh.metadata() or {}
+            same_run = meta.get("config_hash") == config_digest
+            tensors = {k: fh.get_tensor(k) for k in fh.keys()} if same_run else {}
+    except (SafetensorError, OSError) as exc:
+        raise damaged from exc
+    if not same_run:
+        raise ValueError(
+            f"{path.parent} holds a training run with a different configuration or dataset; "
+            "use another --out directory"
+        )
+    try:
+        net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
+        steps = {int(k): float(v) for k, v in json.loads(meta["steps"]).items()}
+        state = {}
+        for i, p in enumerate(p for g in opt.param_groups for p in g["params"]):
+            if i in steps:
+                exp_avg, exp_avg_sq = tensors[f"opt.{i}.exp_avg"], tensors[f"opt.{i}.exp_avg_sq"]
+                if exp_avg.shape != p.shape or exp_avg_sq.shape != p.shape:
+                    raise damaged
+                state[p] = {
+                    "step": torch.tensor(steps[i]),
+                    "exp_avg": exp_avg,
+                    "exp_avg_sq": exp_avg_sq,
+                }
+        epoch, history = int(meta["epoch"]), json.loads(meta["history"])
+    except (KeyError, RuntimeError, TypeError, ValueError) as exc:
+        raise damaged from exc
+    if not isinstance(history, list) or not 0 <= epoch <= len(history):
+        raise damaged
+    opt.state.update(state)
+    return epoch, history
 
 
 def _lr_at(config: TrainConfig, epoch: int) -> float:
@@ -281,6 +308,12 @@ def train(
     torch.use_deterministic_algorithms(True)
     torch.manual_seed(config.seed)
     train_rows, hold_rows = split_indices(data, config.holdout_fraction, config.seed)
+    if train_rows.size < config.batch_size:
+        raise ValueError(
+            f"{train_rows.size} training samples (after holding out {hold_rows.size}) are fewer "
+            f"than batch_size {config.batch_size}: no training step would run; lower batch_size "
+            "or render more samples"
+        )
     net = KeypointNet(len(data.keypoint_names)).to(memory_format=torch.channels_last)
     opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     out = Path(out)

@@ -8,14 +8,17 @@ File layout: the network's ``state_dict`` tensors, plus string metadata
 - ``image_size``: JSON ``[height, width]`` the network was trained on,
 - ``provenance``: JSON object (dataset path and manifest hash, seed, epochs, command, metrics).
 
-Loading checks the format tag, the architecture and that every tensor name and shape matches the
-network built from the metadata, and raises ``ValueError`` with one clear line otherwise.
-Nothing here unpickles anything.
+Loading checks the format tag and the types and bounds of the metadata (at most
+:data:`MAX_KEYPOINTS` keypoints, image sides in :data:`IMAGE_SIDE_RANGE`, so a crafted file
+cannot size a huge network), the architecture, the keypoints a caller expects, every tensor's
+name and shape (read from the header before any tensor is) and that every weight is finite, and
+raises ``ValueError`` with one clear line otherwise. Nothing here unpickles anything.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,6 +30,10 @@ from safetensors.torch import save_file
 from perception.network import ARCHITECTURE, KeypointNet, build_network
 
 FORMAT = "eatraj-keypoint-weights"
+MAX_KEYPOINTS = 256
+"""Most keypoints a weights file may declare (the shipped target has 17)."""
+IMAGE_SIDE_RANGE = (16, 4096)
+"""Smallest and largest image side (pixels) a weights file may declare."""
 
 
 @dataclass(frozen=True)
@@ -85,32 +92,79 @@ def read_info(path: Path) -> ModelInfo:
     if meta.get("format") != FORMAT:
         raise ValueError(f"{path} is not an eatraj keypoint weights file (format tag missing)")
     try:
-        return ModelInfo(
-            architecture=meta["architecture"],
-            keypoints=tuple(json.loads(meta["keypoints"])),
-            image_size=tuple(json.loads(meta["image_size"])),
-            provenance=json.loads(meta.get("provenance", "{}")),
-        )
-    except (KeyError, json.JSONDecodeError, TypeError) as exc:
+        return info_from_metadata(meta)
+    except ValueError as exc:
         raise ValueError(f"{path} has malformed metadata ({exc})") from exc
 
 
-def load_weights(
-    path: Path, expect_architecture: str = ARCHITECTURE
-) -> tuple[KeypointNet, ModelInfo]:
-    """Load a network from ``path`` in eval mode.
+def _json_field(meta: dict[str, str], key: str, default: str | None = None) -> Any:
+    text = meta.get(key, default)
+    if text is None:
+        raise ValueError(f"'{key}' missing")
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"'{key}' is not JSON: {exc}") from exc
+
+
+def info_from_metadata(meta: dict[str, str]) -> ModelInfo:
+    """The :class:`ModelInfo` of a weights file's string metadata, type- and bound-checked.
 
     Raises
     ------
     ValueError
-        If the file is corrupted, is not a keypoint weights file, names another architecture
-        than ``expect_architecture``, or its tensors do not match the architecture.
+        Naming the first field that is missing, of the wrong type or out of bounds.
+    """
+    architecture = meta.get("architecture")
+    if not isinstance(architecture, str) or not architecture:
+        raise ValueError("'architecture' missing")
+    keypoints = _json_field(meta, "keypoints")
+    if not isinstance(keypoints, list) or not all(isinstance(k, str) for k in keypoints):
+        raise ValueError("'keypoints' must be a list of names")
+    if not 1 <= len(keypoints) <= MAX_KEYPOINTS or len(set(keypoints)) != len(keypoints):
+        raise ValueError(f"'keypoints' must be 1..{MAX_KEYPOINTS} distinct names")
+    size = _json_field(meta, "image_size")
+    lo, hi = IMAGE_SIDE_RANGE
+    if not (
+        isinstance(size, list)
+        and len(size) == 2
+        and all(type(v) is int and lo <= v <= hi for v in size)
+    ):
+        raise ValueError(f"'image_size' must be [height, width], integers in {lo}..{hi}")
+    provenance = _json_field(meta, "provenance", "{}")
+    if not isinstance(provenance, dict):
+        raise ValueError("'provenance' must be a JSON object")
+    return ModelInfo(architecture, tuple(keypoints), (size[0], size[1]), provenance)
+
+
+def load_weights(
+    path: Path,
+    expect_architecture: str = ARCHITECTURE,
+    expect_keypoints: Sequence[str] | None = None,
+) -> tuple[KeypointNet, ModelInfo]:
+    """Load a network from ``path`` in eval mode.
+
+    ``expect_keypoints``: the keypoint names the caller needs (e.g. the target model's), checked
+    before the network is built; ``None`` accepts any.
+
+    Raises
+    ------
+    ValueError
+        If the file is corrupted, is not a keypoint weights file, has malformed metadata, names
+        another architecture than ``expect_architecture`` or other keypoints than
+        ``expect_keypoints``, its tensors do not match the architecture, or a weight is not
+        finite.
     """
     path = Path(path)
     info = read_info(path)
     if info.architecture != expect_architecture:
         raise ValueError(
             f"{path} holds architecture {info.architecture!r}, expected {expect_architecture!r}"
+        )
+    if expect_keypoints is not None and tuple(info.keypoints) != tuple(expect_keypoints):
+        raise ValueError(
+            f"{path} detects {len(info.keypoints)} keypoints {list(info.keypoints[:3])}..., "
+            f"the target model has {len(expect_keypoints)} {list(expect_keypoints[:3])}..."
         )
     net = build_network(info.architecture, len(info.keypoints))
     expected = net.state_dict()
@@ -124,15 +178,21 @@ def load_weights(
                     f"{path} does not match {info.architecture}: missing {missing[:3]}, "
                     f"unexpected {extra[:3]}"
                 )
+            for name in sorted(names):
+                shape = tuple(fh.get_slice(name).get_shape())
+                if shape != tuple(expected[name].shape):
+                    raise ValueError(
+                        f"{path} does not match {info.architecture}: {name} has shape "
+                        f"{shape}, expected {tuple(expected[name].shape)}"
+                    )
             state = {name: fh.get_tensor(name) for name in names}
     except SafetensorError as exc:
         raise ValueError(f"{path} is corrupted ({exc})") from exc
     for name, tensor in state.items():
-        if tensor.shape != expected[name].shape:
-            raise ValueError(
-                f"{path} does not match {info.architecture}: {name} has shape "
-                f"{tuple(tensor.shape)}, expected {tuple(expected[name].shape)}"
-            )
+        if tensor.dtype != expected[name].dtype:
+            raise ValueError(f"{path}: {name} is {tensor.dtype}, expected {expected[name].dtype}")
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise ValueError(f"{path}: {name} holds non-finite weights (NaN or inf)")
     net.load_state_dict(state)
     net.eval()
     return net, info

@@ -25,6 +25,12 @@ from dataclasses import dataclass
 import numpy as np
 
 UP_FALLBACK_DEG = 1.0
+MAX_SIDE_PX = 16384
+"""Largest image side (pixels) a camera may have (the pixel count has its own, softer limit in
+:mod:`render.limits`)."""
+FOV_RANGE_DEG = (0.5, 170.0)
+"""Allowed vertical field of view: a pinhole needs ``0 < fov < 180``; outside these bounds the
+focal length is degenerate (``f = (H / 2) / tan(fov / 2)`` is below 0.1 px or absurdly long)."""
 
 
 @dataclass(frozen=True)
@@ -40,6 +46,21 @@ class Intrinsics:
     fov_deg: float = 30.0
     near: float = 0.5
     far: float = 200.0
+
+    def __post_init__(self) -> None:
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"{name} must be an integer number of pixels, got {value!r}")
+            if not 1 <= value <= MAX_SIDE_PX:
+                raise ValueError(f"{name} must be in 1..{MAX_SIDE_PX} pixels, got {value}")
+        if not FOV_RANGE_DEG[0] <= self.fov_deg <= FOV_RANGE_DEG[1]:
+            raise ValueError(
+                f"fov_deg must be in [{FOV_RANGE_DEG[0]:g}, {FOV_RANGE_DEG[1]:g}] degrees, "
+                f"got {self.fov_deg!r}"
+            )
+        if not (0 < self.near < self.far and math.isfinite(self.far)):
+            raise ValueError(f"need 0 < near < far (finite), got near {self.near}, far {self.far}")
 
     @property
     def focal_px(self) -> float:

@@ -13,6 +13,13 @@ they complete; the job writes each one as it arrives, so the order does not matt
   retried ``RETRIES`` times (a lost worker re-runs its shard elsewhere). With a remote scheduler
   the workers must be able to import this package; results travel back to the caller, so no
   shared file system is needed.
+
+Trust: Dask sends pickled tasks to the scheduler's workers and this process unpickles their
+results, so a scheduler address must point at a cluster you trust. Its connection can be
+encrypted and authenticated with TLS: :func:`tls_config` gives the Dask configuration
+(``distributed.comm.tls.*``, ``require-encryption``) for a CA file and a client certificate and
+key; the client is then built with ``distributed.security.Security`` from that configuration
+and only accepts a ``tls://`` scheduler.
 """
 
 from __future__ import annotations
@@ -105,6 +112,9 @@ class LocalEngine(Engine):
 class DaskEngine(Engine):
     """``dask.distributed`` on ``scheduler``, or on a ``LocalCluster`` of ``workers`` processes."""
 
+    connect_timeout_s = 10.0
+    """How long a client waits for a remote scheduler."""
+
     def __init__(self, workers: int, scheduler: str | None) -> None:
         self.workers = max(workers, 1)
         self.scheduler = scheduler
@@ -116,6 +126,11 @@ class DaskEngine(Engine):
         from dask.distributed import Client, LocalCluster
 
         logging.getLogger("distributed").setLevel(logging.WARNING)
+        if self.scheduler is None and dask.config.get("distributed.comm.require-encryption"):
+            raise ValueError(
+                "the TLS options apply to a remote --scheduler tls://...; the local Dask "
+                "cluster runs on this machine without them"
+            )
         if self.scheduler is None:
             # The workers' statistical profiler samples every 10 ms and takes the GIL from
             # the Python-heavy shard loop; a render job does not need it.
@@ -133,11 +148,27 @@ class DaskEngine(Engine):
             )
             self._client = self._stack.enter_context(Client(cluster))
         else:
+            from distributed.security import Security
+
+            security = Security()
+            if security.require_encryption and not self.scheduler.startswith("tls://"):
+                raise ValueError(
+                    f"TLS is configured, so the scheduler address must start with tls:// "
+                    f"(got {self.scheduler})"
+                )
+            if self.scheduler.startswith("tls://") and not security.tls_ca_file:
+                raise ValueError(
+                    f"scheduler {self.scheduler} uses TLS: give --tls-ca-file, --tls-cert and "
+                    "--tls-key"
+                )
             try:
-                self._client = self._stack.enter_context(Client(self.scheduler, timeout=10))
-            except (OSError, TimeoutError) as exc:
+                self._client = self._stack.enter_context(
+                    Client(self.scheduler, timeout=self.connect_timeout_s, security=security)
+                )
+            except (OSError, TimeoutError, ValueError, TypeError) as exc:
+                message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
                 raise OSError(
-                    f"cannot reach the Dask scheduler at {self.scheduler}: {exc}"
+                    f"cannot reach the Dask scheduler at {self.scheduler}: {message}"
                 ) from exc
         return self
 
@@ -153,13 +184,28 @@ class DaskEngine(Engine):
             yield future.result()
 
 
+def tls_config(ca_file: str, cert: str, key: str) -> dict[str, Any]:
+    """Dask configuration for a TLS client: CA file, client certificate and key (PEM paths).
+
+    Apply it with ``dask.config.set(tls_config(...))``; it also sets
+    ``distributed.comm.require-encryption``, so only a ``tls://`` scheduler is accepted.
+    """
+    return {
+        "distributed.comm.require-encryption": True,
+        "distributed.comm.tls.ca-file": str(ca_file),
+        "distributed.comm.tls.client.cert": str(cert),
+        "distributed.comm.tls.client.key": str(key),
+    }
+
+
 def make_engine(kind: str, workers: int, scheduler: str | None = None) -> Engine:
     """The engine ``kind`` (``"local"`` or ``"dask"``) with ``workers`` workers.
 
     Raises
     ------
     ValueError
-        Unknown kind, negative worker count, or a scheduler address with the local engine.
+        Unknown kind, negative worker count, or a scheduler address with the local engine, or
+        one that is not ``tcp://``, ``tls://`` or ``host:port``.
     """
     if workers < 0:
         raise ValueError("workers must be non-negative")
@@ -168,5 +214,17 @@ def make_engine(kind: str, workers: int, scheduler: str | None = None) -> Engine
             raise ValueError("--scheduler needs --engine dask")
         return Engine() if workers == 0 else LocalEngine(workers)
     if kind == "dask":
+        if scheduler is not None:
+            check_scheduler_address(scheduler)
         return DaskEngine(workers, scheduler)
     raise ValueError(f"unknown engine {kind!r} (use 'local' or 'dask')")
+
+
+def check_scheduler_address(address: str) -> None:
+    """Raise ``ValueError`` unless ``address`` looks like ``tcp://host:port``, ``tls://host:port``
+    or ``host:port`` (the forms a Dask client connects to)."""
+    rest = address.split("://", 1)[1] if "://" in address else address
+    scheme = address.split("://", 1)[0] if "://" in address else "tcp"
+    host, _, port = rest.rpartition(":")
+    if scheme not in ("tcp", "tls") or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"scheduler address {address!r} is not tcp://HOST:PORT or tls://HOST:PORT")

@@ -12,10 +12,13 @@ runs over the last axis fastest (C order).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+
+from render.limits import check_states
 
 
 def product(*axes: np.ndarray) -> np.ndarray:
@@ -72,14 +75,26 @@ class GridConfig:
     states: list[list[float]] = field(default_factory=list)
 
 
+def grid_size(grid: GridConfig) -> int:
+    """Number of states ``S`` of a grid config, computed from its axis lengths (nothing built)."""
+    if grid.kind == "list":
+        return len(grid.states)
+    axes = (grid.range_m, grid.azimuth_deg, grid.elevation_deg)
+    if grid.kind == "cartesian":
+        axes = (grid.x_m, grid.y_m, grid.z_m)
+    return math.prod(len(a) for a in (*axes, grid.vx, grid.vy, grid.vz))
+
+
 def states_from_grid(grid: GridConfig) -> np.ndarray:
     """The states ``[S, 6]`` of a grid config.
 
     Raises
     ------
     ValueError
-        If the grid has zero states or a listed state does not have 6 values.
+        If the grid has zero states, more than the limit of :mod:`render.limits` (checked
+        before the grid is built), or a listed state does not have 6 values.
     """
+    check_states(grid_size(grid))
     if grid.kind == "spherical":
         states = spherical_grid(
             grid.range_m,

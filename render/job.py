@@ -36,7 +36,15 @@ import numpy as np
 import pandas as pd
 
 from render.engines import make_engine
-from render.manifest import Dataset, images_name, job_hash, shard_name
+from render.limits import JobLimits, check_job, check_loaded_images
+from render.manifest import (
+    Dataset,
+    directory_lock,
+    images_name,
+    job_hash,
+    shard_name,
+    verified_bytes,
+)
 from render.randomization import sample_seed
 
 log = logging.getLogger(__name__)
@@ -186,6 +194,11 @@ class Task(ABC):
         """Extra, non-hashed manifest entries (renderer name, intrinsics, versions)."""
         return {}
 
+    def image_bytes(self) -> int:
+        """Bytes of one image the task keeps (``H * W * 3``), 0 when it keeps none; the job
+        checks its size limits with it."""
+        return 0
+
 
 @dataclass(frozen=True)
 class ShardFiles:
@@ -306,6 +319,7 @@ def run_job(
     config: dict[str, Any] | None = None,
     image_compression: int = 1,
     progress: bool | None = None,
+    limits: JobLimits | None = None,
 ) -> JobResult:
     """Run (or resume) a dataset job into ``out``.
 
@@ -326,16 +340,29 @@ def run_job(
         Deflate level 0-9 of the per-shard image files.
     progress
         tqdm bar (``True``), periodic log lines (``False``); ``None``: a bar on a terminal.
+    limits
+        Size limits (:mod:`render.limits`) checked before anything is written; ``None``: the
+        limits in force (:func:`render.limits.job_limits`).
+
+    The task's states, the size limits and the engine's options are checked, the engine is
+    started and ``out`` is locked (:func:`render.manifest.directory_lock`) before the manifest
+    is written, so a refused job leaves nothing on disk.
 
     Raises
     ------
     ValueError
-        ``out`` holds a different job or unrelated files.
+        ``out`` holds a different job or unrelated files, is in use by another job, the job is
+        above a size limit, or the engine options are invalid.
     OSError
-        ``out`` cannot be written.
+        ``out`` cannot be written, or the Dask scheduler cannot be reached.
     """
     start, cpu_start = time.perf_counter(), time.process_time()
+    out = Path(out)
     task.check_states(spec.states)
+    check_job(
+        spec.states.shape[0], spec.samples_per_state, spec.shard_size, task.image_bytes(), limits
+    )
+    pool = make_engine(engine, workers, scheduler)
     header = {
         "task": task.name,
         "task_config": task.describe(),
@@ -343,20 +370,25 @@ def run_job(
         "config": config or {},
         "image_compression": image_compression,
     }
-    dataset = Dataset.open_or_create(Path(out), header, task.manifest_info(), spec.n_shards)
-    pending = dataset.pending_shards()
-    meter = ProgressMeter(len(pending), spec.shard_size, task.name, progress)
     worker_seconds = worker_cpu = 0.0
-    if pending:
-        with make_engine(engine, workers, scheduler) as pool:
-            args = [(task, spec.shard(k), image_compression) for k in pending]
-            for files in pool.map_unordered(process_shard, args):
-                dataset.write_shard(files)
-                worker_seconds += files.seconds
-                worker_cpu += files.cpu_seconds
-                meter.update(files.n_rows)
-    meter.close()
-    manifest = dataset.finish()
+    with directory_lock(out):
+        dataset = Dataset.open_existing(out, header)
+        pending = list(range(spec.n_shards)) if dataset is None else dataset.pending_shards()
+        meter = ProgressMeter(len(pending), spec.shard_size, task.name, progress)
+        if pending:
+            # The engine starts (and a scheduler is reached) before the first manifest is
+            # written, so a job refused by its engine leaves nothing behind.
+            with pool:
+                if dataset is None:
+                    dataset = Dataset.create(out, header, task.manifest_info(), spec.n_shards)
+                args = [(task, spec.shard(k), image_compression) for k in pending]
+                for files in pool.map_unordered(process_shard, args):
+                    dataset.write_shard(files)
+                    worker_seconds += files.seconds
+                    worker_cpu += files.cpu_seconds
+                    meter.update(files.n_rows)
+        meter.close()
+        manifest = dataset.finish()
     return JobResult(
         out=Path(out),
         n_rows=spec.n_items,
@@ -414,28 +446,93 @@ class ProgressMeter:
             self.bar.close()
 
 
+def _shard_entry(out: Path, manifest: dict[str, Any], k: int) -> dict[str, Any]:
+    entry = manifest["shards"].get(str(k))
+    if not isinstance(entry, dict):
+        raise ValueError(f"dataset {out}: manifest.json lists no shard {k}; re-run the job")
+    return entry
+
+
 def read_rows(out: Path) -> pd.DataFrame:
     """All rows of a complete dataset directory, in row order (shard by shard).
+
+    Every shard's bytes are checked against the SHA-256 of the manifest before they are decoded.
 
     Raises
     ------
     ValueError
-        If the directory holds no manifest or the job is not complete.
+        If the directory holds no manifest, the job is not complete, or a shard is missing,
+        damaged (checksum) or unreadable; the message names the file. Re-running the job that
+        wrote the dataset re-makes the damaged shards.
     """
-    manifest = Dataset.read_manifest(Path(out))
+    out = Path(out)
+    manifest = Dataset.read_manifest(out)
     if not manifest.get("complete"):
         raise ValueError(f"dataset {out} is not complete; re-run the job to finish it")
-    frames = [pd.read_parquet(Path(out) / shard_name(k)) for k in range(manifest["n_shards"])]
+    frames = []
+    for k in range(manifest["n_shards"]):
+        name = shard_name(k)
+        data = verified_bytes(out, name, _shard_entry(out, manifest, k).get("sha256"))
+        try:
+            frames.append(pd.read_parquet(io.BytesIO(data)))
+        except Exception as exc:  # noqa: BLE001 (any decoder error of a checked file)
+            raise ValueError(
+                f"dataset {out}: {name} is not a readable parquet file ({exc})"
+            ) from exc
     return pd.concat(frames, ignore_index=True)
 
 
+def _decode_images(out: Path, name: str, data: bytes) -> np.ndarray:
+    """``images: [n, H, W, 3]`` uint8 of an image file's checked bytes; one-line errors."""
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            images = npz["images"]
+    except (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError) as exc:
+        raise ValueError(f"dataset {out}: {name} is not a readable image file ({exc})") from exc
+    if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
+        raise ValueError(
+            f"dataset {out}: {name} holds {images.dtype} {list(images.shape)}, not uint8 images"
+        )
+    return images
+
+
 def load_images(out: Path, rows: pd.DataFrame) -> np.ndarray:
-    """Images ``[len(rows), H, W, 3]`` uint8 referenced by ``rows`` of the dataset ``out``."""
+    """Images ``[len(rows), H, W, 3]`` uint8 referenced by ``rows`` of the dataset ``out``.
+
+    Only the image files the manifest records are read (a reference such as ``../x.npz`` is
+    refused), each checked against its SHA-256 before it is decoded; the memory for the images
+    is checked against :mod:`render.limits` first.
+
+    Raises
+    ------
+    ValueError
+        A reference to a file that is not one of the dataset's image files, an index out of
+        range, or a missing, damaged or unreadable image file (the message names it).
+    """
+    out = Path(out)
+    manifest = Dataset.read_manifest(out)
+    known = {}
+    for k in range(manifest["n_shards"]):
+        entry = manifest["shards"].get(str(k))
+        if isinstance(entry, dict) and entry.get("images_sha256") is not None:
+            known[images_name(k)] = entry["images_sha256"]
+    names = rows["image_file"].to_numpy()
+    indices = rows["image_index"].to_numpy()
+    stray = sorted({str(n) for n in names} - set(known))
+    if stray:
+        raise ValueError(
+            f"dataset {out}: rows reference {stray[0]!r}, which is not an image file of this "
+            "dataset's manifest"
+        )
+    camera = manifest.get("camera") or {}
+    size = int(camera.get("width", 0)) * int(camera.get("height", 0)) * 3
+    check_loaded_images(len(rows), size)
     cache: dict[str, np.ndarray] = {}
     images = []
-    for name, index in zip(rows["image_file"], rows["image_index"], strict=True):
+    for name, index in zip(names, indices, strict=True):
         if name not in cache:
-            with np.load(Path(out) / name, allow_pickle=False) as data:
-                cache[name] = data["images"]
+            cache[name] = _decode_images(out, name, verified_bytes(out, name, known[name]))
+        if not 0 <= index < len(cache[name]):
+            raise ValueError(f"dataset {out}: image_index {index} is outside {name}")
         images.append(cache[name][index])
     return np.stack(images)

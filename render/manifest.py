@@ -14,15 +14,32 @@ its files are present with the recorded SHA-256 checksums. A job killed at any i
 at worst a temporary file (removed on the next run) or a renamed shard not yet in the manifest
 (recomputed: shards are deterministic). A second run of the same job therefore resumes and ends
 with exactly the expected rows; a different job (header hash) in the same directory is refused.
+
+Concurrency: a job holds an exclusive ``flock`` on the dataset directory itself (no lock file
+is written) from before it reads the manifest until it ends; a second job into the same
+directory, of this or another process, is refused at once with one line ("in use by another
+job") and writes nothing. The lock dies with its process, so a killed job never leaves it
+behind. Temporaries are named ``.tmp-<file>.<pid>`` after the process that writes them; a
+resumed job removes only those of this program whose process is no longer alive.
+
+Reading: every shard and image file read back is checked against the SHA-256 the manifest
+records (:func:`verified_bytes`); a damaged file is one error line naming it, and re-running
+the job that wrote the dataset re-makes exactly the damaged shards (resume recomputes every
+shard whose files do not match their checksums).
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import fcntl
 import hashlib
 import json
 import os
 import platform
+import re
 import time
+from collections.abc import Iterator
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -30,6 +47,10 @@ from typing import Any
 MANIFEST = "manifest.json"
 FORMAT = "eatraj-dataset/1"
 TMP_PREFIX = ".tmp-"
+_TEMPORARY = re.compile(
+    r"^\.tmp-(manifest\.json|shard-\d{5,}\.parquet|shard-\d{5,}\.images\.npz)\.(\d+)$"
+)
+"""Names of this program's temporaries: ``.tmp-<file>.<pid of the writer>``."""
 
 
 def shard_name(k: int) -> str:
@@ -71,6 +92,76 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def _pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists on this machine (``kill(pid, 0)``)."""
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+@contextlib.contextmanager
+def directory_lock(out: Path) -> Iterator[None]:
+    """Hold an exclusive lock on the dataset directory ``out`` for the block.
+
+    Creates ``out`` (and missing parents) when needed and, when the block raises, removes the
+    directories it created that are still empty, so a refused job leaves nothing behind.
+
+    Raises
+    ------
+    ValueError
+        Another job holds the lock.
+    OSError
+        ``out`` exists and is not a directory, or cannot be created.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OSError(f"cannot write to output directory {out}: not a directory")
+    created: list[Path] = []
+    for folder in reversed([out, *out.parents]):
+        if not folder.exists():
+            try:
+                folder.mkdir()
+            except FileExistsError:
+                continue
+            except OSError as exc:
+                _remove_empty(created)
+                raise OSError(f"cannot write to output directory {out}: {exc.strerror}") from exc
+            created.append(folder)
+    fd = os.open(out, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise ValueError(
+                    f"output directory {out} is in use by another job; wait for it to end or "
+                    "use another --out"
+                ) from exc
+            raise
+        try:
+            yield
+        except BaseException:
+            _remove_empty(created)
+            raise
+    finally:
+        os.close(fd)
+
+
+def _remove_empty(created: list[Path]) -> None:
+    """Remove the directories of ``created`` (in creation order) that are empty, deepest first."""
+    for folder in reversed(created):
+        try:
+            folder.rmdir()
+        except OSError:
+            return
+
+
 def atomic_write(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file in the same directory and a rename."""
     tmp = path.with_name(f"{TMP_PREFIX}{path.name}.{os.getpid()}")
@@ -83,6 +174,46 @@ def atomic_write(path: Path, data: bytes) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def remove_dead_temporaries(out: Path) -> list[Path]:
+    """Remove this program's temporaries in ``out`` whose writing process is not alive.
+
+    Only regular files named ``.tmp-<dataset file>.<pid>`` (see :func:`atomic_write`) count;
+    symlinks, folders and other names are left alone. Returns the removed paths.
+    """
+    removed = []
+    for path in sorted(out.glob(f"{TMP_PREFIX}*")):
+        match = _TEMPORARY.match(path.name)
+        if match is None or path.is_symlink() or not path.is_file():
+            continue
+        if _pid_alive(int(match.group(2))):
+            continue
+        path.unlink(missing_ok=True)
+        removed.append(path)
+    return removed
+
+
+def verified_bytes(out: Path, name: str, sha256: Any) -> bytes:
+    """The bytes of the dataset file ``out/name``, checked against its recorded ``sha256``.
+
+    Raises
+    ------
+    ValueError
+        The file is missing, not a regular file, or its SHA-256 differs (one line naming it).
+    """
+    path = out / name
+    if not path.is_file():
+        raise ValueError(
+            f"dataset {out}: {name} is missing; re-run the job that wrote the dataset to re-make it"
+        )
+    data = path.read_bytes()
+    if not isinstance(sha256, str) or hashlib.sha256(data).hexdigest() != sha256:
+        raise ValueError(
+            f"dataset {out}: {name} is damaged (its SHA-256 does not match manifest.json); "
+            "re-run the job that wrote the dataset to re-make it"
+        )
+    return data
 
 
 class Dataset:
@@ -104,44 +235,51 @@ class Dataset:
             raise ValueError(f"{path} is not a valid dataset manifest: {exc}") from exc
         if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
             raise ValueError(f"{path} is not an {FORMAT} manifest")
+        n_shards, shards = manifest.get("n_shards"), manifest.get("shards")
+        if not (type(n_shards) is int and n_shards >= 1 and isinstance(shards, dict)):
+            raise ValueError(f"{path} is damaged (n_shards or shards missing or malformed)")
         return manifest
 
     @classmethod
-    def open_or_create(
-        cls, out: Path, header: dict[str, Any], info: dict[str, Any], n_shards: int
-    ) -> Dataset:
-        """Open ``out`` for the job ``header`` (resume) or create it.
+    def open_existing(cls, out: Path, header: dict[str, Any]) -> Dataset | None:
+        """The dataset of the job ``header`` in ``out`` (resume), or ``None`` when ``out`` is
+        missing or empty. Writes nothing but the removal of this program's temporaries of dead
+        processes; call it under :func:`directory_lock`.
 
         Raises
         ------
         ValueError
             ``out`` holds a different job, or files but no manifest.
         OSError
-            ``out`` cannot be created or written.
+            ``out`` is not a directory.
         """
-        digest = job_hash(header)
+        if out.exists() and not out.is_dir():
+            raise OSError(f"cannot write to output directory {out}: not a directory")
+        if not out.exists():
+            return None
+        remove_dead_temporaries(out)
         if (out / MANIFEST).exists():
             manifest = cls.read_manifest(out)
+            digest = job_hash(header)
             if manifest.get("job_hash") != digest:
                 raise ValueError(
                     f"output directory {out} holds a different job (manifest hash "
                     f"{str(manifest.get('job_hash'))[:12]}, this job {digest[:12]}); "
                     "use another --out"
                 )
-            dataset = cls(out, manifest)
-            dataset._remove_temporaries()
-            return dataset
-        if out.exists() and not out.is_dir():
-            raise OSError(f"cannot write to output directory {out}: not a directory")
-        if out.is_dir() and any(out.iterdir()):
+            return cls(out, manifest)
+        if any(out.iterdir()):
             raise ValueError(f"output directory {out} is not empty and holds no dataset manifest")
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise OSError(f"cannot write to output directory {out}: {exc.strerror}") from exc
+        return None
+
+    @classmethod
+    def create(
+        cls, out: Path, header: dict[str, Any], info: dict[str, Any], n_shards: int
+    ) -> Dataset:
+        """Write the first manifest of the job ``header`` into the (empty) directory ``out``."""
         manifest = {
             "format": FORMAT,
-            "job_hash": digest,
+            "job_hash": job_hash(header),
             **header,
             **info,
             "versions": versions(),
@@ -157,17 +295,13 @@ class Dataset:
             raise OSError(f"cannot write to output directory {out}: {exc.strerror}") from exc
         return dataset
 
-    def _remove_temporaries(self) -> None:
-        for path in self.out.glob(f"{TMP_PREFIX}*"):
-            path.unlink(missing_ok=True)
-
     def _save(self) -> None:
         text = json.dumps(self.manifest, indent=2, allow_nan=False, default=str) + "\n"
         atomic_write(self.out / MANIFEST, text.encode())
 
     def _shard_ok(self, k: int) -> bool:
         entry = self.manifest["shards"].get(str(k))
-        if entry is None:
+        if not isinstance(entry, dict) or not isinstance(entry.get("sha256"), str):
             return False
         files = {shard_name(k): entry["sha256"]}
         if entry.get("images_sha256") is not None:

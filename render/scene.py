@@ -29,6 +29,7 @@ import numpy as np
 
 from render.camera import Intrinsics, look_at, project, view_matrix
 from render.lights import Sun
+from render.limits import check_camera
 from render.randomization import CameraNoise, EarthBackground, random_attitude, sample_streams
 from render.renderer import TinyRenderer
 from render.rotations import quaternion_matrix
@@ -51,6 +52,7 @@ class SceneConfig:
             raise ValueError("keypoint_margin_m must be non-negative")
         if not 1 <= self.supersample <= 4:
             raise ValueError("supersample must be in 1..4")
+        check_camera(self.camera.width, self.camera.height, self.supersample)
 
 
 @dataclass(frozen=True)

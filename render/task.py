@@ -91,6 +91,10 @@ class RenderTask(Task):
             "keypoint_names": list(target.keypoint_names),
         }
 
+    def image_bytes(self) -> int:
+        cam = self.scene_config.camera
+        return cam.width * cam.height * 3 if self.keep_images else 0
+
     def check_states(self, states: np.ndarray) -> None:
         """Refuse camera positions inside the target's bounding sphere (or at its centre)."""
         radius = load_target().bounding_radius

@@ -129,7 +129,5 @@ def test_envelope_file_validation(tmp_path: Path) -> None:
 
 
 def test_cli_help_lists_commands(capsys: pytest.CaptureFixture[str]) -> None:
-    with pytest.raises(SystemExit) as exc:
-        main(["--help"])
-    assert exc.value.code == 0
+    assert main(["--help"]) == 0
     assert "eatraj" in capsys.readouterr().out

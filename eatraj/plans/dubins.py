@@ -16,6 +16,7 @@ import numpy as np
 
 from eatraj.config import check_sweep
 from eatraj.figures import save_error_figures
+from eatraj.limits import MAX_GAMMA, check_rollouts, check_sweep_bound
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,8 @@ class DubinsPlanConfig:
         check_sweep("gamma", self.gamma)
         if self.rollouts < 1:
             raise ValueError(f"rollouts must be >= 1, got {self.rollouts}")
+        check_sweep_bound("gamma", self.gamma, MAX_GAMMA)
+        check_rollouts(self.rollouts)
         positive = {"dt": self.dt, "epsilon": self.epsilon, "alpha": self.alpha}
         positive |= {"v_max": self.v_max, "omega_max": self.omega_max}
         positive |= {"u1_max": self.u1_max, "u2_max": self.u2_max}

@@ -16,6 +16,7 @@ import numpy as np
 
 from eatraj.config import check_sweep
 from eatraj.figures import draw_keepout_and_sun, save_error_figures
+from eatraj.limits import MAX_LAMBDA_OBS, check_rollouts, check_sweep_bound
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
 
@@ -42,6 +43,8 @@ class RendezvousPlanConfig:
         check_sweep("lambda_obs", self.lambda_obs)
         if self.rollouts < 1:
             raise ValueError(f"rollouts must be >= 1, got {self.rollouts}")
+        check_sweep_bound("lambda_obs", self.lambda_obs, MAX_LAMBDA_OBS)
+        check_rollouts(self.rollouts)
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
 
