@@ -14,6 +14,7 @@ import math
 import os
 import shutil
 import tempfile
+from collections.abc import Mapping
 from importlib import metadata
 from pathlib import Path
 from types import TracebackType
@@ -59,6 +60,40 @@ def dumps_json(data: Any) -> str:
     """Indented, standard JSON (NaN/inf become null; numpy values become plain numbers)."""
     plain = json.loads(json.dumps(data, default=_json_default))
     return json.dumps(_finite_or_none(plain), indent=2, allow_nan=False) + "\n"
+
+
+def _writable_anchor(path: Path) -> Path:
+    """``path`` if it exists, else its nearest existing parent (where it would be created)."""
+    anchor = path.absolute()
+    while not anchor.exists() and anchor != anchor.parent:
+        anchor = anchor.parent
+    return anchor
+
+
+def check_out_dir(
+    out: Path, option: str = "--out", inputs: Mapping[str, Path] | None = None
+) -> None:
+    """Refuse an output directory before any computation: one that is a file, cannot be
+    written, or is (or lies inside) one of the ``inputs`` directories (option name -> path).
+
+    Raises
+    ------
+    ValueError
+        Naming ``option`` and the problem.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{option} {out} exists and is not a directory")
+    anchor = _writable_anchor(out)
+    if not anchor.is_dir() or not os.access(anchor, os.W_OK | os.X_OK):
+        raise ValueError(f"{option} {out}: cannot write to {anchor}")
+    resolved = out.resolve()
+    for name, path in (inputs or {}).items():
+        source = Path(path).resolve()
+        if resolved == source or source in resolved.parents:
+            raise ValueError(
+                f"{option} {out} is the {name} directory or inside it; choose another directory"
+            )
 
 
 class RunWriter:

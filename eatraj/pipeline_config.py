@@ -10,11 +10,13 @@ command:
   perception-in-the-loop evaluation, so the sensor that is learned is the sensor that is flown;
 - ``[measure]``: the state grid (render's :class:`render.grids.GridConfig`), samples per state,
   seed, shard size;
-- ``[envelope]``: the options of ``eatraj envelope fit`` (its ``data`` and ``out`` are set by the
-  pipeline);
+- ``[envelope]``: the envelope fit's options (:class:`envelope.options.EnvelopeOptions`: those
+  of ``eatraj envelope fit`` but ``data`` and ``out``, which are the measure stage's dataset and
+  the envelope stage's directory);
 - ``[plan]``: the ``lambda_obs`` sweep and the rendezvous scenario
   (:class:`planner.rendezvous_scenario.RendezvousScenario`) and SCvx settings; the scenario's Sun is ``scene.sun.direction``;
-- ``[evaluate]``: roll-outs and seed of both closed-loop evaluations;
+- ``[evaluate]``: the closed loop (or the replay) of every plan, roll-outs and seed of both
+  measurement sources, ``[evaluate.loop]`` the closed loop's settings;
 - ``[report]``: figure resolution.
 
 ``workers``, ``engine`` and ``scheduler`` say where the jobs run, not what they compute: they are
@@ -30,10 +32,11 @@ from typing import Literal
 
 import numpy as np
 
-from eatraj.commands.envelope import EnvelopeFitConfig
-from eatraj.commands.measure import DEFAULT_MODEL
 from eatraj.job_options import check_job_fields
+from envelope.options import EnvelopeOptions
 from perception.options import DetectorConfig, PnPConfig
+from perception.shipped import DEFAULT_MODEL
+from planner.closed_loop import ClosedLoopConfig
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
 from render.grids import GridConfig, states_from_grid
@@ -58,8 +61,9 @@ class PipelineGrid(GridConfig):
 
 
 @dataclass(frozen=True)
-class PipelineEnvelope(EnvelopeFitConfig):
-    """``[envelope]``: ``eatraj envelope fit``'s options and defaults (``lp``, 20% held out) with
+class PipelineEnvelope(EnvelopeOptions):
+    """``[envelope]``: the envelope fit's options (:class:`envelope.options.EnvelopeOptions`,
+    those of ``eatraj envelope fit`` without ``data`` and ``out``) and defaults (``lp``, 20% held out) with
     these changes: the per-state size is the 95% ``quantile`` of ``||z||`` instead of the ``max``
     (the worst of 16 samples is set by rare PnP outliers, which are more frequent on the unlit
     side, so it exaggerates the lighting against the range; docs/pipeline.md has both outcomes);
@@ -113,21 +117,33 @@ class PlanStageConfig:
 
 @dataclass(frozen=True)
 class EvaluateStageConfig:
-    """``[evaluate]``: (a) observer Monte Carlo with measurements from the envelope's output
-    sets, (b) perception in the loop (render + CNN + PnP at every node of every roll-out)."""
+    """``[evaluate]``: fly every plan with (a) measurements from the envelope's output sets and
+    (b) perception in the loop (render + CNN + PnP at the true state of every node of every
+    roll-out). ``mode = "closed_loop"`` (default): the closed loop of :mod:`planner.closed_loop`
+    (``[evaluate.loop]``: estimator, gate, LQR, disturbances), ``loop_envelope_rollouts`` for
+    (a), rendered in batches of ``chunk_size`` per node on a persistent pool; ``"replay"``: the
+    truth follows the plan and only the observer runs (``envelope_rollouts`` for (a), the
+    measurement job in shards of ``shard_size`` for (b)). docs/closed-loop.md."""
 
+    mode: Literal["closed_loop", "replay"] = "closed_loop"
     envelope_rollouts: int = 10_000
+    loop_envelope_rollouts: int = 2000
     perception_rollouts: int = 50
     seed: int = 2
     shard_size: int = 150
+    chunk_size: int = 25
+    loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
 
     def __post_init__(self) -> None:
-        if self.envelope_rollouts < 2 or self.perception_rollouts < 2:
-            raise ValueError("envelope_rollouts and perception_rollouts must be at least 2")
+        if min(self.envelope_rollouts, self.loop_envelope_rollouts, self.perception_rollouts) < 2:
+            raise ValueError(
+                "envelope_rollouts, loop_envelope_rollouts and perception_rollouts must be at "
+                "least 2"
+            )
         if self.seed < 0:
             raise ValueError("seed must be non-negative")
-        if self.shard_size < 1:
-            raise ValueError("shard_size must be at least 1")
+        if self.shard_size < 1 or self.chunk_size < 1:
+            raise ValueError("shard_size and chunk_size must be at least 1")
 
 
 @dataclass(frozen=True)
@@ -161,12 +177,6 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         if self.workers < 0:
             raise ValueError("workers must be non-negative (0: in this process)")
-        for key in ("data", "out"):
-            if getattr(self.envelope, key) is not None:
-                raise ValueError(
-                    f"envelope.{key} is set by the pipeline (the measure stage's dataset and "
-                    "the envelope stage's directory); remove it"
-                )
         sun = np.asarray(self.scene.sun.direction, dtype=float)
         planned = np.asarray(self.plan.scenario.sun, dtype=float)
         default = np.asarray(RendezvousScenario().sun, dtype=float)

@@ -30,9 +30,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from perception.detector import DetectorConfig, KeypointDetector
-from perception.pnp import PnPConfig, estimate_pose
-from render.job import ShardOutput, Task, WorkItem
+from perception.options import DetectorConfig, PnPConfig
+from perception.shipped import DEFAULT_MODEL
+from render.job import JobResult, JobSpec, ShardOutput, Task, WorkItem, run_job
 from render.scene import SceneConfig
 from render.target import load_target
 from render.task import RenderTask, sample_columns
@@ -56,7 +56,7 @@ class MeasureTask(Task):
 
     def __post_init__(self) -> None:
         self._render: RenderTask | None = None
-        self._detector: KeypointDetector | None = None
+        self._detector: Any = None
         self._model_sha256 = file_sha256(Path(self.model_path))
 
     def __getstate__(self) -> dict[str, Any]:
@@ -90,7 +90,9 @@ class MeasureTask(Task):
         from perception.weights import load_weights
 
         RenderTask(self.scene_config).check_states(states)
-        self._check_image_size(tuple(load_weights(Path(self.model_path))[1].image_size))
+        names = load_target().keypoint_names
+        _, info = load_weights(Path(self.model_path), expect_keypoints=names)
+        self._check_image_size(tuple(info.image_size))
 
     def _check_image_size(self, image_size: tuple[int, int]) -> None:
         cam = self.scene_config.camera
@@ -103,6 +105,8 @@ class MeasureTask(Task):
     def setup(self) -> None:
         import torch
 
+        from perception.detector import KeypointDetector
+
         torch.set_num_threads(1)
         self._render = RenderTask(self.scene_config, keep_images=False)
         self._render.setup()
@@ -110,6 +114,8 @@ class MeasureTask(Task):
         self._check_image_size(tuple(self._detector.image_size))
 
     def process(self, items: Sequence[WorkItem]) -> ShardOutput:
+        from perception.pnp import estimate_pose
+
         if self._render is None or self._detector is None:
             self.setup()
         samples = self._render.render_items(items)
@@ -140,3 +146,36 @@ class MeasureTask(Task):
             cols[f"det{k}_conf"] = conf[:, k]
         rows = pd.concat([rows, pd.DataFrame(cols)], axis=1)
         return ShardOutput(rows=rows, images=images if self.keep_images else None)
+
+
+def run_measurement(
+    spec: JobSpec,
+    out: Path,
+    model: Path | None = None,
+    scene: SceneConfig | None = None,
+    pnp: PnPConfig | None = None,
+    detector: DetectorConfig | None = None,
+    *,
+    keep_images: bool = False,
+    **job: Any,
+) -> JobResult:
+    """Run (or resume) the measurement job of the sensor's parts on ``spec`` into ``out``.
+
+    Parameters
+    ----------
+    spec : the states ``[S, 6]``, samples per state, root seed and shard size.
+    out : the dataset directory.
+    model, scene, pnp, detector : the sensor: keypoint weights (default :data:`DEFAULT_MODEL`),
+        the rendered scene, the PnP and detector settings (defaults: their dataclasses').
+    keep_images : also store the rendered images in the shards.
+    job : the job's keywords of :func:`render.job.run_job` (``engine``, ``workers``,
+        ``scheduler``, ``config``, ``image_compression``, ...).
+    """
+    task = MeasureTask(
+        str(model if model is not None else DEFAULT_MODEL),
+        scene if scene is not None else SceneConfig(),
+        pnp if pnp is not None else PnPConfig(),
+        detector if detector is not None else DetectorConfig(),
+        keep_images,
+    )
+    return run_job(task, spec, out, **job)

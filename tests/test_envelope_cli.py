@@ -222,3 +222,42 @@ def test_states_without_accepted_samples_can_be_left_out(
         tmp_path / "none",
         "no state has an accepted sample",
     )
+
+
+def test_library_fit_equals_the_command(sun_dataset: Path, tmp_path: Path) -> None:
+    """``envelope.fit_dataset`` is what the command runs: the same envelope and diagnostics."""
+    from envelope.fit_dataset import fit_dataset
+    from envelope.options import EnvelopeOptions
+
+    out = tmp_path / "run"
+    assert main(["envelope", "fit", "--data", str(sun_dataset), "--out", str(out)]) == 0
+    fit = fit_dataset(sun_dataset, EnvelopeOptions(figures=False), "test")
+    written = load_envelope(out / "envelope.json", state_dim=6)
+    env = fit.envelopes["max"]
+    np.testing.assert_array_equal(env.Q, written.Q)
+    assert env.c == written.c and fit.primary == "max"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["dataset"] == fit.dataset
+
+
+def test_out_is_checked_before_the_fit(
+    sun_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--out`` the dataset itself (or inside it), or a file, is refused before computing and
+    the dataset's files stay as they were."""
+    before = {p.name: p.read_bytes() for p in sun_dataset.iterdir() if p.is_file()}
+    for out in (sun_dataset, sun_dataset / "fit"):
+        _fails(
+            ["envelope", "fit", "--data", str(sun_dataset), "--out", str(out)],
+            capsys,
+            tmp_path / "never",
+            "is the --data directory or inside it",
+        )
+    assert {p.name: p.read_bytes() for p in sun_dataset.iterdir() if p.is_file()} == before
+    assert not (sun_dataset / "fit").exists()
+    a_file = tmp_path / "file"
+    a_file.write_text("mine")
+    capsys.readouterr()
+    assert main(["envelope", "fit", "--data", str(sun_dataset), "--out", str(a_file)]) == 1
+    assert "not a directory" in capsys.readouterr().err
+    assert a_file.read_text() == "mine"

@@ -134,7 +134,7 @@ def test_bad_config_names_the_key(tmp_path: Path, capsys: pytest.CaptureFixture)
     assert not out.exists()
     cfg = _config(tmp_path, {"[envelope]\n": '[envelope]\ndata = "somewhere"\n'})
     assert main(["pipeline", "--config", str(cfg), "--out", str(out)]) == 1
-    assert "envelope.data is set by the pipeline" in capsys.readouterr().err
+    assert "unknown config key 'envelope.data'" in capsys.readouterr().err
 
 
 @pytest.mark.slow

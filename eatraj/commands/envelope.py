@@ -12,66 +12,21 @@ envelope file.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from eatraj.config import resolve, to_dict
-
-COORDS = tuple(f"x{i}" for i in range(6))
-ESTIMATOR_NAMES = ("paper", "subgaussian", "max", "quantile", "bound")
+from envelope.options import ESTIMATOR_NAMES, EnvelopeOptions
 
 
 @dataclass(frozen=True)
-class EnvelopeFitConfig:
-    """Options of ``eatraj envelope fit`` (see docs/envelope.md)."""
+class EnvelopeFitConfig(EnvelopeOptions):
+    """Options of ``eatraj envelope fit`` (see docs/envelope.md): the envelope package's
+    :class:`envelope.options.EnvelopeOptions` with the dataset and output directories."""
 
     data: Path | None = None
     out: Path | None = None
-    form: Literal["lp", "lsq"] = "lp"
-    estimators: list[str] = field(default_factory=lambda: ["max"])
-    coords: list[str] = field(default_factory=lambda: list(COORDS))
-    holdout: float = 0.2
-    margin: float = 0.0
-    max_gap: float | None = None
-    weight: Literal["uniform", "samples"] = "uniform"
-    empty_states: Literal["error", "drop"] = "error"
-    method: Literal["auto", "direct", "cg"] = "auto"
-    compare: bool = True
-    seed: int = 0
-    lsq_solver: Literal["CLARABEL", "SCS"] = "CLARABEL"
-    quantile_level: float = 0.95
-    bound_level: float = 0.95
-    bound_confidence: float = 0.95
-    figures: bool = True
-
-    def __post_init__(self) -> None:
-        if not self.estimators:
-            raise ValueError("estimators: give at least one")
-        for name in self.estimators:
-            if name not in ESTIMATOR_NAMES:
-                raise ValueError(
-                    f"estimators: unknown '{name}' (known: {', '.join(ESTIMATOR_NAMES)})"
-                )
-        if len(set(self.estimators)) != len(self.estimators):
-            raise ValueError("estimators: each estimator once")
-        if not self.coords or len(set(self.coords)) != len(self.coords):
-            raise ValueError("coords: give distinct coordinates")
-        for name in self.coords:
-            if name not in COORDS:
-                raise ValueError(f"coords: unknown '{name}' (known: {', '.join(COORDS)})")
-        if not 0.0 <= self.holdout < 1.0:
-            raise ValueError(f"holdout must lie in [0, 1), got {self.holdout}")
-        if self.margin < 0:
-            raise ValueError(f"margin must be >= 0, got {self.margin}")
-        if self.max_gap is not None and self.max_gap <= self.margin:
-            raise ValueError(
-                f"infeasible options: max_gap={self.max_gap} must exceed margin={self.margin}"
-            )
-        for name in ("quantile_level", "bound_level", "bound_confidence"):
-            if not 0.0 < getattr(self, name) < 1.0:
-                raise ValueError(f"{name} must lie in (0, 1), got {getattr(self, name)}")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -193,132 +148,13 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     return {name: getattr(args, name) for name in names}
 
 
-def run_fit(args: argparse.Namespace) -> int:
-    """Handler of ``eatraj envelope fit``."""
-    cfg = resolve(EnvelopeFitConfig, args.config, _overrides(args))
-    if cfg.data is None:
-        raise ValueError("no dataset: give --data DIR (or data in the config file)")
-    if cfg.out is None:
-        raise ValueError("no output directory: give --out DIR (or out in the config file)")
-    import numpy as np
-
-    from eatraj.outputs import RunWriter, package_version
-    from envelope.dataset import read_dataset
-    from envelope.diagnostics import compare_forms, envelope_diagnostics, holdout_split
-    from envelope.envelope_file import validate_envelope
-    from envelope.features import n_features
-    from envelope.figures import plot_envelope
-    from envelope.fit import FitOptions, fit_envelope
-    from envelope.statistics import ESTIMATORS, EstimatorSettings, state_statistics
-
-    dataset = read_dataset(cfg.data, drop_empty_states=cfg.empty_states == "drop")
-    settings = EstimatorSettings(cfg.quantile_level, cfg.bound_level, cfg.bound_confidence)
-    stats = state_statistics(dataset.frame, cfg.estimators, settings)
-    M = len(stats.states)
-    train, hold = holdout_split(M, cfg.holdout, cfg.seed)
-    coords = [COORDS.index(c) for c in cfg.coords]
-    need = n_features(len(coords))
-    if train.size < need:
-        raise ValueError(
-            f"infeasible options: holdout={cfg.holdout} leaves {train.size} of {M} states for "
-            f"training, the quadratic in {len(coords)} coordinates needs at least {need}"
-        )
-    X = stats.X()
-    weights = np.ones(M) if cfg.weight == "uniform" else stats.states["n_accepted"].to_numpy(float)
-    forms = [cfg.form] + ([f for f in ("lp", "lsq") if f != cfg.form] if cfg.compare else [])
-    version = package_version()
-    provenance = {
-        "dataset": str(Path(cfg.data).resolve()),
-        "manifest_hash": dataset.manifest_hash,
-        "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
-        "version": version,
-    }
-    results: dict[str, Any] = {}
-    envelopes = {}
-    for name in cfg.estimators:
-        L = stats.sizes(name)
-        fits = {}
-        for form in forms:
-            options = FitOptions(
-                form=form,
-                method=cfg.method,
-                margin=cfg.margin,
-                max_gap=cfg.max_gap,
-                lsq_solver=cfg.lsq_solver,
-            )
-            fits[form] = fit_envelope(X[train], L[train], coords, weights[train], options)
-        primary = fits[cfg.form]
-        diag = envelope_diagnostics(
-            primary, X, L, train, hold, stats.sample_state, stats.sample_norm
-        )
-        fit_info = {
-            key: diag[key]
-            for key in (
-                "objective",
-                "max_violation",
-                "min_eig_Q",
-                "n_points",
-                "coverage_train",
-                "coverage_holdout",
-                "sample_coverage_holdout",
-                "solver",
-                "seconds",
-                "method",
-            )
-        } | {"form": cfg.form, "margin": cfg.margin, "coords": diag["coords"]}
-        env = primary.envelope(name, fit_info, provenance)
-        validate_envelope(env, state_dim=6)
-        envelopes[name] = env
-        results[name] = {
-            "description": ESTIMATORS[name],
-            "envelope_file": f"envelope-{name}.json",
-            "diagnostics": diag,
-            "comparison": compare_forms(fits, X[train], L[train]) if len(fits) > 1 else None,
-        }
-    states = stats.states.assign(holdout=np.isin(np.arange(M), hold))
-    summary = {
-        "version": version,
-        "config": to_dict(cfg),
-        "dataset": {
-            "path": provenance["dataset"],
-            "manifest_hash": dataset.manifest_hash,
-            "n_rows": len(dataset.frame) + dataset.n_dropped_rows,
-            "n_states": M,
-            "n_train": int(train.size),
-            "n_holdout": int(hold.size),
-            "n_accepted": int(stats.states["n_accepted"].sum()),
-            "n_states_without_accepted": len(dataset.dropped_states),
-            "states_without_accepted": dataset.dropped_states,
-            "rejection_rate": float(
-                1.0
-                - stats.states["n_accepted"].sum() / (len(dataset.frame) + dataset.n_dropped_rows)
-            ),
-        },
-        "primary_estimator": cfg.estimators[0],
-        "envelope_file": "envelope.json",
-        "estimators": results,
-    }
-    with RunWriter(cfg.out) as run:
-        run.write_json("envelope.json", envelopes[cfg.estimators[0]].to_dict())
-        for name, env in envelopes.items():
-            run.write_json(f"envelope-{name}.json", env.to_dict())
-        run.write_json("summary.json", summary)
-        states.to_parquet(run.path("states.parquet"), index=False)
-        if cfg.figures:
-            for name, env in envelopes.items():
-                plot_envelope(
-                    run.path(f"fit-{name}.png"),
-                    stats.states["sun_angle_rad"].to_numpy(),
-                    stats.states["range_m"].to_numpy(),
-                    stats.sizes(name),
-                    env(X),
-                    f"{cfg.form} envelope, estimator {name}",
-                )
+def _print_table(fit: Any, out: Path) -> None:
+    """Coverage, gap and time per estimator, and where ``envelope.json`` went."""
     print(
         f"{'estimator':<12} {'cov train':>9} {'cov hold':>9} {'samples hold':>12} "
         f"{'mean gap':>9} {'seconds':>8}"
     )
-    for name, res in results.items():
+    for name, res in fit.estimators.items():
         d = res["diagnostics"]
         hold_cov = "-" if d["coverage_holdout"] is None else f"{d['coverage_holdout']:.3f}"
         samp = d["sample_coverage_holdout"]
@@ -327,7 +163,25 @@ def run_fit(args: argparse.Namespace) -> int:
             f"{name:<12} {d['coverage_train']:>9.3f} {hold_cov:>9} {samp_txt:>12} "
             f"{d['mean_gap_train']:>9.4f} {d['seconds']:>8.3f}"
         )
-    print(f"wrote {Path(cfg.out) / 'envelope.json'} (estimator {cfg.estimators[0]})")
+    print(f"wrote {out / 'envelope.json'} (estimator {fit.primary})")
+
+
+def run_fit(args: argparse.Namespace) -> int:
+    """Handler of ``eatraj envelope fit``: check ``--data`` and ``--out``, fit, write."""
+    from eatraj.outputs import RunWriter, check_out_dir, package_version
+    from envelope.fit_dataset import fit_dataset
+
+    cfg = resolve(EnvelopeFitConfig, args.config, _overrides(args))
+    if cfg.data is None:
+        raise ValueError("no dataset: give --data DIR (or data in the config file)")
+    if cfg.out is None:
+        raise ValueError("no output directory: give --out DIR (or out in the config file)")
+    check_out_dir(Path(cfg.out), "--out", inputs={"--data": Path(cfg.data)})
+    version = package_version()
+    fit = fit_dataset(Path(cfg.data), cfg, version)
+    with RunWriter(Path(cfg.out)) as run:
+        fit.write(run, to_dict(cfg), version)
+    _print_table(fit, Path(cfg.out))
     return 0
 
 

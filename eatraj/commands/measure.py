@@ -20,10 +20,9 @@ from eatraj.config import resolve, to_dict
 from eatraj.job_options import add_job_arguments, check_job_fields, job_config, job_overrides
 from eatraj.outputs import RunWriter, package_version
 from perception.options import DetectorConfig, PnPConfig
+from perception.shipped import DEFAULT_MODEL
 from render.grids import GridConfig
 from render.scene import SceneConfig
-
-DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "data" / "models" / "keypoint_cnn.safetensors"
 
 
 @dataclass(frozen=True)
@@ -73,9 +72,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def handler(args: argparse.Namespace) -> int:
     """Resolve the config, check the model, run (or resume) the job, summarise it."""
     from perception.evaluate import per_state, summarize
-    from perception.measure import MeasureTask
+    from perception.measure import run_measurement
     from render.grids import states_from_grid
-    from render.job import JobSpec, read_rows, run_job
+    from render.job import JobSpec, read_rows
 
     overrides = {
         "model": args.model,
@@ -84,12 +83,15 @@ def handler(args: argparse.Namespace) -> int:
     cfg = resolve(MeasureConfig, args.config, overrides)
     model = cfg.model or DEFAULT_MODEL
     cam = cfg.scene.camera
-    task = MeasureTask(str(model), cfg.scene, cfg.pnp, cfg.detector, cfg.keep_images)
     spec = JobSpec(states_from_grid(cfg.grid), cfg.samples_per_state, cfg.root_seed, cfg.shard_size)
-    result = run_job(
-        task,
+    result = run_measurement(
         spec,
         args.out,
+        model,
+        cfg.scene,
+        cfg.pnp,
+        cfg.detector,
+        keep_images=cfg.keep_images,
         engine=cfg.engine,
         workers=cfg.workers,
         scheduler=cfg.scheduler,

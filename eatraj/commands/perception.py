@@ -25,10 +25,9 @@ from eatraj.config import config_hash, resolve, to_dict
 from eatraj.job_options import add_job_arguments, check_job_fields, job_config, job_overrides
 from eatraj.outputs import RunWriter, package_version
 from perception.options import DetectorConfig, PnPConfig, TrainConfig
+from perception.shipped import DEFAULT_MODEL
 from render.grids import GridConfig
 from render.scene import SceneConfig
-
-DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "data" / "models" / "keypoint_cnn.safetensors"
 
 
 def _eval_grid() -> GridConfig:
@@ -232,10 +231,10 @@ def _errors_figure(rows, cfg: EvalConfig, path: Path) -> None:
 def eval_handler(args: argparse.Namespace) -> int:
     """Render the held-out set with the measurement job and summarise the errors."""
     from perception.evaluate import summarize
-    from perception.measure import MeasureTask
+    from perception.measure import run_measurement
     from perception.weights import load_weights
     from render.grids import states_from_grid
-    from render.job import JobSpec, read_rows, run_job
+    from render.job import JobSpec, read_rows
 
     overrides = {
         "model": args.model,
@@ -254,13 +253,15 @@ def eval_handler(args: argparse.Namespace) -> int:
             f"({train_seeds}); evaluate on a fresh seed"
         )
     cam = cfg.scene.camera
-    task = MeasureTask(str(model), cfg.scene, cfg.pnp, cfg.detector, keep_images=False)
     spec = JobSpec(states_from_grid(cfg.grid), cfg.samples_per_state, cfg.root_seed, cfg.shard_size)
     data_dir = Path(args.out) / "measurements"
-    result = run_job(
-        task,
+    result = run_measurement(
         spec,
         data_dir,
+        model,
+        cfg.scene,
+        cfg.pnp,
+        cfg.detector,
         engine=cfg.engine,
         workers=cfg.workers,
         scheduler=cfg.scheduler,

@@ -10,7 +10,8 @@ tests). Adding a stage is one module ``eatraj/pipeline/<name>.py`` and one entry
 1. ``measure``: the measurement job of :mod:`perception.measure` (render, keypoint CNN, PnP) over
    the ``[measure]`` grid, on the render job machinery (:func:`render.job.run_job`; local
    processes or Dask). Dataset in ``measure/dataset-<hash>/``.
-2. ``envelope``: the envelope fit of that dataset with the ``[envelope]`` options; ``envelope/envelope.json`` and its diagnostics (held-out coverage).
+2. ``envelope``: :func:`envelope.fit_dataset.fit_dataset` on that dataset with the
+   ``[envelope]`` options; ``envelope/envelope.json`` and its diagnostics (held-out coverage).
 3. ``plan``: one SCvx rendezvous plan (:mod:`planner.rendezvous`) per ``lambda_obs`` with the
    learned envelope; ``plan/trajectories.parquet`` (:mod:`eatraj.trajectories`) and
    ``plan/plans.json``.

@@ -82,14 +82,20 @@ class Context:
     ) -> Any:
         """The perception measurement job (render, CNN, PnP) on ``states: [N, 6]`` into ``out``;
         returns the job's :class:`render.job.JobResult`."""
-        from perception.measure import MeasureTask
-        from render.job import JobSpec, run_job
+        from perception.measure import run_measurement
+        from render.job import JobSpec
 
         cfg = self.cfg
-        task = MeasureTask(str(cfg.model_path), cfg.scene, cfg.pnp, cfg.detector)
-        spec = JobSpec(states, samples, seed, shard)
-        return run_job(
-            task, spec, out, engine=cfg.engine, workers=cfg.workers, scheduler=cfg.scheduler
+        return run_measurement(
+            JobSpec(states, samples, seed, shard),
+            out,
+            cfg.model_path,
+            cfg.scene,
+            cfg.pnp,
+            cfg.detector,
+            engine=cfg.engine,
+            workers=cfg.workers,
+            scheduler=cfg.scheduler,
         )
 
 

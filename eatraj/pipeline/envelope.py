@@ -1,18 +1,18 @@
 """Pipeline stage ``envelope``: the envelope fit of the measure stage's dataset.
 
-Runs ``eatraj envelope fit`` with the ``[envelope]`` options on ``measure/dataset-<hash>/``
-into ``envelope/`` (``envelope.json``, per-estimator files, ``summary.json``, the fit figure);
-its summary holds the primary estimator's diagnostics (coverage, violation, coordinates).
+:func:`envelope.fit_dataset.fit_dataset` with the ``[envelope]`` options on
+``measure/dataset-<hash>/``, written into ``envelope/`` (``envelope.json``, per-estimator files,
+``summary.json``, ``states.parquet``, the fit figure); the stage summary holds the primary
+estimator's diagnostics (coverage, violation, coordinates).
 """
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
-import json
 from pathlib import Path
 from typing import Any
 
+from eatraj.config import to_dict
+from eatraj.outputs import RunWriter, package_version
 from eatraj.pipeline.context import Context, keep_only
 from eatraj.stages import Stage
 
@@ -31,22 +31,22 @@ DIAGNOSTICS = (
 
 
 def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, Any]:
-    from eatraj.commands.envelope import run_fit
+    from envelope.fit_dataset import fit_dataset
 
     keep_only(stage_dir, set())
-    env_cfg = ctx.cfg.envelope
-    options = {f.name: getattr(env_cfg, f.name) for f in dataclasses.fields(env_cfg)}
-    options |= {"data": ctx.out / results["measure"]["dataset"], "out": stage_dir}
-    run_fit(argparse.Namespace(config=None, **options))
-    fit = json.loads((stage_dir / "summary.json").read_text())
-    name = fit["primary_estimator"]
-    diag = fit["estimators"][name]["diagnostics"]
+    data = ctx.out / results["measure"]["dataset"]
+    version = package_version()
+    fit = fit_dataset(data, ctx.cfg.envelope, version)
+    config = to_dict(ctx.cfg.envelope) | {"data": str(data), "out": str(stage_dir)}
+    with RunWriter(stage_dir) as run:
+        fit.write(run, config, version)
+    diag = fit.estimators[fit.primary]["diagnostics"]
     return {
-        "estimator": name,
+        "estimator": fit.primary,
         "envelope_file": "envelope/envelope.json",
-        "figure": f"envelope/fit-{name}.png",
-        "states": fit["dataset"]["n_states"],
-        "rejection_rate": fit["dataset"]["rejection_rate"],
+        "figure": f"envelope/fit-{fit.primary}.png",
+        "states": fit.dataset["n_states"],
+        "rejection_rate": fit.dataset["rejection_rate"],
         **{k: diag.get(k) for k in DIAGNOSTICS},
     }
 

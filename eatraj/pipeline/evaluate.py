@@ -1,6 +1,23 @@
-"""Pipeline stage ``evaluate``: the observer along every plan, two measurement sources.
+"""Pipeline stage ``evaluate``: every plan flown in closed loop, two measurement sources.
 
-For each plan ``X: [T+1, 6]``, ``U: [T, 3]`` of ``plan/trajectories.parquet`` the Luenberger
+``mode = "closed_loop"`` (default; docs/closed-loop.md): each plan ``X: [T+1, 6]``,
+``U: [T, 3]`` of ``plan/trajectories.parquet`` is flown by :mod:`planner.closed_loop` (truth
+with the disturbances of ``[evaluate.loop.disturbances]``, the estimator of ``[evaluate.loop]``
+on the measurements, the tracking LQR on the estimate) with (a) measurements uniform in the
+envelope's output sets at the true state (``loop_envelope_rollouts``) and (b) the rendered
+sensor at the true state (``perception_rollouts``): the loop runs step-synchronously, all
+roll-outs of all plans rendered at node ``t`` as one batch on a persistent pool
+(:class:`eatraj.closed_loop.RenderedMeasure`). Both sources use the same disturbance streams
+per plan (run index ``k``). With the gated Kalman filter an ungated one runs alongside on the
+same measurements and commands (it does not steer), for the max error with and without gating.
+Writes ``evaluate/series.parquet`` (per plan, source and node: error mean / max, covariance
+trace, NEES, distance to the keep-out sphere), ``evaluate/terminal.parquet`` (every roll-out's
+terminal deviation from the plan's end), ``evaluate/measurements.parquet`` (every rendered
+measurement with ``Lambda`` at its true state); its summary holds per plan the simulator's
+metrics (``closed_loop``), the replay-compatible scalars, and the comparisons against the
+smallest ``lambda_obs`` (mean estimation error and terminal position error).
+
+``mode = "replay"`` (the earlier evaluation): for each plan ``X: [T+1, 6]``, ``U: [T, 3]`` of ``plan/trajectories.parquet`` the Luenberger
 observer (:mod:`eatraj.closed_loop`) runs on measurements drawn (a) uniformly from the
 envelope's output sets ``B(h(x_t), Lambda(x_t))`` (``envelope_rollouts`` roll-outs) and (b) by
 the perception pipeline in the loop: the measurement job on the plans' nodes, one sample per
@@ -154,7 +171,152 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
     }
 
 
+def _closed_loop_series(lam: float, source: str, t: np.ndarray, flight: Any) -> pd.DataFrame:
+    """Per-node curves of one flown plan and source (replay's columns plus the loop's)."""
+    curves = flight.series()
+    E = flight.Xhat - flight.X_true
+    cov_trace = np.sum(np.var(E, axis=0, ddof=1 if flight.R > 1 else 0), axis=-1)
+    return pd.DataFrame(
+        {"lambda_obs": lam, "source": source, "t": t, "cov_trace": cov_trace} | curves
+    )
+
+
+def _terminal(lam: float, source: str, flight: Any) -> pd.DataFrame:
+    """Terminal deviation ``x_T - xbar_T`` of every roll-out (position and velocity)."""
+    D = flight.X_true[:, -1] - flight.Xbar[-1]
+    cols = ("dx", "dy", "dz", "dvx", "dvy", "dvz")
+    return pd.DataFrame(
+        {"lambda_obs": lam, "source": source, "rollout": np.arange(flight.R)}
+        | {c: D[:, i] for i, c in enumerate(cols)}
+    )
+
+
+def _loop_comparisons(
+    lambdas: list[float], metrics: dict[str, list[dict[str, Any]]]
+) -> dict[str, list[dict[str, Any]]]:
+    """Each plan against the smallest ``lambda_obs``: terminal position and mean estimation
+    error differences with their standard errors, per source."""
+    base = int(np.argmin(lambdas))
+    keys = ("terminal_position_error_m", "mean_estimation_error", "terminal_velocity_error_mps")
+    return {
+        source: [
+            {"lambda_obs": lambdas[k], "baseline_lambda_obs": lambdas[base]}
+            | {key: closed_loop.compare_metric(ms[k], ms[base], key) for key in keys}
+            for k in range(len(lambdas))
+            if k != base
+        ]
+        for source, ms in metrics.items()
+    }
+
+
+def _fly_rendered(ctx: Context, flights: list, nodes: int) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """Fly ``flights`` with the rendered sensor (b); returns its rows and timings."""
+    import time
+
+    from perception.measure import MeasureTask
+    from planner.closed_loop import fly
+    from render.batch import BatchRunner
+
+    cfg, ev = ctx.cfg, ctx.cfg.evaluate
+    task = MeasureTask(str(cfg.model_path), cfg.scene, cfg.pnp, cfg.detector)
+    task.check_states(np.concatenate([f.Xbar for f in flights]))
+    start = time.perf_counter()
+    runner = BatchRunner(
+        task, cfg.engine, cfg.workers, cfg.scheduler, ev.chunk_size, closed_loop.RENDERED_COLUMNS
+    )
+    with runner:
+        opened = time.perf_counter()
+        sensor = closed_loop.RenderedMeasure(
+            runner, len(flights), ev.perception_rollouts, nodes, ev.seed
+        )
+        fly(flights, sensor)
+    seconds = time.perf_counter() - start
+    return sensor.rows(), {
+        "job_seconds": seconds,
+        "pool_start_seconds": opened - start,
+        "worker_seconds": runner.worker_seconds,
+        "rendered": runner.items,
+        "seconds_per_measurement": seconds / max(runner.items, 1),
+    }
+
+
+def _run_closed_loop(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, Any]:
+    from envelope.envelope_file import load_envelope
+    from planner.closed_loop import EnvelopeMeasure, Flight, fly, stacked
+    from planner.cw import ClohessyWiltshire
+    from planner.sensors import QuadraticSensor
+
+    ev, scenario = ctx.cfg.evaluate, ctx.scenario
+    keep_only(stage_dir, set())
+    runs = read_trajectories(ctx.out / "plan" / "trajectories.parquet")
+    lambdas = [r.labels["lambda_obs"] for r in runs]
+    env = load_envelope(ctx.out / results["envelope"]["envelope_file"], state_dim=6)
+    _check_envelope_on_plans(env, lambdas, [r.X for r in runs])
+    model = ClohessyWiltshire(scenario.dt, scenario.mean_motion)
+    sensor = QuadraticSensor.from_envelope(env)
+    loop = ev.loop
+    shadow = loop.estimator == "kalman" and loop.gate_probability is not None
+    nodes = len(runs[0].X)
+
+    def flights(rollouts: int) -> list[Flight]:
+        return [
+            Flight(
+                model, r.X, r.U, sensor, loop, rollouts, ev.seed, k, scenario.keepout_radius, shadow
+            )
+            for k, r in enumerate(runs)
+        ]
+
+    R_a, R_b = ev.loop_envelope_rollouts, ev.perception_rollouts
+    flown = {"envelope": flights(R_a), "perception": flights(R_b)}
+    measure_a = [EnvelopeMeasure(sensor, R_a, nodes, ev.seed, k) for k in range(len(runs))]
+    fly(flown["envelope"], stacked(measure_a, [R_a] * len(runs)))
+    rows, timing = _fly_rendered(ctx, flown["perception"], nodes)
+    Lambda_rows = env(rows[[f"x{i}" for i in range(6)]].to_numpy(float))
+    plan_of_row = rows["state_index"].to_numpy(int) // nodes
+    metrics = {s: [f.metrics() for f in fs] for s, fs in flown.items()}
+    series, terminal, per_plan = [], [], []
+    for k, run in enumerate(runs):
+        entry: dict[str, Any] = {"lambda_obs": lambdas[k]}
+        for source in SOURCES:
+            f = flown[source][k]
+            entry[source] = closed_loop.loop_scalars(f, metrics[source][k])
+            series.append(_closed_loop_series(lambdas[k], source, run.t, f))
+            terminal.append(_terminal(lambdas[k], source, f))
+        entry["closed_loop"] = {source: metrics[source][k] for source in SOURCES}
+        in_plan = plan_of_row == k
+        entry["inside"] = closed_loop.inside_share(rows[in_plan], Lambda_rows[in_plan])
+        per_plan.append(entry)
+    base = int(np.argmin(lambdas))
+    comparison = {
+        source: [
+            {"lambda_obs": lambdas[k], "baseline_lambda_obs": lambdas[base]}
+            | closed_loop.compare_metric(
+                metrics[source][k], metrics[source][base], "mean_estimation_error"
+            )
+            for k in range(len(lambdas))
+            if k != base
+        ]
+        for source in SOURCES
+    }
+    with RunWriter(stage_dir) as writer:
+        pd.concat(series).to_parquet(writer.path("series.parquet"), index=False)
+        pd.concat(terminal).to_parquet(writer.path("terminal.parquet"), index=False)
+        frame = _node_frame(rows, lambdas, nodes, scenario.dt, Lambda_rows)
+        frame.to_parquet(writer.path("measurements.parquet"), index=False)
+    return {
+        "mode": "closed_loop",
+        "plans": per_plan,
+        "comparison": comparison,
+        "closed_loop_comparison": _loop_comparisons(lambdas, metrics),
+        "inside": closed_loop.inside_share(rows, Lambda_rows),
+        "estimator": loop.estimator,
+        "gate_probability": loop.gate_probability,
+        **timing,
+    }
+
+
 def stage(ctx: Context) -> Stage:
     """The evaluate stage of ``ctx`` (see the module docstring)."""
     key = EvaluateKey(ctx.sensor, ctx.cfg.evaluate)
-    return Stage("evaluate", key, lambda d, r: _run(ctx, d, r))
+    run = _run_closed_loop if ctx.cfg.evaluate.mode == "closed_loop" else _run
+    return Stage("evaluate", key, lambda d, r: run(ctx, d, r))
