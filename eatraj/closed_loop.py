@@ -1,6 +1,16 @@
-"""Closed-loop evaluation of planned trajectories: wiring between the sensors and the observer.
+"""Evaluation of planned trajectories: wiring between the sensors, the estimators and the loop.
 
-Two ways of producing the measurements ``y_t`` that drive the Luenberger observer of
+Closed loop (the pipeline's default, ``[evaluate] mode = "closed_loop"``): every plan is flown
+by :mod:`planner.closed_loop` (truth with disturbances, Kalman filter with innovation gating,
+tracking LQR on the estimate). :class:`RenderedMeasure` is its sensor (b): at node ``t`` the true
+states of all roll-outs of all plans are rendered as one batch on a persistent pool of the job
+engines (:class:`render.batch.BatchRunner`), the keypoint CNN and PnP give ``y``, and a rejected
+estimate is a missing measurement. Roll-out ``r`` of plan ``k`` at node ``t`` has
+``state_index = k (T+1) + t`` and ``sample_index = r``, with the render seed
+``SeedSequence([seed, state_index, r])``, as in the replay job below. :func:`loop_scalars`,
+:func:`compare_metric` turn the simulator's metrics into the stage's summary.
+
+Replay (``mode = "replay"``, the earlier evaluation). Two ways of producing the measurements ``y_t`` that drive the Luenberger observer of
 :mod:`planner.observer` along each plan ``X: [T+1, 6]`` (the truth follows the plan exactly,
 ``xhat_0 = x_0``, as in the planner's Monte Carlo):
 
@@ -21,10 +31,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from planner.closed_loop import Flight
 from planner.model import Model
 from planner.observer import (
     MonteCarloResult,
@@ -156,4 +168,76 @@ def inside_share(rows: pd.DataFrame, Lambda: np.ndarray) -> dict[str, float | in
         "acceptance": float(ok.mean()) if len(rows) else float("nan"),
         "inside_share": float(inside.mean()) if inside.size else float("nan"),
         "n_outside": int((~inside).sum()),
+    }
+
+
+RENDERED_COLUMNS = ("y0", "y1", "y2", "ok", "z_norm", "range_m", "sun_angle_rad")
+"""The measurement task's columns that the closed loop keeps."""
+
+
+class RenderedMeasure:
+    """Sensor (b) of the closed loop: render, CNN, PnP at the true states (module docstring).
+
+    Parameters
+    ----------
+    runner : an open :class:`render.batch.BatchRunner` of the measurement task, with
+        :data:`RENDERED_COLUMNS`.
+    n_plans, rollouts, nodes : the layout ``K``, ``R``, ``T+1`` (flights stacked plan-major).
+    seed : root seed of the render seeds.
+    """
+
+    def __init__(self, runner: Any, n_plans: int, rollouts: int, nodes: int, seed: int) -> None:
+        self.runner = runner
+        self.K, self.R, self.nodes, self.seed = n_plans, rollouts, nodes, seed
+        self._frames: list[pd.DataFrame] = []
+
+    def __call__(self, t: int, X: np.ndarray) -> np.ndarray:
+        """``Y: [K R, 3]`` at node ``t`` for the true states ``X: [K R, 6]`` (NaN: rejected)."""
+        from render.batch import work_items
+
+        k, r = np.divmod(np.arange(self.K * self.R), self.R)
+        state_index = k * self.nodes + t
+        rows = self.runner.run(work_items(X, state_index, r, self.seed))
+        frame = rows.assign(state_index=state_index, sample_index=r)
+        frame[[f"x{i}" for i in range(6)]] = X
+        self._frames.append(frame)
+        Y = np.array(rows[["y0", "y1", "y2"]], dtype=float)
+        Y[~rows["ok"].to_numpy(bool)] = np.nan
+        return Y
+
+    def rows(self) -> pd.DataFrame:
+        """Every rendered measurement so far, in the replay job's row layout and order
+        (``state_index``, ``sample_index``, ``x0..x5`` the true state, the task's columns)."""
+        frame = pd.concat(self._frames, ignore_index=True)
+        return frame.sort_values(["state_index", "sample_index"], ignore_index=True)
+
+
+def loop_scalars(flight: Flight, metrics: dict[str, Any]) -> dict[str, float]:
+    """The replay's per-source scalars (:meth:`ClosedLoop.scalars`) of a flown plan, so that the
+    report reads both modes alike: mean error with its standard error, max error, trace of the
+    final error covariance, share of missing measurements."""
+    E = flight.Xhat[:, -1] - flight.X_true[:, -1]
+    R = E.shape[0]
+    return {
+        "rollouts": int(R),
+        "mean_error": metrics["mean_estimation_error"],
+        "mean_error_se": metrics["mean_estimation_error_se"],
+        "max_error": metrics["max_estimation_error"],
+        "final_cov_trace": float(np.sum(np.var(E, axis=0, ddof=1 if R > 1 else 0))),
+        "missing_share": metrics["missing"] / metrics["measurements"],
+    }
+
+
+def compare_metric(
+    better: dict[str, Any], baseline: dict[str, Any], key: str
+) -> dict[str, float | bool]:
+    """``baseline[key] - better[key]`` and its standard error ``sqrt(se_1^2 + se_2^2)`` (the
+    plans' roll-outs are independent); ``lower_by_more_than_se`` as :func:`compare_mean_errors`."""
+    diff = baseline[key] - better[key]
+    se = float(np.hypot(better[key + "_se"], baseline[key + "_se"]))
+    return {
+        "difference": float(diff),
+        "standard_error": se,
+        "ratio": float(diff / se) if se > 0 else float("nan"),
+        "lower_by_more_than_se": bool(diff > se),
     }

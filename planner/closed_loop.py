@@ -24,7 +24,8 @@ interior instants ``t + j dt / substeps`` (exact ZOH over ``j dt / substeps`` wi
 held acceleration), so a roll-out that dips into the sphere between two nodes is counted.
 
 Metrics (:meth:`Flight.metrics`; every mean has its standard error over roll-outs,
-``std / sqrt(R)``): terminal position and velocity error against ``xbar_T``, minimum true
+``std / sqrt(R)``): terminal position and velocity error against ``xbar_T`` (and the position
+estimation error at the last node, which bounds how well any controller can arrive), minimum true
 distance to the target and keep-out violations (number of roll-outs, depth ``d - min ||p||``),
 delta-v used (``dt sum ||u_act||``) against planned, mean (over nodes) and max estimation error
 ``||xhat_t - x_t||`` over the full state (m and m/s, as :mod:`planner.observer`), Kalman NEES
@@ -302,6 +303,10 @@ class Flight:
         for key, v in (
             ("terminal_position_error_m", dpT),
             ("terminal_velocity_error_mps", dvT),
+            (
+                "terminal_estimation_error_m",
+                np.linalg.norm(self.Xhat[:, T, :3] - self.X_true[:, T, :3], axis=-1),
+            ),
             ("min_distance_m", min_range),
             ("delta_v_mps", dv),
             ("mean_estimation_error", err.mean(axis=1)),

@@ -26,9 +26,12 @@ over each step::
   (0.2 m and 2 mm/s per axis: a relative navigation hand-over at ~25 m).
 
 Randomness: every roll-out's draws come from its own row of blocks drawn from
-``SeedSequence([seed, run_index, stream])`` (``stream`` 0: initial error, 1: process noise,
-2: thruster errors), so results are reproducible, the sources are independent, and a roll-out's
-draws do not depend on the number of roll-outs.
+``SeedSequence([seed, DISTURBANCE_TAG, run_index, stream])`` (``stream`` 0: initial error,
+1: process noise, 2: thruster errors), so results are reproducible, the sources are independent,
+and a roll-out's draws do not depend on the number of roll-outs. The tag keeps these streams
+apart from the render jobs' ``SeedSequence([seed, state_index, sample_index])`` and the envelope
+measurements' ``SeedSequence([seed, run_index])`` with the same ``seed`` (a ``SeedSequence``
+ignores trailing zeros, so ``[s, 0]`` and ``[s, 0, 0]`` are the same stream).
 """
 
 from __future__ import annotations
@@ -38,6 +41,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 STREAM_INITIAL, STREAM_PROCESS, STREAM_THRUSTER = 0, 1, 2
+DISTURBANCE_TAG = 0x44495354
+"""Second word of the disturbance streams' seed ("DIST" in ASCII)."""
 
 DEFAULT_P0_DIAG = (0.04, 0.04, 0.04, 4e-6, 4e-6, 4e-6)
 """Diagonal of the default ``P0`` (m^2 and m^2/s^2)."""
@@ -85,7 +90,7 @@ class Disturbances:
 
 
 def _rng(seed: int, run_index: int, stream: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence([seed, run_index, stream]))
+    return np.random.default_rng(np.random.SeedSequence([seed, DISTURBANCE_TAG, run_index, stream]))
 
 
 @dataclass(frozen=True)
