@@ -168,7 +168,8 @@ def _numbers(key: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
         return isinstance(v, int | float) and not isinstance(v, bool)
 
     if not numeric(value):
-        raise ValueError(f"envelope: {key} must be {want} of numbers, got {_kind(value)}")
+        what = want if not shape else f"{want} of numbers"
+        raise ValueError(f"envelope: {key} must be {what}, got {_kind(value)}")
     try:
         array = np.asarray(value, dtype=float)
     except ValueError as exc:
