@@ -191,3 +191,34 @@ def test_bad_input_names_the_key(kwargs: dict, key: str) -> None:
             Disturbances(**kwargs["disturbances"])
         else:
             ClosedLoopConfig(**kwargs)
+
+
+def _rendered_flight(engine: str, workers: int) -> tuple[np.ndarray, np.ndarray]:
+    """Two 4-node plans x 2 roll-outs flown with the rendered sensor on ``engine``."""
+    from eatraj.closed_loop import RENDERED_COLUMNS, RenderedMeasure
+    from perception.measure import MeasureTask
+    from perception.shipped import DEFAULT_MODEL
+    from render.batch import BatchRunner
+
+    X, U = _plan(T=3)
+    flights = [Flight(MODEL, X, U, SENSOR, ClosedLoopConfig(), 2, 7, k, 10.0) for k in range(2)]
+    task = MeasureTask(str(DEFAULT_MODEL))
+    with BatchRunner(task, engine, workers, None, 3, RENDERED_COLUMNS) as runner:
+        fly(flights, RenderedMeasure(runner, 2, 2, 4, seed=7))
+    return np.stack([f.Y for f in flights]), np.stack([f.X_true for f in flights])
+
+
+def test_rendered_loop_is_the_same_in_process_and_on_a_pool() -> None:
+    Y0, X0 = _rendered_flight("local", 0)
+    Y1, X1 = _rendered_flight("local", 2)
+    assert np.isfinite(Y0).any()
+    np.testing.assert_array_equal(Y0, Y1)
+    np.testing.assert_array_equal(X0, X1)
+
+
+@pytest.mark.slow
+def test_rendered_loop_is_the_same_on_dask_and_local() -> None:
+    Y0, X0 = _rendered_flight("local", 2)
+    Y1, X1 = _rendered_flight("dask", 2)
+    np.testing.assert_array_equal(Y0, Y1)
+    np.testing.assert_array_equal(X0, X1)

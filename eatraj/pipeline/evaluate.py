@@ -209,7 +209,7 @@ def _loop_comparisons(
     }
 
 
-def _fly_rendered(ctx: Context, flights: list, nodes: int) -> tuple[pd.DataFrame, dict[str, Any]]:
+def fly_rendered(ctx: Context, flights: list, nodes: int) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Fly ``flights`` with the rendered sensor (b); returns its rows and timings."""
     import time
 
@@ -270,7 +270,7 @@ def _run_closed_loop(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> 
     flown = {"envelope": flights(R_a), "perception": flights(R_b)}
     measure_a = [EnvelopeMeasure(sensor, R_a, nodes, ev.seed, k) for k in range(len(runs))]
     fly(flown["envelope"], stacked(measure_a, [R_a] * len(runs)))
-    rows, timing = _fly_rendered(ctx, flown["perception"], nodes)
+    rows, timing = fly_rendered(ctx, flown["perception"], nodes)
     Lambda_rows = env(rows[[f"x{i}" for i in range(6)]].to_numpy(float))
     plan_of_row = rows["state_index"].to_numpy(int) // nodes
     metrics = {s: [f.metrics() for f in fs] for s, fs in flown.items()}
