@@ -72,3 +72,43 @@ def draw_keepout_and_sun(ax: Any, radius: float, sun: np.ndarray) -> None:
     tip = 1.8 * radius * np.asarray(sun)
     ax.quiver(0, 0, 0, *tip, color="orange", linewidth=2, arrow_length_ratio=0.15)
     ax.text(*(1.9 * radius * np.asarray(sun)), "Sun", color="darkorange")
+
+
+SCVX_PANELS = (
+    (("merit",), "merit (cost + penalties)", "symlog"),
+    (("trust_region",), "trust region Delta (scaled input)", "log"),
+    (("virtual_control",), "max |E v| (virtual control)", "log"),
+    (("slack", "violation"), "keep-out: slack (solid), true violation (dotted) [m^2]", "log"),
+)
+"""The SCvx history panels: history keys, title, y scale."""
+
+
+def plot_scvx_history(
+    path: Path, runs: Sequence[tuple[str, Any, Sequence[dict[str, float]]]], dpi: int
+) -> None:
+    """SCvx histories (merit, trust region, virtual control, keep-out slack and violation) of
+    several plans, one curve each.
+
+    ``runs``: ``(label, colour, history)`` per plan, ``history`` the SCvx iteration records
+    (``iteration`` and the keys of :data:`SCVX_PANELS`). Zeros are drawn at ``1e-16`` on the
+    log axes.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
+    for ax, (keys, title, scale) in zip(axes.ravel(), SCVX_PANELS, strict=True):
+        for label, color, history in runs:
+            k = [e["iteration"] for e in history]
+            for key, style in zip(keys, ("o-", "x:"), strict=False):
+                values = [e[key] for e in history]
+                if scale == "log":
+                    values = [max(v, 1e-16) for v in values]
+                ax.plot(k, values, style, color=color, markersize=2.5, label=label)
+        ax.set(xlabel="iteration", title=title, yscale=scale)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("SCvx history")
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)

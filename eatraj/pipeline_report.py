@@ -24,8 +24,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from eatraj.figures import draw_keepout_and_sun  # noqa: E402
+from eatraj.figures import draw_keepout_and_sun, plot_scvx_history  # noqa: E402
 from eatraj.outputs import RunWriter  # noqa: E402
+from eatraj.pipeline import closed_loop_report  # noqa: E402
 from eatraj.report import Report  # noqa: E402
 from eatraj.stages import MARKER  # noqa: E402
 from planner.rendezvous_scenario import RendezvousScenario  # noqa: E402
@@ -250,36 +251,6 @@ def plot_measurements(path: Path, meas: pd.DataFrame, dpi: int) -> None:
     plt.close(fig)
 
 
-def plot_scvx(path: Path, plans: list[dict[str, Any]], dpi: int) -> None:
-    """SCvx histories: merit, trust region, virtual control, keep-out violation."""
-    keys = [
-        ("merit", "merit (cost + penalties)", "symlog"),
-        ("trust_region", "trust region Delta", "log"),
-        ("virtual_control", "max |E v| (virtual control)", "log"),
-        ("violation", "max keep-out violation (m^2)", "log"),
-    ]
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
-    colors = _colors(len(plans))
-    for ax, (key, title, scale) in zip(axes.ravel(), keys, strict=True):
-        for p, color in zip(plans, colors, strict=True):
-            h = p["history"]
-            values = [e[key] for e in h]
-            if scale == "log":
-                values = [max(v, 1e-16) for v in values]
-            ax.plot(
-                [e["iteration"] for e in h],
-                values,
-                "o-",
-                markersize=2.5,
-                color=color,
-                label=f"lambda_obs = {p['lambda_obs']:g}",
-            )
-        ax.set(xlabel="iteration", title=title, yscale=scale)
-    axes[0, 0].legend(fontsize=7)
-    fig.savefig(path, dpi=dpi)
-    plt.close(fig)
-
-
 def _stage_times(out: Path, names: list[str]) -> list[list[Any]]:
     rows = []
     for name in names:
@@ -384,8 +355,9 @@ def write_report(
             f"(a): {rollouts_a} roll-outs per plan, measurements uniform in the ball of radius "
             f"Lambda(x_t); (b): {rollouts_b} roll-outs per plan, each node rendered from the "
             "true state with a fresh random attitude, background and camera noise, keypoints by "
-            "the CNN, position by PnP; rejected estimates are missing measurements. The truth "
-            "follows the plan, the observer starts at x_0. D_lower is the stacked lower bound "
+            "the CNN, position by PnP; rejected estimates are missing measurements. "
+            + closed_loop_report.setup_sentence(ev)
+            + " D_lower is the stacked lower bound "
             "D_O^l with its outer max (0 when the bound is not positive); the surrogate is the "
             "value the planner maximizes."
         )
@@ -417,10 +389,17 @@ def write_report(
         path = run.path("errors.png")
         plot_errors(path, series, dpi)
         report.figure(path, "Estimation error and covariance trace over time, (a) and (b)")
+        if ev.get("mode") == "closed_loop":
+            closed_loop_report.write_section(report, run, out, ev, dpi)
 
         report.heading("SCvx")
         path = run.path("scvx_history.png")
-        plot_scvx(path, plans, dpi)
+        colors = _colors(len(plans))
+        histories = [
+            (f"lambda_obs = {p['lambda_obs']:g}", c, p["history"])
+            for p, c in zip(plans, colors, strict=True)
+        ]
+        plot_scvx_history(path, histories, dpi)
         report.figure(path, "SCvx histories per lambda_obs")
         report.table(
             ["lambda_obs", "iterations", "reason", "seconds", "min keep-out margin (m)"],

@@ -37,9 +37,10 @@ def test_plan_dubins_writes_the_run_directory(tmp_path: Path) -> None:
     expected = ["run", "gamma", "t"] + [f"x{i}" for i in range(6)] + ["u0", "u1"]
     assert list(df.columns) == expected
     assert len(df) == 2 * 31
-    last = df[df.t == 30]
+    assert df.t.max() == pytest.approx(30 * 0.2)  # t in seconds (dt = 0.2 s)
+    last = df[df.t == df.t.max()]
     assert last[["u0", "u1"]].isna().all().all()
-    assert not df[df.t < 30][["u0", "u1"]].isna().any().any()
+    assert not df[df.t < df.t.max()][["u0", "u1"]].isna().any().any()
     for name in ("trajectories", "errors", "covariance", "btr_history"):
         assert (out / f"{name}.png").stat().st_size > 1000
 

@@ -1,8 +1,9 @@
 """``eatraj plan dubins``: estimation-aware Dubins-car trajectories (sec:case1, Figs. dubin, BTR).
 
-Runs the LQ-tracking nominal, Algorithm 1 for each ``gamma`` (0, the nominal, always included)
-and the observer Monte Carlo of each plan; writes ``summary.json``, ``trajectories.parquet``
-and four figures into ``--out``.
+Runs the LQ-tracking nominal, Algorithm 1 (alg:BTR) for each ``gamma`` (0, the nominal, always
+included) and the observer Monte Carlo of each plan; writes ``summary.json``,
+``trajectories.parquet`` (:mod:`eatraj.trajectories`: ``run, gamma, t, x0..x5, u0..u1``, ``t``
+in seconds) and four figures into ``--out``.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 from eatraj.config import check_sweep
 from eatraj.figures import save_error_figures
 from eatraj.limits import MAX_GAMMA, check_rollouts, check_sweep_bound
+from eatraj.trajectories import write_trajectories
 
 
 @dataclass(frozen=True)
@@ -149,7 +151,12 @@ def handle(args: argparse.Namespace) -> int:
         )
     with RunWriter(args.out) as run:
         run.write_json("summary.json", summary)
-        _trajectories_frame(runs).to_parquet(run.path("trajectories.parquet"), index=False)
+        write_trajectories(
+            run.path("trajectories.parquet"),
+            [(r.btr.X, r.btr.U) for r in runs],
+            sc.dt,
+            {"gamma": [r.btr.gamma for r in runs]},
+        )
         _figures(run, sc, runs)
     return 0
 
@@ -173,21 +180,6 @@ def _run_entry(r) -> dict:
         "history": [dataclasses.asdict(it) for it in res.history],
         "mc": r.mc.scalars(),
     }
-
-
-def _trajectories_frame(runs):
-    import pandas as pd
-
-    frames = []
-    for i, r in enumerate(runs):
-        X, U = r.btr.X, r.btr.U
-        T1 = X.shape[0]
-        data = {"run": np.full(T1, i), "gamma": np.full(T1, r.btr.gamma), "t": np.arange(T1)}
-        data |= {f"x{j}": X[:, j] for j in range(X.shape[1])}
-        Upad = np.vstack([U, np.full((1, U.shape[1]), np.nan)])
-        data |= {f"u{j}": Upad[:, j] for j in range(U.shape[1])}
-        frames.append(pd.DataFrame(data))
-    return pd.concat(frames, ignore_index=True)
 
 
 def _figures(run, sc, runs) -> None:

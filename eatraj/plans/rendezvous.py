@@ -15,8 +15,9 @@ from typing import Any
 import numpy as np
 
 from eatraj.config import check_sweep
-from eatraj.figures import draw_keepout_and_sun, save_error_figures
+from eatraj.figures import draw_keepout_and_sun, plot_scvx_history, save_error_figures
 from eatraj.limits import MAX_LAMBDA_OBS, check_rollouts, check_sweep_bound
+from eatraj.trajectories import write_trajectories
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
 
@@ -121,26 +122,10 @@ def handle(args: argparse.Namespace) -> int:
     }
     with RunWriter(args.out) as run:
         run.write_json("summary.json", summary)
-        _trajectories_frame(plans, sc.dt).to_parquet(run.path("trajectories.parquet"), index=False)
+        write_trajectories(run.path("trajectories.parquet"), [(p.X, p.U) for p in plans], sc.dt)
         _monte_carlo_frame(plans, sc.dt).to_parquet(run.path("monte_carlo.parquet"), index=False)
         _figures(run, rz, plans)
     return 0
-
-
-def _trajectories_frame(plans: list, dt: float) -> Any:
-    """``run, t, x0..x5, u0..u2`` (``t`` in seconds; inputs NaN on the last node)."""
-    import pandas as pd
-
-    frames = []
-    for i, plan in enumerate(plans):
-        X, U = plan.X, plan.U
-        T1 = X.shape[0]
-        data: dict[str, np.ndarray] = {"run": np.full(T1, i), "t": np.arange(T1) * dt}
-        data |= {f"x{j}": X[:, j] for j in range(X.shape[1])}
-        Upad = np.vstack([U, np.full((1, U.shape[1]), np.nan)])
-        data |= {f"u{j}": Upad[:, j] for j in range(U.shape[1])}
-        frames.append(pd.DataFrame(data))
-    return pd.concat(frames, ignore_index=True)
 
 
 def _monte_carlo_frame(plans: list, dt: float) -> Any:
@@ -200,24 +185,7 @@ def _figures(run: Any, rz: Any, plans: list) -> None:
         [(lab, c, plan.mc) for plan, c, lab in zip(plans, colors, labels, strict=True)],
     )
 
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
-    panels = [
-        (("trust_region",), "trust region Delta (scaled input)"),
-        (("merit",), "merit (cost + penalties)"),
-        (("virtual_control",), "max |E v| (virtual control)"),
-        (("slack", "violation"), "keep-out: slack (solid), true violation (dotted) [m^2]"),
+    histories = [
+        (lab, c, plan.scvx.history) for plan, c, lab in zip(plans, colors, labels, strict=True)
     ]
-    floor = 1e-16  # zeros on the log axes
-    for ax, (keys, title) in zip(axes.ravel(), panels, strict=True):
-        for plan, c, lab in zip(plans, colors, labels, strict=True):
-            h = plan.scvx.history
-            k = [e["iteration"] for e in h]
-            for key, style in zip(keys, ("o-", "x:"), strict=False):
-                values = [max(e[key], floor) for e in h]
-                ax.plot(k, values, style, color=c, markersize=3, label=lab)
-        ax.set(xlabel="iteration", title=title, yscale="log")
-    axes[0, 0].legend(fontsize=7)
-    fig.suptitle("SCvx history")
-    fig.tight_layout()
-    fig.savefig(run.path("scvx_history.png"), dpi=120, bbox_inches="tight")
-    plt.close(fig)
+    plot_scvx_history(run.path("scvx_history.png"), histories, dpi=120)
