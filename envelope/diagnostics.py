@@ -12,6 +12,10 @@ For an envelope ``Lambda`` and states with estimated sizes ``L`` (one estimator)
   the estimators apart;
 - ``mean_gap_*``: tightness, the mean of ``Lambda(x_i) - L_i``;
 - ``min_eig_Q``: smallest eigenvalue of ``Q`` (``>= 0``: convex).
+
+For a calibrated envelope, :func:`coverage_report` gives the sample coverage with its exact
+(Clopper-Pearson) interval and the looseness ``mean Lambda(x) / q_x``, ``q_x`` the per-state
+empirical quantile at the promised level.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from scipy import stats
 
 from envelope.fit import EnvelopeFit
 
@@ -105,3 +110,42 @@ def compare_forms(fits: dict[str, EnvelopeFit], X: np.ndarray, L: np.ndarray) ->
         a, b = values.values()
         out["max_abs_difference"] = float(np.max(np.abs(a - b)))
     return out
+
+
+def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """Exact two-sided ``level`` interval of a binomial share ``k / n`` (``n >= 1``)."""
+    a = (1.0 - level) / 2.0
+    lo = float(stats.beta.ppf(a, k, n - k + 1)) if k > 0 else 0.0
+    hi = float(stats.beta.ppf(1.0 - a, k + 1, n - k)) if k < n else 1.0
+    return lo, hi
+
+
+def coverage_report(
+    Lam: np.ndarray,
+    rows: np.ndarray,
+    q: np.ndarray,
+    sample_state: np.ndarray,
+    sample_norm: np.ndarray,
+) -> dict[str, Any]:
+    """Sample coverage and looseness of ``Lam: [M]`` over the states ``rows``.
+
+    ``q: [M]`` the per-state empirical quantile at the promised level; ``sample_state,
+    sample_norm: [S]`` the accepted samples. Returns ``n_states``, ``n_samples``,
+    ``sample_coverage`` with its 95 % Clopper-Pearson interval ``coverage_ci``,
+    ``mean_ratio`` (mean of ``Lambda(x) / q_x``), ``median_ratio``, and ``min_lambda``.
+    """
+    where = np.zeros(Lam.size, dtype=bool)
+    where[rows] = True
+    mask = where[sample_state]
+    inside = int(np.sum(sample_norm[mask] <= Lam[sample_state[mask]]))
+    n = int(mask.sum())
+    ratio = Lam[rows] / q[rows]
+    return {
+        "n_states": int(np.asarray(rows).size),
+        "n_samples": n,
+        "sample_coverage": inside / n if n else None,
+        "coverage_ci": clopper_pearson(inside, n) if n else None,
+        "mean_ratio": float(np.mean(ratio)),
+        "median_ratio": float(np.median(ratio)),
+        "min_lambda": float(np.min(Lam[rows])),
+    }

@@ -94,17 +94,25 @@ class Standardization:
     ell: float
 
     @classmethod
-    def from_data(cls, Xs: np.ndarray, L: np.ndarray) -> Standardization:
+    def from_data(
+        cls, Xs: np.ndarray, L: np.ndarray, uncentred: np.ndarray | None = None
+    ) -> Standardization:
         """Centre and scale from the data: ``mu`` the mean, ``s`` the standard deviation.
 
         ``Xs: [M, d]``, ``L: [M]``. Coordinates must vary (``s > 0``); the caller drops
-        constant ones first (:func:`varying_coordinates`).
+        constant ones first (:func:`varying_coordinates`). ``uncentred: [d]`` marks coordinates
+        kept at ``mu = 0`` with ``s`` the root mean square (those a declared mirror flips, so
+        that ``u -> -u`` is the mirror in standardized coordinates too).
         """
+        mu = Xs.mean(axis=0)
         s = Xs.std(axis=0)
+        if uncentred is not None and np.any(uncentred):
+            mu = np.where(uncentred, 0.0, mu)
+            s = np.where(uncentred, np.sqrt(np.mean(Xs**2, axis=0)), s)
         if np.any(s <= 0):
             raise ValueError("standardization: a selected coordinate is constant in the data")
         ell = float(np.max(np.abs(L))) if np.any(L != 0) else 1.0
-        return cls(mu=Xs.mean(axis=0), s=s, ell=ell)
+        return cls(mu=mu, s=s, ell=ell)
 
     def apply(self, Xs: np.ndarray) -> np.ndarray:
         """``u = (x - mu) / s``. ``Xs: [M, d] -> [M, d]``."""

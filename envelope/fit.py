@@ -20,11 +20,17 @@ metres per second) and ``Q = ell S^-1 Q_u S^-1`` is PSD by congruence ("scaled d
 dominant"). For large ``M`` the solve uses constraint generation
 (:mod:`envelope.constraint_generation`), which gives the full problem's optimum.
 
+With ``upper=False`` (``lsq`` only) the fit is *central*: the constraints become
+``Lambda(x_i) >= 0`` (a size is not negative) and the least-squares objective makes ``Lambda`` a
+convex fit through the sizes rather than above them; :mod:`envelope.conformal` then scales it to
+a stated coverage. Declared mirror symmetries (``symmetry``, :mod:`envelope.symmetry`) fix the
+odd coefficients at zero, so the fit is exactly mirror-invariant.
+
 After the solve, tiny negative eigenvalues of ``Q_u`` from the solver tolerance are clipped
 (``psd_clip``) and ``c`` is raised by the largest remaining shortfall on the training points
 plus a rounding cushion of ``1e-12`` of the largest term (``c_shift``, of the order of the
 solver tolerance), so the returned envelope is convex and lies on or above every training
-target exactly, however it is evaluated.
+lower target exactly (``L_i + margin``, or ``0`` for a central fit), however it is evaluated.
 """
 
 from __future__ import annotations
@@ -49,6 +55,7 @@ from envelope.features import (
 from envelope.fit_lp import SOLVER as LP_SOLVER
 from envelope.fit_lp import LpEnvelopeModel
 from envelope.fit_lsq import LsqEnvelopeModel, gram_factor
+from envelope.symmetry import odd_features, parse_symmetry, reflection_signs
 
 ACTIVE_TOL = 1e-7
 """Slack (standardized units, sizes divided by ``ell``) under which a point counts as active."""
@@ -70,6 +77,10 @@ class FitOptions:
     lsq_solver : conic solver of the ``lsq`` form, ``"CLARABEL"`` or ``"SCS"``.
     cg_tol : constraint-generation violation tolerance (standardized units).
     box : bound on the standardized coefficients (keeps relaxations bounded).
+    upper : ``True``: an upper envelope, ``Lambda(x_i) >= L_i + margin``; ``False``: a central
+        least-squares fit with ``Lambda(x_i) >= 0`` (``form="lsq"`` only, ``margin`` and
+        ``max_gap`` unused), to be calibrated by :mod:`envelope.conformal`.
+    symmetry : declared mirror axes (``"x"``, ``"y"``, ``"z"``) the fit is made invariant under.
     """
 
     form: str = "lp"
@@ -79,8 +90,13 @@ class FitOptions:
     lsq_solver: str = "CLARABEL"
     cg_tol: float = 1e-8
     box: float = 1e4
+    upper: bool = True
+    symmetry: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "symmetry", parse_symmetry(self.symmetry))
+        if not self.upper and self.form != "lsq":
+            raise ValueError("a central fit (upper=False) needs form='lsq'")
         if self.form not in ("lp", "lsq"):
             raise ValueError(f"form must be 'lp' or 'lsq', got {self.form!r}")
         if self.method not in ("auto", "direct", "cg"):
@@ -197,20 +213,28 @@ def fit_envelope(
         raise ValueError(f"fit: {d} coordinates need at least {p} training states, got {M}")
 
     start = time.perf_counter()
-    std = Standardization.from_data(X[:, list(used)], L)
+    signs = reflection_signs(options.symmetry, n)[list(used)]
+    std = Standardization.from_data(X[:, list(used)], L, uncentred=signs < 0)
     F = quadratic_features(std.apply(X[:, list(used)]))
+    zero = odd_features(signs)
     Ls = L / std.ell
-    lo = Ls + options.margin / std.ell
-    hi = np.full(M, np.inf) if options.max_gap is None else Ls + options.max_gap / std.ell
+    if options.upper:
+        lo = Ls + options.margin / std.ell
+        hi = np.full(M, np.inf) if options.max_gap is None else Ls + options.max_gap / std.ell
+    else:
+        lo, hi = np.zeros(M), np.full(M, np.inf)
     if options.form == "lp":
-        model = LpEnvelopeModel(d, F.T @ w, box=options.box)
-        solver = LP_SOLVER
+        model = LpEnvelopeModel(d, F.T @ w, box=options.box, zero=zero)
     else:
         R, r = gram_factor(F, Ls, w)
         model = LsqEnvelopeModel(
-            d, R, r, upper=options.max_gap is not None, solver=options.lsq_solver
+            d,
+            R,
+            r,
+            upper=options.upper and options.max_gap is not None,
+            solver=options.lsq_solver,
+            zero=zero,
         )
-        solver = f"cvxpy {options.lsq_solver}"
     method = options.method
     if method == "auto":
         method = "direct" if M <= DIRECT_MAX_POINTS else "cg"
@@ -224,7 +248,8 @@ def fit_envelope(
             f"the {options.form} envelope is infeasible with margin={options.margin} m and "
             f"max_gap={options.max_gap} m ({exc})"
         ) from exc
-    q_u = report.q
+    solver = LP_SOLVER if options.form == "lp" else f"cvxpy {model.solver_used}"
+    q_u = np.where(zero, 0.0, report.q)
     fit_u = F @ q_u
     residual = fit_u - Ls
     scale = std.ell if options.form == "lp" else std.ell**2
@@ -243,7 +268,8 @@ def fit_envelope(
     # Raise c by the largest shortfall plus a cushion of 1e-12 of the largest term, so that
     # rounding in any later evaluation of Lambda cannot put a training point above it.
     cushion = 1e-12 * float(np.max(np.abs(quad) + np.abs(lin) + abs(c)))
-    c_shift = float(max(np.max(L + options.margin - (quad + lin + c)), 0.0)) + cushion
+    target = L + options.margin if options.upper else np.zeros(M)
+    c_shift = float(max(np.max(target - (quad + lin + c)), 0.0)) + cushion
     seconds = time.perf_counter() - start
     info = {
         "solver": solver,
@@ -256,7 +282,11 @@ def fit_envelope(
         "c_shift": c_shift,
         "psd_clip": clip,
         "box_active": box_active,
+        "upper": options.upper,
+        "symmetry": list(options.symmetry),
     }
+    if options.form == "lsq" and model.failures:
+        info["solver_failures"] = list(model.failures)
     return EnvelopeFit(
         Q=Q,
         b=b,

@@ -10,6 +10,7 @@ weights ``w: [M] >= 0``, lower targets ``lo = L + margin`` and upper targets
                 Q_kk >= sum_{j != k} t_kj            k = 1..d   (diagonal dominance)
                 t_kj >= |Q_kj|                       k < j      (as t_kj >= +-Q_kj)
                 |q| <= box, 0 <= t <= box
+                q_k = 0                              k odd under a declared mirror
 
 Symmetric diagonal dominance with a non-negative diagonal is a sufficient condition for
 ``Q >= 0`` (Gershgorin), and it is linear, so the problem is an LP. The objective only depends
@@ -55,11 +56,14 @@ class LpEnvelopeModel:
     d : number of state coordinates.
     cost : ``[p]`` objective vector ``X' w`` over *all* points of the fit (not only those added).
     box : bound on ``|q|`` and ``t``.
+    zero : ``[p]`` mask of coefficients fixed at zero (a declared symmetry), or ``None``.
     """
 
     name = "lp"
 
-    def __init__(self, d: int, cost: np.ndarray, box: float = 1e4) -> None:
+    def __init__(
+        self, d: int, cost: np.ndarray, box: float = 1e4, zero: np.ndarray | None = None
+    ) -> None:
         self.d = d
         self.p = n_features(d)
         iu, ju = monomial_pairs(d)
@@ -69,6 +73,9 @@ class LpEnvelopeModel:
         n = self.p + n_t
         lower = np.concatenate([np.full(self.p, -box), np.zeros(n_t)])
         upper = np.full(n, box)
+        if zero is not None:
+            fixed = np.flatnonzero(np.asarray(zero, dtype=bool))
+            lower[fixed] = upper[fixed] = 0.0
         costs = np.concatenate([np.asarray(cost, dtype=float), np.zeros(n_t)])
         self._h.addVars(n, lower, upper)
         self._h.changeColsCost(n, np.arange(n, dtype=np.int32), costs)

@@ -14,11 +14,21 @@ The objective only depends on the data through the Gram matrix ``G = X' W X: [p,
 data rows enter only as constraints, which is what constraint generation needs.
 
 The cvxpy problem is built once, with the working set as parameters ``X_ws: [K, p]``,
-``lo_ws, hi_ws: [K]`` (DPP; unused rows are ``0 <= 1``), and re-solved as points are added;
-it is rebuilt with twice the capacity ``K`` only when the working set outgrows it.
+``lo_ws, hi_ws: [K]`` (DPP; unused rows are ``-1 <= 0 <= 1``, strictly feasible), and re-solved
+as points are added; it is rebuilt with twice the capacity ``K`` only when the working set
+outgrows it. Coefficients that a declared symmetry forbids (:mod:`envelope.symmetry`) are
+fixed at zero by equality constraints.
+
+Solver robustness: a solve that fails or ends in any status but optimal is retried with the
+objective rescaled (a DPP parameter, ``1 / ||R||_2^2``: the same minimizer), then with the next
+solvers of :data:`FALLBACK` (the conic solvers installed with cvxpy that take the PSD cone) in
+both scalings, before the fit fails. This is the envelope's own fallback path: the project has no shared solver module
+(``convex/``) that the envelope layer could import.
 """
 
 from __future__ import annotations
+
+import warnings
 
 import cvxpy as cp
 import numpy as np
@@ -30,6 +40,9 @@ SOLVER_OPTIONS: dict[str, dict[str, float | int]] = {
     "CLARABEL": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 500},
     "SCS": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200_000},
 }
+
+FALLBACK: tuple[str, ...] = ("CLARABEL", "SCS")
+"""Order in which the solvers are tried after the requested one fails."""
 
 
 def gram_factor(X: np.ndarray, L: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -64,8 +77,12 @@ class LsqEnvelopeModel:
     d : number of state coordinates.
     R, r : objective factor from :func:`gram_factor` over *all* points of the fit.
     upper : whether the rows have finite upper targets ``hi`` (a gap cap).
-    solver : ``"CLARABEL"`` or ``"SCS"``.
+    solver : ``"CLARABEL"`` or ``"SCS"``, tried first (then the others of :data:`FALLBACK`).
     capacity : initial number of working-set rows.
+    zero : ``[p]`` mask of coefficients fixed at zero (a declared symmetry), or ``None``.
+
+    After :meth:`solve`, ``solver_used`` names the solver that returned the solution and
+    ``failures`` lists the attempts that did not.
     """
 
     name = "lsq"
@@ -78,12 +95,19 @@ class LsqEnvelopeModel:
         upper: bool = False,
         solver: str = "CLARABEL",
         capacity: int = 256,
+        zero: np.ndarray | None = None,
     ) -> None:
         if solver not in SOLVER_OPTIONS:
             raise ValueError(f"lsq_solver must be one of {sorted(SOLVER_OPTIONS)}, got {solver!r}")
         self.d, self.p = d, n_features(d)
         self.R, self.r = R, r
+        norm = float(np.linalg.norm(R, 2)) if R.size else 0.0
+        self._scales = (1.0, 1.0 / norm**2) if norm > 0 and norm != 1.0 else (1.0,)
+        self.zero = np.zeros(self.p, dtype=bool) if zero is None else np.asarray(zero, dtype=bool)
+        self.solvers = (solver, *[s for s in FALLBACK if s != solver])
         self.solver = solver
+        self.solver_used = solver
+        self.failures: list[str] = []
         self.upper = upper
         self._X = np.zeros((0, self.p))
         self._lo = np.zeros(0)
@@ -106,8 +130,11 @@ class LsqEnvelopeModel:
         self._q = cp.hstack([vec_to_q_quad(d) @ cp.vec(Q, order="F"), b, c])
         fit = self._X_ws @ self._q
         constraints = [fit >= self._lo_ws] + ([fit <= self._hi_ws] if self.upper else [])
+        if self.zero.any():
+            constraints.append(self._q[np.flatnonzero(self.zero)] == 0)
+        self._weight = cp.Parameter(nonneg=True, name="objective_scale")
         self._problem = cp.Problem(
-            cp.Minimize(cp.sum_squares(self.R @ self._q - self.r)), constraints
+            cp.Minimize(self._weight * cp.sum_squares(self.R @ self._q - self.r)), constraints
         )
         if not self._problem.is_dpp():
             raise RuntimeError("lsq envelope problem is not DPP")
@@ -126,27 +153,40 @@ class LsqEnvelopeModel:
     def solve(self) -> np.ndarray:
         """Solve with the rows added so far; return ``q: [p]``.
 
+        Each solver of ``solvers`` is tried in turn until one reports optimal.
+
         Raises
         ------
         ValueError
-            When the rows are infeasible (then the full problem is infeasible).
+            When a solver reports the rows infeasible (then the full problem is infeasible).
         RuntimeError
-            On any other non-optimal solver status.
+            When every solver failed or stopped short of optimal (the message lists them).
         """
         k, K = self.n_points, self.capacity
         X_ws = np.zeros((K, self.p))
         X_ws[:k] = self._X
         self._X_ws.value = X_ws
-        # Unused rows read 0 <= 0 q (<= 1).
-        self._lo_ws.value = np.concatenate([self._lo, np.zeros(K - k)])
+        # Unused rows read -1 <= 0 q <= 1: strictly feasible (rows 0 <= 0 q have no interior,
+        # and interior-point solvers stall on them).
+        self._lo_ws.value = np.concatenate([self._lo, -np.ones(K - k)])
         self._hi_ws.value = np.concatenate([np.where(self.upper, self._hi, 1.0), np.ones(K - k)])
-        try:
-            self._problem.solve(solver=self.solver, **SOLVER_OPTIONS[self.solver])
-        except cp.SolverError as exc:
-            raise RuntimeError(f"{self.solver} failed with {k} points: {exc}") from exc
-        status = self._problem.status
-        if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-            raise ValueError(f"infeasible: {self.solver} reports '{status}' with {k} points")
-        if status != cp.OPTIMAL:
-            raise RuntimeError(f"{self.solver} stopped with status '{status}' ({k} points)")
-        return np.asarray(self._q.value, dtype=float)
+        tries = [(solver, scale) for solver in self.solvers for scale in self._scales]
+        for solver, scale in tries:
+            self._weight.value = scale
+            what = f"{solver} (objective x {scale:.3g})"
+            try:
+                with warnings.catch_warnings():
+                    # An inaccurate solution is not accepted: the next attempt follows.
+                    warnings.simplefilter("ignore", UserWarning)
+                    self._problem.solve(solver=solver, **SOLVER_OPTIONS[solver])
+            except cp.SolverError as exc:
+                self.failures.append(f"{what} failed with {k} points ({exc})")
+                continue
+            status = self._problem.status
+            if status == cp.OPTIMAL:
+                self.solver_used = solver if scale == 1.0 else f"{solver} rescaled"
+                return np.asarray(self._q.value, dtype=float)
+            if status == cp.INFEASIBLE:
+                raise ValueError(f"infeasible: {solver} reports '{status}' with {k} points")
+            self.failures.append(f"{what} stopped with status '{status}' ({k} points)")
+        raise RuntimeError("every lsq solve failed: " + "; ".join(self.failures[-len(tries) :]))
