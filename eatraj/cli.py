@@ -5,9 +5,9 @@ and exit code 1:
 
 - command-line errors (unknown option, missing ``--out``, a value of the wrong type): the
   parser's :meth:`Parser.error` (argparse's own usage block and exit code 2 are not used);
-- a file option naming a directory (``--config``, ``--model``, ``--envelope``, ``--init``,
-  ``envelope show FILE``), a directory option naming a file (``--data``, ``--out``):
-  :func:`check_paths`, before the command runs;
+- a file option naming a directory or nothing (``--config``, ``--model``, ``--envelope``,
+  ``--init``, ``envelope show FILE``), a directory option naming a file (``--data``,
+  ``--out``): :func:`check_paths`, before the command runs;
 - errors of the input found by the stages (bad config, bad file, infeasible problem, failed
   solver), raised as ``ValueError``, ``RuntimeError`` or ``OSError``.
 
@@ -35,7 +35,12 @@ from eatraj.job_options import dask_tls
 from eatraj.outputs import package_version
 from render.limits import ALLOW_LARGE_ENV
 
-FILE_OPTIONS = {"config": "--config", "model": "--model", "envelope": "--envelope", "init": "--init"}
+FILE_OPTIONS = {
+    "config": "--config",
+    "model": "--model",
+    "envelope": "--envelope",
+    "init": "--init",
+}
 """argparse destinations that name an input file, and their flags."""
 DIRECTORY_OPTIONS = {"data": "--data", "out": "--out"}
 """argparse destinations that name a directory, and their flags."""
@@ -91,6 +96,8 @@ def check_paths(args: argparse.Namespace) -> None:
         value = getattr(args, dest, None)
         if isinstance(value, Path) and value.is_dir():
             raise ValueError(f"{flag}: {value} is a directory, not a file")
+        if isinstance(value, Path) and not value.exists():
+            raise ValueError(f"{flag}: {value} not found")
     for dest, flag in DIRECTORY_OPTIONS.items():
         value = getattr(args, dest, None)
         if isinstance(value, Path) and value.exists() and not value.is_dir():
@@ -115,6 +122,9 @@ def _allow_large(enabled: bool) -> Iterator[None]:
 
 
 def _first_line(exc: BaseException) -> str:
+    """The message of ``exc`` as one line (an ``OSError`` as ``<file>: <reason>``)."""
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        return f"{exc.filename}: {exc.strerror}"
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
 

@@ -317,7 +317,6 @@ def train(
     net = KeypointNet(len(data.keypoint_names)).to(memory_format=torch.channels_last)
     opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     ckpt = out / CHECKPOINT
     start, history = 0, []
     if ckpt.exists():
@@ -329,6 +328,7 @@ def train(
             raise ValueError(f"init model {config.init} has other keypoints than the dataset")
         net.load_state_dict(init_net.state_dict())
         log.info("starting from the weights of %s", config.init)
+    out.mkdir(parents=True, exist_ok=True)  # after every input check: a refused run writes nothing
     k = len(data.keypoint_names)
     # Both labelings travel through the augmentation together: [N, 2K, ...].
     uv_all = torch.from_numpy(np.concatenate([data.uv, data.uv_alt], axis=1).astype(np.float32))

@@ -1,0 +1,1254 @@
+"""The bad-input table (docs/bad-inputs.md): every case exits 1 with one line and changes nothing.
+
+Each case runs ``eatraj.cli.main(argv)`` in-process in its own folder (its config files and
+inputs are written there first; ``--out`` is always inside it). A case passes when the exit code
+is 1, stderr is exactly one line starting with ``eatraj``, with no traceback and no "internal
+error", and every file under the case's folder and the shared datasets is unchanged afterwards
+(so nothing was left in ``--out`` and no file of the user's was changed or removed).
+
+The table is generated from the results: ``EATRAJ_WRITE_BAD_INPUTS=1 .venv/bin/python -m pytest
+tests/test_bad_inputs.py`` rewrites docs/bad-inputs.md; the default run compares it with the
+committed file, so a changed message or a new case fails until the table is regenerated.
+Paths in messages are shown as ``<case>``, ``<render>``, ``<measure>`` and ``<repo>``, hex digests
+as ``<hash>``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shlex
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+from _tiny_data import TINY_RENDER, rewrite_manifest_sha, run_cli, snapshot
+from safetensors.torch import save_file
+
+from eatraj.cli import main
+from perception.network import KeypointNet
+from render.engines import DaskEngine
+from render.manifest import directory_lock
+from render.target import load_target
+
+REPO = Path(__file__).resolve().parents[1]
+TABLE = REPO / "docs" / "bad-inputs.md"
+WRITE_ENV = "EATRAJ_WRITE_BAD_INPUTS"
+COMMANDS = (
+    "render",
+    "measure",
+    "perception train",
+    "perception eval",
+    "envelope fit",
+    "envelope show",
+    "plan dubins",
+    "plan rendezvous",
+    "pipeline",
+)
+
+TINY_MEASURE = """samples_per_state = 3
+shard_size = 6
+root_seed = 9
+workers = 0
+[grid]
+kind = "list"
+states = [[15.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 15.0, 0.0, 0.0, 0.0, 0.0],
+          [-15.0, 0.0, 5.0, 0.0, 0.0, 0.0], [0.0, -15.0, 5.0, 0.0, 0.0, 0.0],
+          [10.0, 10.0, 0.0, 0.0, 0.0, 0.0]]
+"""
+
+
+@dataclass
+class Ctx:
+    """Where a case runs: its folder ``d`` and the shared, read-only inputs."""
+
+    d: Path
+    render: Path
+    measure: Path
+    noimages: Path
+
+
+@dataclass
+class Case:
+    """One bad input: the argv template (``{d}``, ``{render}``, ``{measure}``, ``{noimages}``,
+    ``{repo}`` are substituted), files to write into the case folder and an optional setup."""
+
+    command: str
+    name: str
+    argv: str
+    files: dict[str, str | bytes] = field(default_factory=dict)
+    setup: Callable[[Ctx], None] | None = None
+    hold_lock: str | None = None
+    excluded: str | None = None
+
+
+# ----------------------------------------------------------------------------- helpers of setups
+def _weights(
+    path: Path,
+    keypoints: int = 11,
+    size: str = "[128, 128]",
+    nan: bool = False,
+    meta: dict[str, str] | None = None,
+) -> None:
+    net = KeypointNet(keypoints)
+    if nan:
+        with torch.no_grad():
+            next(net.parameters()).fill_(float("nan"))
+    names = (
+        list(load_target().keypoint_names)
+        if keypoints == 11
+        else [f"k{i}" for i in range(keypoints)]
+    )
+    tensors = {k: v.contiguous() for k, v in net.state_dict().items()}
+    metadata = {
+        "format": "eatraj-keypoint-weights",
+        "architecture": "keypoint-cnn-v1",
+        "keypoints": json.dumps(names),
+        "image_size": size,
+        "provenance": json.dumps({"dataset_root_seeds": [3]}),
+        **(meta or {}),
+    }
+    save_file(tensors, str(path), metadata=metadata)
+
+
+def weights(**kwargs) -> Callable[[Ctx], None]:
+    """Setup: a crafted weights file ``{d}/m.safetensors``."""
+    return lambda c: _weights(c.d / "m.safetensors", **kwargs)
+
+
+def copy_render(change: Callable[[Path], None] | None = None) -> Callable[[Ctx], None]:
+    """Setup: a copy of the shared render dataset in ``{d}/ds``, then ``change(ds)``."""
+
+    def setup(c: Ctx) -> None:
+        shutil.copytree(c.render, c.d / "ds")
+        if change is not None:
+            change(c.d / "ds")
+
+    return setup
+
+
+def copy_measure(change: Callable[[Path], None]) -> Callable[[Ctx], None]:
+    def setup(c: Ctx) -> None:
+        shutil.copytree(c.measure, c.d / "ds")
+        change(c.d / "ds")
+
+    return setup
+
+
+def flip(name: str) -> Callable[[Path], None]:
+    def change(ds: Path) -> None:
+        data = bytearray((ds / name).read_bytes())
+        data[len(data) // 2] ^= 0x55
+        (ds / name).write_bytes(bytes(data))
+
+    return change
+
+
+def unreadable_images(ds: Path) -> None:
+    garbage = b"PK\x03\x04 truncated" * 8
+    (ds / "shard-00000.images.npz").write_bytes(garbage)
+    rewrite_manifest_sha(ds, 0, "images_sha256", garbage)
+
+
+def image_reference(ref: str) -> Callable[[Path], None]:
+    def change(ds: Path) -> None:
+        shard = ds / "shard-00000.parquet"
+        frame = pd.read_parquet(shard)
+        frame["image_file"] = ref
+        frame.to_parquet(shard, index=False)
+        rewrite_manifest_sha(ds, 0, "sha256", shard.read_bytes())
+
+    return change
+
+
+def image_index(ds: Path) -> None:
+    shard = ds / "shard-00000.parquet"
+    frame = pd.read_parquet(shard)
+    frame["image_index"] = 99
+    frame.to_parquet(shard, index=False)
+    rewrite_manifest_sha(ds, 0, "sha256", shard.read_bytes())
+
+
+def manifest_edit(edit: Callable[[dict], None]) -> Callable[[Path], None]:
+    def change(ds: Path) -> None:
+        manifest = json.loads((ds / "manifest.json").read_text())
+        edit(manifest)
+        (ds / "manifest.json").write_text(json.dumps(manifest))
+
+    return change
+
+
+def remove(name: str) -> Callable[[Path], None]:
+    return lambda ds: (ds / name).unlink()
+
+
+def mkdirs(*names: str, files: dict[str, str] | None = None) -> Callable[[Ctx], None]:
+    def setup(c: Ctx) -> None:
+        for name in names:
+            (c.d / name).mkdir(parents=True)
+        for name, text in (files or {}).items():
+            (c.d / name).write_text(text)
+
+    return setup
+
+
+def checkpoint(data: bytes | None = None, config_hash: str = "other") -> Callable[[Ctx], None]:
+    """Setup: ``{d}/run/checkpoint.safetensors``, raw ``data`` or a valid file of another run."""
+
+    def setup(c: Ctx) -> None:
+        (c.d / "run").mkdir()
+        path = c.d / "run" / "checkpoint.safetensors"
+        if data is not None:
+            path.write_bytes(data)
+        else:
+            meta = {"config_hash": config_hash, "epoch": "1", "history": "[]", "steps": "{}"}
+            save_file({"x": torch.zeros(1)}, str(path), metadata=meta)
+
+    return setup
+
+
+def envelope(change: dict | None = None, raw: str | bytes | None = None) -> dict[str, str | bytes]:
+    """Files: ``{d}/env.json``, the default envelope with ``change`` (or ``raw`` text)."""
+    if raw is not None:
+        return {"env.json": raw}
+    data = json.loads((REPO / "data" / "envelope_default.json").read_text())
+    data.update(change or {})
+    return {"env.json": json.dumps(data)}
+
+
+def cfg(text: str | bytes) -> dict[str, str | bytes]:
+    return {"c.toml": text}
+
+
+# --------------------------------------------------------------------------------------- cases
+R = "render --config {d}/c.toml --out {d}/out"
+M = "measure --config {d}/c.toml --out {d}/out"
+MS = "measure --config {repo}/data/configs/measure_smoke.toml --out {d}/out"
+T = "perception train --data {render} --out {d}/out"
+E = "perception eval --out {d}/out"
+F = "envelope fit --data {measure} --out {d}/out"
+D = "plan dubins --out {d}/out"
+Z = "plan rendezvous --out {d}/out"
+P = "pipeline --out {d}/out"
+SMOKE = (REPO / "data" / "configs" / "render_smoke.toml").read_text()
+TLS_PEM = {"ca.pem": "x", "cert.pem": "x", "key.pem": "x"}
+TLS = "--tls-ca-file {d}/ca.pem --tls-cert {d}/cert.pem --tls-key {d}/key.pem"
+BINARY = bytes(range(128, 256))
+SMALL_BATCH = "batch_size = 2\nholdout_fraction = 0.34\n"
+
+CASES: list[Case] = [
+    # ------------------------------------------------------------------------------- render
+    Case("render", "no --out", "render"),
+    Case("render", "unknown option", "render --out {d}/out --colour red"),
+    Case("render", "--workers not an integer", "render --out {d}/out --workers two"),
+    Case("render", "--engine not a choice", "render --out {d}/out --engine gpu"),
+    Case("render", "--workers negative", "render --out {d}/out --workers -1"),
+    Case("render", "config file missing", "render --config {d}/none.toml --out {d}/out"),
+    Case("render", "config is a directory", "render --config {d} --out {d}/out"),
+    Case("render", "config is binary", R, cfg(BINARY)),
+    Case("render", "config is not TOML", R, cfg("samples_per_state = = 3\n")),
+    Case("render", "unknown top-level key", R, cfg("colour = 1\n")),
+    Case("render", "unknown grid key", R, cfg("[grid]\nradius = 3\n")),
+    Case("render", "unknown scene table", R, cfg("[scene.moon]\nx = 1\n")),
+    Case("render", "samples_per_state a string", R, cfg('samples_per_state = "4"\n')),
+    Case("render", "samples_per_state 0", R, cfg("samples_per_state = 0\n")),
+    Case("render", "samples_per_state a float", R, cfg("samples_per_state = 2.5\n")),
+    Case("render", "shard_size 0", R, cfg("shard_size = 0\n")),
+    Case("render", "root_seed negative", R, cfg("root_seed = -1\n")),
+    Case("render", "image_compression 10", R, cfg("image_compression = 10\n")),
+    Case("render", "workers -1 in the config", R, cfg("workers = -1\n")),
+    Case("render", "keep_images a string", R, cfg('keep_images = "yes"\n')),
+    Case("render", "engine not a choice", R, cfg('engine = "gpu"\n')),
+    Case("render", "grid kind unknown", R, cfg('[grid]\nkind = "polar"\n')),
+    Case("render", "grid axis empty", R, cfg("[grid]\nrange_m = []\n")),
+    Case("render", "grid axis NaN", R, cfg("[grid]\nrange_m = [10.0, nan]\n")),
+    Case("render", "grid axis inf", R, cfg("[grid]\nazimuth_deg = [inf]\n")),
+    Case("render", "grid axis not a list", R, cfg("[grid]\nrange_m = 10.0\n")),
+    Case(
+        "render",
+        "listed state of 3 values",
+        R,
+        cfg('[grid]\nkind = "list"\nstates = [[1, 2, 3]]\n'),
+    ),
+    Case("render", "state list empty", R, cfg('[grid]\nkind = "list"\nstates = []\n')),
+    Case(
+        "render",
+        "state inside the target",
+        R,
+        cfg('[grid]\nkind = "list"\nstates = [[0.1, 0, 0, 0, 0, 0]]\n'),
+    ),
+    Case("render", "cartesian grid without axes", R, cfg('[grid]\nkind = "cartesian"\n')),
+    Case("render", "camera width 0", R, cfg("[scene.camera]\nwidth = 0\n")),
+    Case("render", "camera height -5", R, cfg("[scene.camera]\nheight = -5\n")),
+    Case("render", "camera width 1.5", R, cfg("[scene.camera]\nwidth = 1.5\n")),
+    Case("render", "camera fov 0", R, cfg("[scene.camera]\nfov_deg = 0.0\n")),
+    Case("render", "camera fov 180", R, cfg("[scene.camera]\nfov_deg = 180.0\n")),
+    Case("render", "camera fov -30", R, cfg("[scene.camera]\nfov_deg = -30.0\n")),
+    Case("render", "camera near 0", R, cfg("[scene.camera]\nnear = 0.0\n")),
+    Case("render", "camera far below near", R, cfg("[scene.camera]\nnear = 5.0\nfar = 1.0\n")),
+    Case(
+        "render", "camera 20000 x 20000", R, cfg("[scene.camera]\nwidth = 20000\nheight = 20000\n")
+    ),
+    Case(
+        "render",
+        "camera 16000 x 16000 (pixel limit)",
+        R,
+        cfg("[scene.camera]\nwidth = 16000\nheight = 16000\n"),
+    ),
+    Case("render", "supersample 5", R, cfg("[scene]\nsupersample = 5\n")),
+    Case(
+        "render",
+        "supersample 4 at 4096 px (pixel limit)",
+        R,
+        cfg("[scene]\nsupersample = 4\n[scene.camera]\nwidth = 4096\nheight = 4096\n"),
+    ),
+    Case("render", "keypoint margin negative", R, cfg("[scene]\nkeypoint_margin_m = -1.0\n")),
+    Case("render", "Sun direction zero", R, cfg("[scene.sun]\ndirection = [0.0, 0.0, 0.0]\n")),
+    Case("render", "Sun direction of 2 values", R, cfg("[scene.sun]\ndirection = [1.0, 0.0]\n")),
+    Case("render", "Sun ambient above 1", R, cfg("[scene.sun]\nambient = 2.0\n")),
+    Case("render", "Earth probability 1.5", R, cfg("[scene.earth]\nprobability = 1.5\n")),
+    Case("render", "Earth radius 95 deg", R, cfg("[scene.earth]\nradius_deg = [20.0, 95.0]\n")),
+    Case("render", "noise full well 0", R, cfg("[scene.noise]\nfull_well = 0.0\n")),
+    Case("render", "noise exposure decreasing", R, cfg("[scene.noise]\nexposure = [1.2, 0.8]\n")),
+    Case(
+        "render",
+        "a 10^9-state grid",
+        R,
+        cfg(
+            "[grid]\nrange_m = [" + ", ".join(f"{10 + i}.0" for i in range(1000)) + "]\n"
+            "azimuth_deg = [" + ", ".join(f"{i * 0.3:.1f}" for i in range(1000)) + "]\n"
+            "elevation_deg = [" + ", ".join(f"{-80 + i * 0.16:.2f}" for i in range(1000)) + "]\n"
+        ),
+    ),
+    Case("render", "10^9 samples per state", R, cfg("samples_per_state = 1000000000\n")),
+    Case(
+        "render",
+        "62.5 M shards",
+        R,
+        cfg(
+            "samples_per_state = 62500\nshard_size = 1\n[grid]\n"
+            "range_m = [10.0, 20.0]\nazimuth_deg = [0.0, 90.0, 180.0, 270.0]\n"
+            "elevation_deg = [0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 85.0]\n"
+            "vx = [0.0, 0.1]\nvy = [0.0, 0.1]\nvz = [0.0, 0.1]\n"
+        ),
+    ),
+    Case(
+        "render",
+        "shard of 4.9 GB of images",
+        R,
+        cfg("shard_size = 100000\nsamples_per_state = 1000\n"),
+    ),
+    Case(
+        "render",
+        "--scheduler with the local engine",
+        R + " --scheduler tcp://127.0.0.1:9",
+        cfg(SMOKE),
+    ),
+    Case(
+        "render",
+        "scheduler address malformed",
+        R + " --engine dask --scheduler nonsense",
+        cfg(SMOKE),
+    ),
+    Case(
+        "render",
+        "scheduler address with a bad port",
+        R + " --engine dask --scheduler tcp://h:0",
+        cfg(SMOKE),
+    ),
+    Case(
+        "render",
+        "unreachable scheduler",
+        R + " --engine dask --scheduler tcp://127.0.0.1:1",
+        cfg(SMOKE),
+    ),
+    Case(
+        "render",
+        "TLS options incomplete",
+        R + " --engine dask --scheduler tls://127.0.0.1:1 --tls-ca-file {d}/ca.pem",
+        {**cfg(SMOKE), **TLS_PEM},
+    ),
+    Case(
+        "render",
+        "TLS certificate missing",
+        R + " --engine dask --scheduler tls://127.0.0.1:1 "
+        "--tls-ca-file {d}/ca.pem --tls-cert {d}/none.pem --tls-key {d}/key.pem",
+        {**cfg(SMOKE), **TLS_PEM},
+    ),
+    Case(
+        "render",
+        "TLS with a tcp:// scheduler",
+        R + " --engine dask --scheduler tcp://127.0.0.1:1 " + TLS,
+        {**cfg(SMOKE), **TLS_PEM},
+    ),
+    Case(
+        "render",
+        "tls:// scheduler without certificates",
+        R + " --engine dask --scheduler tls://127.0.0.1:1",
+        cfg(SMOKE),
+    ),
+    Case(
+        "render",
+        "TLS with the local Dask cluster",
+        R + " --engine dask " + TLS,
+        {**cfg(SMOKE), **TLS_PEM},
+    ),
+    Case("render", "--out is a file", "render --config {d}/c.toml --out {d}/c.toml", cfg(SMOKE)),
+    Case(
+        "render",
+        "--out holds other files",
+        R,
+        cfg(SMOKE),
+        mkdirs("out", files={"out/notes.txt": "mine"}),
+    ),
+    Case(
+        "render",
+        "--out holds another job",
+        "render --config {d}/c.toml --out {d}/ds",
+        cfg(SMOKE),
+        copy_render(),
+    ),
+    Case(
+        "render",
+        "--out manifest not JSON",
+        "render --config {d}/c.toml --out {d}/ds",
+        cfg(SMOKE),
+        copy_render(lambda ds: (ds / "manifest.json").write_text("{")),
+    ),
+    Case(
+        "render",
+        "--out in use by another job",
+        "render --config {d}/ds.toml --out {d}/ds",
+        {"ds.toml": TINY_RENDER},
+        copy_render(),
+        hold_lock="ds",
+    ),
+    # ------------------------------------------------------------------------------ measure
+    Case("measure", "no --out", "measure"),
+    Case("measure", "--model missing", MS + " --model {d}/none.safetensors"),
+    Case("measure", "--model a directory", MS + " --model {d}"),
+    Case(
+        "measure",
+        "--model not a weights file",
+        MS + " --model {d}/m.safetensors",
+        {"m.safetensors": "not weights"},
+    ),
+    Case(
+        "measure",
+        "--model of another format",
+        MS + " --model {d}/m.safetensors",
+        {},
+        weights(meta={"format": "something-else"}),
+    ),
+    Case(
+        "measure",
+        "--model for 3 keypoints",
+        MS + " --model {d}/m.safetensors",
+        {},
+        weights(keypoints=3),
+    ),
+    Case(
+        "measure",
+        "--model for 64 x 64 images",
+        MS + " --model {d}/m.safetensors",
+        {},
+        weights(size="[64, 64]"),
+    ),
+    Case(
+        "measure",
+        "--model image_size [128]",
+        MS + " --model {d}/m.safetensors",
+        {},
+        weights(size="[128]"),
+    ),
+    Case(
+        "measure",
+        "--model image_size a string",
+        MS + " --model {d}/m.safetensors",
+        {},
+        weights(size='"[128, 128]"'),
+    ),
+    Case(
+        "measure",
+        "--model image_size 10^6",
+        MS + " --model {d}/m.safetensors",
+        {},
+        weights(size="[1000000, 1000000]"),
+    ),
+    Case(
+        "measure",
+        "--model provenance a list",
+        MS + " --model {d}/m.safetensors",
+        {},
+        weights(meta={"provenance": "[1, 2]"}),
+    ),
+    Case(
+        "measure",
+        "--model architecture unknown",
+        MS + " --model {d}/m.safetensors",
+        {},
+        weights(meta={"architecture": "resnet-99"}),
+    ),
+    Case(
+        "measure", "--model NaN weights", MS + " --model {d}/m.safetensors", {}, weights(nan=True)
+    ),
+    Case(
+        "measure",
+        "--model 10^6 keypoints",
+        MS + " --model {d}/m.safetensors",
+        {},
+        weights(keypoints=3, meta={"keypoints": json.dumps([f"k{i}" for i in range(10**6)])}),
+    ),
+    Case("measure", "model from the config missing", M, cfg('model = "none.safetensors"\n')),
+    Case("measure", "pnp method unknown", M, cfg('[pnp]\nmethod = "dlt"\n')),
+    Case("measure", "pnp min_points 3", M, cfg("[pnp]\nmin_points = 3\n")),
+    Case(
+        "measure",
+        "pnp range_min above range_max",
+        M,
+        cfg("[pnp]\nrange_min_m = 50.0\nrange_max_m = 10.0\n"),
+    ),
+    Case("measure", "pnp conf_min 2", M, cfg("[pnp]\nconf_min = 2.0\n")),
+    Case("measure", "detector window -1", M, cfg("[detector]\nwindow = -1\n")),
+    Case("measure", "detector zoom_fill 1.5", M, cfg("[detector]\nzoom_fill = [1.5]\n")),
+    Case("measure", "detector combine unknown", M, cfg('[detector]\ncombine = "mean"\n')),
+    Case("measure", "range_edges_m one value", M, cfg("range_edges_m = [5.0]\n")),
+    Case("measure", "range_edges_m decreasing", M, cfg("range_edges_m = [20.0, 10.0]\n")),
+    Case("measure", "samples_per_state 0", M, cfg("samples_per_state = 0\n")),
+    Case("measure", "unknown key", M, cfg("threshold = 3\n")),
+    Case("measure", "camera fov 0", M, cfg("[scene.camera]\nfov_deg = 0.0\n")),
+    Case(
+        "measure",
+        "camera 64 x 64 for the 128 x 128 model",
+        M,
+        cfg("[scene.camera]\nwidth = 64\nheight = 64\n"),
+    ),
+    Case("measure", "10^9 samples per state", M, cfg("samples_per_state = 1000000000\n")),
+    Case("measure", "--scheduler with the local engine", MS + " --scheduler tcp://127.0.0.1:9"),
+    Case("measure", "unreachable scheduler", MS + " --engine dask --scheduler tcp://127.0.0.1:1"),
+    Case("measure", "config is binary", M, cfg(BINARY)),
+    Case(
+        "measure",
+        "--out holds a render dataset",
+        MS.replace("{d}/out", "{d}/ds"),
+        {},
+        copy_render(),
+    ),
+    # --------------------------------------------------------------------- perception train
+    Case("perception train", "no --out", "perception train --data {render}"),
+    Case("perception train", "no --data", "perception train --out {d}/out"),
+    Case("perception train", "--data missing", "perception train --data {d}/none --out {d}/out"),
+    Case(
+        "perception train",
+        "--data a file",
+        "perception train --data {d}/c.toml --out {d}/out",
+        cfg(""),
+    ),
+    Case(
+        "perception train",
+        "--data without a manifest",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        mkdirs("ds"),
+    ),
+    Case(
+        "perception train",
+        "--data a measurement set without images",
+        "perception train --data {measure} --out {d}/out",
+    ),
+    Case(
+        "perception train",
+        "--data a render set without images",
+        "perception train --data {noimages} --out {d}/out",
+    ),
+    Case(
+        "perception train",
+        "shard damaged (one byte)",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        copy_render(flip("shard-00001.parquet")),
+    ),
+    Case(
+        "perception train",
+        "shard missing",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        copy_render(remove("shard-00002.parquet")),
+    ),
+    Case(
+        "perception train",
+        "image file damaged (one byte)",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        copy_render(flip("shard-00000.images.npz")),
+    ),
+    Case(
+        "perception train",
+        "image file not a zip (checksum recorded)",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        copy_render(unreadable_images),
+    ),
+    Case(
+        "perception train",
+        "image file missing",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        copy_render(remove("shard-00001.images.npz")),
+    ),
+    Case(
+        "perception train",
+        "image reference ../x.npz",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        copy_render(image_reference("../x.npz")),
+    ),
+    Case(
+        "perception train",
+        "image reference /etc/passwd",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        copy_render(image_reference("/etc/passwd")),
+    ),
+    Case(
+        "perception train",
+        "image index out of range",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        copy_render(image_index),
+    ),
+    Case(
+        "perception train",
+        "dataset not complete",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        copy_render(manifest_edit(lambda m: m.update(complete=False))),
+    ),
+    Case(
+        "perception train",
+        "manifest without shards",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        copy_render(manifest_edit(lambda m: m.pop("shards"))),
+    ),
+    Case(
+        "perception train",
+        "manifest of another format",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        copy_render(manifest_edit(lambda m: m.update(format="other/9"))),
+    ),
+    Case(
+        "perception train",
+        "manifest lists no shard 1",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        copy_render(manifest_edit(lambda m: m["shards"].pop("1"))),
+    ),
+    Case("perception train", "--epochs 0", T + " --epochs 0"),
+    Case("perception train", "--epochs not an integer", T + " --epochs many"),
+    Case("perception train", "--seed not an integer", T + " --seed 1.5"),
+    Case("perception train", "batch_size 1", T + " --config {d}/c.toml", cfg("batch_size = 1\n")),
+    Case("perception train", "fewer samples than batch_size", T),
+    Case("perception train", "lr 0", T + " --config {d}/c.toml", cfg("lr = 0.0\n")),
+    Case(
+        "perception train",
+        "holdout_fraction 1.5",
+        T + " --config {d}/c.toml",
+        cfg("holdout_fraction = 1.5\n"),
+    ),
+    Case("perception train", "threads 0", T + " --config {d}/c.toml", cfg("threads = 0\n")),
+    Case(
+        "perception train",
+        "augment scale decreasing",
+        T + " --config {d}/c.toml",
+        cfg("[augment]\nscale = [1.2, 0.9]\n"),
+    ),
+    Case("perception train", "unknown key", T + " --config {d}/c.toml", cfg("momentum = 0.9\n")),
+    Case(
+        "perception train",
+        "--init missing",
+        T + " --config {d}/c.toml --init {d}/none.st",
+        cfg(SMALL_BATCH),
+    ),
+    Case("perception train", "--init a directory", T + " --init {d}"),
+    Case(
+        "perception train",
+        "--init not a weights file",
+        T + " --config {d}/c.toml --init {d}/m.safetensors",
+        {"m.safetensors": b"\x00" * 64, **cfg(SMALL_BATCH)},
+    ),
+    Case(
+        "perception train",
+        "--init NaN weights",
+        T + " --config {d}/c.toml --init {d}/m.safetensors",
+        cfg(SMALL_BATCH),
+        weights(nan=True),
+    ),
+    Case(
+        "perception train",
+        "--init for other keypoints",
+        T + " --config {d}/c.toml --init {d}/m.safetensors",
+        cfg("batch_size = 2\nholdout_fraction = 0.34\n"),
+        weights(keypoints=3),
+    ),
+    Case(
+        "perception train",
+        "checkpoint truncated in --out",
+        "perception train --config {d}/c.toml --data {render} --out {d}/run",
+        cfg("batch_size = 2\nholdout_fraction = 0.34\nepochs = 1\n"),
+        checkpoint(b'\x10\x00\x00\x00\x00\x00\x00\x00{"x":'),
+    ),
+    Case(
+        "perception train",
+        "checkpoint of another run in --out",
+        "perception train --config {d}/c.toml --data {render} --out {d}/run",
+        cfg("batch_size = 2\nholdout_fraction = 0.34\nepochs = 1\n"),
+        checkpoint(),
+    ),
+    Case(
+        "perception train",
+        "--out is a file",
+        "perception train --data {render} --out {d}/c.toml",
+        cfg(""),
+    ),
+    # ---------------------------------------------------------------------- perception eval
+    Case("perception eval", "no --out", "perception eval"),
+    Case("perception eval", "--model missing", E + " --model {d}/none.safetensors"),
+    Case("perception eval", "--model a directory", E + " --model {d}"),
+    Case(
+        "perception eval",
+        "--model not a weights file",
+        E + " --model {d}/m.safetensors",
+        {"m.safetensors": "{}"},
+    ),
+    Case(
+        "perception eval",
+        "--model for 3 keypoints",
+        E + " --model {d}/m.safetensors",
+        {},
+        weights(keypoints=3),
+    ),
+    Case(
+        "perception eval",
+        "--model NaN weights",
+        E + " --model {d}/m.safetensors",
+        {},
+        weights(nan=True),
+    ),
+    Case(
+        "perception eval",
+        "--model provenance a list",
+        E + " --model {d}/m.safetensors",
+        {},
+        weights(meta={"provenance": '["a"]'}),
+    ),
+    Case(
+        "perception eval",
+        "--model keypoints not names",
+        E + " --model {d}/m.safetensors",
+        {},
+        weights(keypoints=3, meta={"keypoints": "[1, 2, 3]"}),
+    ),
+    Case("perception eval", "--seed of the model's training data", E + " --seed 105"),
+    Case("perception eval", "--seed not an integer", E + " --seed x"),
+    Case("perception eval", "lit_deg 0", E + " --config {d}/c.toml", cfg("lit_deg = 0.0\n")),
+    Case(
+        "perception eval",
+        "dark_deg below lit_deg",
+        E + " --config {d}/c.toml",
+        cfg("lit_deg = 100.0\ndark_deg = 50.0\n"),
+    ),
+    Case("perception eval", "dark_deg 180", E + " --config {d}/c.toml", cfg("dark_deg = 180.0\n")),
+    Case(
+        "perception eval",
+        "samples_per_state 0",
+        E + " --config {d}/c.toml",
+        cfg("samples_per_state = 0\n"),
+    ),
+    Case(
+        "perception eval",
+        "grid axis empty",
+        E + " --config {d}/c.toml",
+        cfg("[grid]\nelevation_deg = []\n"),
+    ),
+    Case("perception eval", "--workers -1", E + " --workers -1"),
+    Case("perception eval", "--scheduler with the local engine", E + " --scheduler tcp://h:1"),
+    Case(
+        "perception eval",
+        "camera 64 x 64",
+        E + " --config {d}/c.toml",
+        cfg("[scene.camera]\nwidth = 64\nheight = 64\n"),
+    ),
+    Case("perception eval", "unknown key", E + " --config {d}/c.toml", cfg("epochs = 3\n")),
+    Case("perception eval", "--out is a file", "perception eval --out {d}/c.toml", cfg("")),
+    # ------------------------------------------------------------------------- envelope fit
+    Case("envelope fit", "--form not a choice", F + " --form cubic"),
+    Case("envelope fit", "--holdout not a number", F + " --holdout half"),
+    Case("envelope fit", "--data missing", "envelope fit --data {d}/none --out {d}/out"),
+    Case("envelope fit", "--data a file", "envelope fit --data {d}/c.toml --out {d}/out", cfg("")),
+    Case(
+        "envelope fit",
+        "--data without a manifest",
+        "envelope fit --data {d}/ds --out {d}/out",
+        {},
+        mkdirs("ds"),
+    ),
+    Case(
+        "envelope fit",
+        "--data a render dataset (no errors)",
+        "envelope fit --data {render} --out {d}/out",
+    ),
+    Case(
+        "envelope fit",
+        "--data shard damaged",
+        "envelope fit --data {d}/ds --out {d}/out",
+        {},
+        copy_measure(flip("shard-00000.parquet")),
+    ),
+    Case("envelope fit", "--holdout 2", F + " --holdout 2"),
+    Case("envelope fit", "--holdout -0.1", F + " --holdout -0.1"),
+    Case("envelope fit", "--margin -1", F + " --margin -1"),
+    Case("envelope fit", "--estimator unknown", F + " --estimator median"),
+    Case("envelope fit", "--estimator twice", F + " --estimator max max"),
+    Case("envelope fit", "--coords unknown", F + " --coords x0 x9"),
+    Case("envelope fit", "--coords repeated", F + " --coords x0 x0"),
+    Case("envelope fit", "--quantile-level 2", F + " --quantile-level 2"),
+    Case("envelope fit", "--bound-confidence 1", F + " --bound-confidence 1"),
+    Case("envelope fit", "unknown key", F + " --config {d}/c.toml", cfg("solver = 1\n")),
+    Case("envelope fit", "config is binary", F + " --config {d}/c.toml", cfg(BINARY)),
+    Case(
+        "envelope fit", "--out is a file", "envelope fit --data {measure} --out {d}/c.toml", cfg("")
+    ),
+    # ------------------------------------------------------------------------ envelope show
+    Case("envelope show", "no file", "envelope show"),
+    Case("envelope show", "file missing", "envelope show {d}/none.json"),
+    Case("envelope show", "a directory", "envelope show {d}"),
+    Case("envelope show", "binary file", "envelope show {d}/env.json", envelope(raw=BINARY)),
+    Case("envelope show", "not JSON", "envelope show {d}/env.json", envelope(raw="{'Q': 1}")),
+    Case("envelope show", "a JSON list", "envelope show {d}/env.json", envelope(raw="[1, 2]")),
+    Case("envelope show", "kind cubic", "envelope show {d}/env.json", envelope({"kind": "cubic"})),
+    Case(
+        "envelope show",
+        "Q missing",
+        "envelope show {d}/env.json",
+        envelope(raw='{"kind": "quadratic", "state_dim": 6, "b": [0], "c": 0}'),
+    ),
+    Case("envelope show", "b a scalar", "envelope show {d}/env.json", envelope({"b": 0.5})),
+    Case(
+        "envelope show", "b of 5 values", "envelope show {d}/env.json", envelope({"b": [0.0] * 5})
+    ),
+    Case(
+        "envelope show",
+        "Q ragged",
+        "envelope show {d}/env.json",
+        envelope({"Q": [[1.0]] + [[0.0] * 6] * 5}),
+    ),
+    Case(
+        "envelope show",
+        "Q of strings",
+        "envelope show {d}/env.json",
+        envelope({"Q": [["1"] * 6] * 6}),
+    ),
+    Case("envelope show", "c a boolean", "envelope show {d}/env.json", envelope({"c": True})),
+    Case("envelope show", "c a list", "envelope show {d}/env.json", envelope({"c": [1.0]})),
+    Case("envelope show", "fit a number", "envelope show {d}/env.json", envelope({"fit": 3})),
+    Case(
+        "envelope show",
+        "provenance a list",
+        "envelope show {d}/env.json",
+        envelope({"provenance": [1]}),
+    ),
+    Case(
+        "envelope show",
+        "estimator a list",
+        "envelope show {d}/env.json",
+        envelope({"estimator": ["max"]}),
+    ),
+    Case(
+        "envelope show",
+        "state_dim the string 6",
+        "envelope show {d}/env.json",
+        envelope({"state_dim": "6"}),
+    ),
+    Case(
+        "envelope show",
+        "state_dim 3 with 6 x 6 Q",
+        "envelope show {d}/env.json",
+        envelope({"state_dim": 3}),
+    ),
+    Case(
+        "envelope show",
+        "state_dim 10^9",
+        "envelope show {d}/env.json",
+        envelope({"state_dim": 10**9}),
+    ),
+    Case(
+        "envelope show",
+        "Q entries 1e308",
+        "envelope show {d}/env.json",
+        envelope({"Q": [[1e308 if i == j else 0.0 for j in range(6)] for i in range(6)]}),
+    ),
+    Case(
+        "envelope show",
+        "c NaN",
+        "envelope show {d}/env.json",
+        envelope(
+            raw=json.dumps(
+                {
+                    **json.loads((REPO / "data" / "envelope_default.json").read_text()),
+                    "c": float("nan"),
+                }
+            )
+        ),
+    ),
+    Case(
+        "envelope show",
+        "Q not symmetric",
+        "envelope show {d}/env.json",
+        envelope(
+            {
+                "Q": [
+                    [1.0 if i == j else (0.5 if j == i + 1 else 0.0) for j in range(6)]
+                    for i in range(6)
+                ]
+            }
+        ),
+    ),
+    Case(
+        "envelope show",
+        "Q not PSD",
+        "envelope show {d}/env.json",
+        envelope({"Q": [[-1.0 if i == j else 0.0 for j in range(6)] for i in range(6)]}),
+    ),
+    # -------------------------------------------------------------------------- plan dubins
+    Case("plan dubins", "no --out", "plan dubins"),
+    Case("plan dubins", "--gamma negative", D + " --gamma -1"),
+    Case("plan dubins", "--gamma NaN", D + " --gamma nan"),
+    Case("plan dubins", "--gamma 1e300", D + " --gamma 1e300"),
+    Case("plan dubins", "--gamma not a number", D + " --gamma wide"),
+    Case("plan dubins", "--rollouts 0", D + " --rollouts 0"),
+    Case("plan dubins", "--rollouts 10^12", D + " --rollouts 1000000000000"),
+    Case("plan dubins", "--rollouts not an integer", D + " --rollouts 1e4"),
+    Case("plan dubins", "T 0", D + " --config {d}/c.toml", cfg("T = 0\n")),
+    Case("plan dubins", "dt 0", D + " --config {d}/c.toml", cfg("dt = 0.0\n")),
+    Case("plan dubins", "epsilon negative", D + " --config {d}/c.toml", cfg("epsilon = -0.4\n")),
+    Case(
+        "plan dubins", "lipschitz unknown", D + " --config {d}/c.toml", cfg('lipschitz = "fast"\n')
+    ),
+    Case(
+        "plan dubins",
+        "light of 3 values",
+        D + " --config {d}/c.toml",
+        cfg("light = [1.0, 0.0, 0.0]\n"),
+    ),
+    Case(
+        "plan dubins",
+        "lq_Q not PSD",
+        D + " --config {d}/c.toml",
+        cfg(
+            "lq_Q = [[-1.0, 0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0, 0], [0, 0, 1.0, 0, 0, 0], "
+            "[0, 0, 0, 1.0, 0, 0], [0, 0, 0, 0, 1.0, 0], [0, 0, 0, 0, 0, 1.0]]\n"
+        ),
+    ),
+    Case(
+        "plan dubins",
+        "lq_R singular",
+        D + " --config {d}/c.toml",
+        cfg("lq_R = [[0.0, 0.0], [0.0, 0.1]]\n"),
+    ),
+    Case("plan dubins", "v_max 0", D + " --config {d}/c.toml", cfg("v_max = 0.0\n")),
+    Case("plan dubins", "unknown key", D + " --config {d}/c.toml", cfg("horizon = 5\n")),
+    Case("plan dubins", "config is binary", D + " --config {d}/c.toml", cfg(BINARY)),
+    Case("plan dubins", "config is a directory", D + " --config {d}"),
+    Case("plan dubins", "--out is a file", "plan dubins --out {d}/c.toml", cfg("")),
+    # ---------------------------------------------------------------------- plan rendezvous
+    Case("plan rendezvous", "no --out", "plan rendezvous"),
+    Case("plan rendezvous", "--lambda-obs negative", Z + " --lambda-obs -1"),
+    Case("plan rendezvous", "--lambda-obs 1e300", Z + " --lambda-obs 1e300"),
+    Case("plan rendezvous", "--lambda-obs inf", Z + " --lambda-obs inf"),
+    Case("plan rendezvous", "--rollouts 0", Z + " --rollouts 0"),
+    Case("plan rendezvous", "--rollouts 10^12", Z + " --rollouts 1000000000000"),
+    Case("plan rendezvous", "--seed negative", Z + " --seed -3"),
+    Case("plan rendezvous", "--envelope missing", Z + " --envelope {d}/none.json"),
+    Case("plan rendezvous", "--envelope a directory", Z + " --envelope {d}"),
+    Case(
+        "plan rendezvous",
+        "--envelope not JSON",
+        Z + " --envelope {d}/env.json",
+        envelope(raw="nope"),
+    ),
+    Case(
+        "plan rendezvous",
+        "--envelope b a scalar",
+        Z + " --envelope {d}/env.json",
+        envelope({"b": 0.5}),
+    ),
+    Case(
+        "plan rendezvous",
+        "--envelope fit a number",
+        Z + " --envelope {d}/env.json",
+        envelope({"fit": 1}),
+    ),
+    Case(
+        "plan rendezvous",
+        "--envelope Q 1e308",
+        Z + " --envelope {d}/env.json",
+        envelope({"Q": [[1e308 if i == j else 0.0 for j in range(6)] for i in range(6)]}),
+    ),
+    Case(
+        "plan rendezvous",
+        "--envelope in 3 coordinates",
+        Z + " --envelope {d}/env.json",
+        envelope({"state_dim": 3, "Q": [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]], "b": [0.0] * 3}),
+    ),
+    Case(
+        "plan rendezvous",
+        "--envelope state_dim the string 6",
+        Z + " --envelope {d}/env.json",
+        envelope({"state_dim": "6"}),
+    ),
+    Case(
+        "plan rendezvous",
+        "scenario key unknown",
+        Z + " --config {d}/c.toml",
+        cfg("[scenario]\norbit = 1\n"),
+    ),
+    Case(
+        "plan rendezvous",
+        "scvx key unknown",
+        Z + " --config {d}/c.toml",
+        cfg("[scvx]\nsolver = 1\n"),
+    ),
+    Case(
+        "plan rendezvous",
+        "scenario x0 of 3 values",
+        Z + " --config {d}/c.toml",
+        cfg("[scenario]\nx0 = [7.0, 20.0, 10.0]\n"),
+    ),
+    Case(
+        "plan rendezvous",
+        "scenario nodes 1",
+        Z + " --config {d}/c.toml",
+        cfg("[scenario]\nnodes = 1\n"),
+    ),
+    Case(
+        "plan rendezvous",
+        "scenario dt negative",
+        Z + " --config {d}/c.toml",
+        cfg("[scenario]\ndt = -2.0\n"),
+    ),
+    Case(
+        "plan rendezvous",
+        "scenario start inside the keep-out sphere",
+        Z + " --config {d}/c.toml",
+        cfg("[scenario]\nx0 = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]\n"),
+    ),
+    Case(
+        "plan rendezvous",
+        "envelope from the config missing",
+        Z + " --config {d}/c.toml",
+        cfg('envelope = "none.json"\n'),
+    ),
+    Case("plan rendezvous", "--out is a file", "plan rendezvous --out {d}/c.toml", cfg("")),
+    # ----------------------------------------------------------------------------- pipeline
+    Case("pipeline", "no --out", "pipeline"),
+    Case("pipeline", "--from not a stage", P + " --from fit"),
+    Case("pipeline", "--workers not an integer", P + " --workers x"),
+    Case("pipeline", "config missing", P + " --config {d}/none.toml"),
+    Case("pipeline", "config is binary", P + " --config {d}/c.toml", cfg(BINARY)),
+    Case("pipeline", "config is a directory", P + " --config {d}"),
+    Case("pipeline", "unknown key", P + " --config {d}/c.toml", cfg("stages = 3\n")),
+    Case(
+        "pipeline",
+        "unknown measure key",
+        P + " --config {d}/c.toml",
+        cfg("[measure]\nsamples = 3\n"),
+    ),
+    Case(
+        "pipeline",
+        "measure samples_per_state 0",
+        P + " --config {d}/c.toml",
+        cfg("[measure]\nsamples_per_state = 0\n"),
+    ),
+    Case(
+        "pipeline",
+        "measure grid kind unknown",
+        P + " --config {d}/c.toml",
+        cfg('[measure.grid]\nkind = "polar"\n'),
+    ),
+    Case(
+        "pipeline",
+        "plan lambda_obs negative",
+        P + " --config {d}/c.toml",
+        cfg("[plan]\nlambda_obs = [-1.0]\n"),
+    ),
+    Case(
+        "pipeline",
+        "evaluate mode unknown",
+        P + " --config {d}/c.toml",
+        cfg('[evaluate]\nmode = "fast"\n'),
+    ),
+    Case(
+        "pipeline",
+        "camera fov 180",
+        P + " --config {d}/c.toml",
+        cfg("[scene.camera]\nfov_deg = 180.0\n"),
+    ),
+    Case("pipeline", "--workers -1", P + " --workers -1"),
+    Case("pipeline", "engine unknown", P + " --config {d}/c.toml", cfg('engine = "gpu"\n')),
+    Case("pipeline", "--out is a file", "pipeline --out {d}/c.toml", cfg("")),
+]
+
+
+# ------------------------------------------------------------------------------------ running
+def _digests(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+def _normalise(text: str, ctx: Ctx) -> str:
+    for path, name in (
+        (ctx.d, "<case>"),
+        (ctx.render, "<render>"),
+        (ctx.measure, "<measure>"),
+        (ctx.noimages, "<noimages>"),
+        (REPO, "<repo>"),
+    ):
+        text = text.replace(str(path), name)
+    return re.sub(r"\b[0-9a-f]{12,64}\b", "<hash>", text)
+
+
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The read-only inputs of the cases: a render set, one without images, a measurement set."""
+    root = tmp_path_factory.mktemp("shared")
+    made = {}
+    for name, text in (
+        ("render", TINY_RENDER),
+        ("noimages", TINY_RENDER.replace("workers = 0\n", "workers = 0\nkeep_images = false\n")),
+        ("measure", TINY_MEASURE),
+    ):
+        config = root / f"{name}.toml"
+        config.write_text(text)
+        command = "measure" if name == "measure" else "render"
+        assert main([command, "--config", str(config), "--out", str(root / name)]) == 0
+        made[name] = root / name
+    return made
+
+
+def _run_case(case: Case, ctx: Ctx, capsys: pytest.CaptureFixture[str]) -> dict[str, object]:
+    ctx.d.mkdir(parents=True)
+    for name, content in case.files.items():
+        path = ctx.d / name
+        if isinstance(content, bytes):
+            path.write_bytes(content)
+        else:
+            path.write_text(content)
+    if case.setup is not None:
+        case.setup(ctx)
+    argv = shlex.split(
+        case.argv.format(
+            d=ctx.d, render=ctx.render, measure=ctx.measure, noimages=ctx.noimages, repo=REPO
+        )
+    )
+    before = snapshot(ctx.d)
+    shared_before = {p: _digests(p) for p in (ctx.render, ctx.measure, ctx.noimages)}
+    if case.hold_lock:
+        with directory_lock(ctx.d / case.hold_lock):
+            rc, _, err = run_cli(argv, capsys)
+    else:
+        rc, _, err = run_cli(argv, capsys)
+    unchanged = snapshot(ctx.d) == before and shared_before == {
+        p: _digests(p) for p in shared_before
+    }
+    text = " / ".join(err)
+    ok = (
+        rc == 1
+        and len(err) == 1
+        and err[0].startswith("eatraj")
+        and "Traceback" not in text
+        and "internal error" not in text
+        and unchanged
+    )
+    return {
+        "rc": rc,
+        "lines": len(err),
+        "message": _normalise(text, ctx),
+        "unchanged": unchanged,
+        "ok": ok,
+    }
+
+
+def _table(results: list[tuple[Case, dict[str, object] | None]]) -> str:
+    counts = {c: sum(1 for case, _ in results if case.command == c) for c in COMMANDS}
+    run = [r for _, r in results if r is not None]
+    lines = [
+        "# Bad inputs: one line, exit 1, nothing written, nothing of the user's changed",
+        "",
+        "Generated by `tests/test_bad_inputs.py` (regenerate with",
+        "`EATRAJ_WRITE_BAD_INPUTS=1 .venv/bin/python -m pytest tests/test_bad_inputs.py`; the",
+        "default test run fails when this file and the results differ). Every case runs",
+        "`eatraj.cli.main(argv)` in its own folder; it passes when the exit code is 1, stderr is",
+        "exactly one line, with no traceback and no internal error, and no file under the case's",
+        "folder (its inputs and `--out`) or of the shared datasets changed. Paths are shown as",
+        "`<case>` (the case's folder), `<render>`, `<noimages>`, `<measure>` (the shared tiny",
+        "datasets) and `<repo>`; hex digests as `<hash>`.",
+        "",
+        f"{len(results)} cases over {len(COMMANDS)} subcommands ("
+        + ", ".join(f"{c}: {n}" for c, n in counts.items())
+        + f"); {sum(1 for r in run if r['ok'])} of {len(run)} run pass, "
+        f"{len(results) - len(run)} excluded.",
+        "",
+        "| # | command | bad input | exit | stderr lines | unchanged | message |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for i, (case, r) in enumerate(results, 1):
+        if r is None:
+            row = [str(i), case.command, case.name, "-", "-", "-", f"excluded: {case.excluded}"]
+        else:
+            row = [
+                str(i),
+                case.command,
+                case.name,
+                str(r["rc"]),
+                str(r["lines"]),
+                "yes" if r["unchanged"] else "NO",
+                f"`{r['message']}`",
+            ]
+        lines.append("| " + " | ".join(cell.replace("|", "\\|") for cell in row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def test_bad_inputs_table(shared, tmp_path, capsys, monkeypatch) -> None:
+    monkeypatch.setattr(DaskEngine, "connect_timeout_s", 0.5)
+    names = [(c.command, c.name) for c in CASES]
+    assert len(set(names)) == len(names), "case names must be distinct"
+    assert {c.command for c in CASES} == set(COMMANDS)
+    assert len(CASES) >= 149
+    results = []
+    for i, case in enumerate(CASES, 1):
+        if case.excluded:
+            results.append((case, None))
+            continue
+        ctx = Ctx(
+            tmp_path / f"case-{i:03d}", shared["render"], shared["measure"], shared["noimages"]
+        )
+        results.append((case, _run_case(case, ctx, capsys)))
+    table = _table(results)
+    if os.environ.get(WRITE_ENV) == "1":
+        TABLE.write_text(table)
+    failed = [f"{c.command} / {c.name}: {r}" for c, r in results if r is not None and not r["ok"]]
+    assert not failed, "\n".join(failed)
+    assert TABLE.is_file() and TABLE.read_text() == table, (
+        f"{TABLE} differs from the results; regenerate it with {WRITE_ENV}=1"
+    )
