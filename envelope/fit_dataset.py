@@ -158,12 +158,18 @@ def _fit_estimator(
             margin=options.margin,
             max_gap=options.max_gap,
             lsq_solver=options.lsq_solver,
+            symmetry=tuple(options.symmetry),
         )
         fits[form] = fit_envelope(X[train], L[train], coords, weights[train], fit_options)
+    if options.calibrate:
+        fits[options.form] = _calibrated(options, stats, L, train, weights, coords)
     diag = envelope_diagnostics(
         fits[options.form], X, L, train, hold, stats.sample_state, stats.sample_norm
     )
+    diag |= _calibration_diagnostics(options, fits[options.form], stats, L, hold)
     fit_info = {key: diag[key] for key in FIT_INFO_KEYS}
+    if options.calibrate:
+        fit_info["calibration"] = diag["calibration"]
     fit_info |= {"form": options.form, "margin": options.margin, "coords": diag["coords"]}
     env = fits[options.form].envelope(name, fit_info, provenance)
     validate_envelope(env, state_dim=6)
@@ -173,6 +179,79 @@ def _fit_estimator(
         "diagnostics": diag,
         "comparison": compare_forms(fits, X[train], L[train]) if len(fits) > 1 else None,
     }
+
+
+def _calibrated(
+    options: EnvelopeOptions,
+    stats: Any,
+    L: np.ndarray,
+    train: np.ndarray,
+    weights: np.ndarray,
+    coords: list[int],
+) -> Any:
+    """The calibrated envelope (central lsq fit or lp upper envelope, then the conformal scale)
+    fitted and calibrated on the training states ``train`` only."""
+    from envelope.calibrated_fit import CalibrationOptions, fit_calibrated
+    from envelope.fit import FitOptions
+
+    fit_options = FitOptions(
+        form=options.form,
+        method=options.method,
+        margin=options.margin if options.form == "lp" else 0.0,
+        max_gap=options.max_gap if options.form == "lp" else None,
+        lsq_solver=options.lsq_solver,
+        upper=options.form == "lp",
+        symmetry=tuple(options.symmetry),
+    )
+    calibration = CalibrationOptions(
+        alpha=options.alpha,
+        calibration=options.calibration,
+        samples=options.calibration_samples,
+        seed=options.seed,
+    )
+    cf = fit_calibrated(
+        stats.X(),
+        L,
+        stats.sample_state,
+        stats.sample_norm,
+        train,
+        coords,
+        weights,
+        fit_options,
+        calibration,
+    )
+    return cf.fit
+
+
+def _calibration_diagnostics(
+    options: EnvelopeOptions, fit: Any, stats: Any, L: np.ndarray, hold: np.ndarray
+) -> dict[str, Any]:
+    """The calibration, the held-out coverage against ``1 - alpha`` (Clopper-Pearson) and the
+    looseness ``Lambda / q_(1-alpha)``, and the mirror asymmetry of data and fit per axis."""
+    from envelope.diagnostics import coverage_report
+    from envelope.statistics import per_state_quantile
+    from envelope.symmetry import AXES, data_asymmetry, fit_asymmetry, reflection_signs
+
+    X = stats.X()
+    out: dict[str, Any] = {}
+    if options.calibrate:
+        out["calibration"] = fit.info["calibration"]
+        if hold.size:
+            q = per_state_quantile(stats, 1.0 - options.alpha)
+            report = coverage_report(fit(X), hold, q, stats.sample_state, stats.sample_norm)
+            out["calibrated_holdout"] = report | {"promise": 1.0 - options.alpha}
+    symmetry = {}
+    for axis in AXES:
+        signs = reflection_signs([axis])
+        data = data_asymmetry(X, L, signs)
+        if data["n_pairs"]:
+            symmetry[axis] = {
+                "declared": axis in options.symmetry,
+                "data": data,
+                "fit_max_relative": fit_asymmetry(fit, X, signs),
+            }
+    out["symmetry"] = symmetry
+    return out
 
 
 def fit_dataset(data: Path, options: EnvelopeOptions, version: str) -> DatasetFit:
@@ -192,7 +271,10 @@ def fit_dataset(data: Path, options: EnvelopeOptions, version: str) -> DatasetFi
 
     dataset = read_dataset(data, drop_empty_states=options.empty_states == "drop")
     settings = EstimatorSettings(
-        options.quantile_level, options.bound_level, options.bound_confidence
+        options.quantile_level,
+        options.bound_level,
+        options.bound_confidence,
+        psi2_alpha=options.alpha,
     )
     stats = state_statistics(dataset.frame, options.estimators, settings)
     M = len(stats.states)

@@ -19,21 +19,20 @@ as points are added; it is rebuilt with twice the capacity ``K`` only when the w
 outgrows it. Coefficients that a declared symmetry forbids (:mod:`envelope.symmetry`) are
 fixed at zero by equality constraints.
 
-Solver robustness: a solve that fails or ends in any status but optimal is retried with the
-objective rescaled (a DPP parameter, ``1 / ||R||_2^2``: the same minimizer), then with the next
-solvers of :data:`FALLBACK` (the conic solvers installed with cvxpy that take the PSD cone) in
-both scalings, before the fit fails. This is the envelope's own fallback path: the project has no shared solver module
-(``convex/``) that the envelope layer could import.
+Solver robustness: the solve goes through the project's one solver path
+(:func:`convex.solve.solve_path`): the requested solver, then the next ones of :data:`FALLBACK`
+(the conic solvers installed with cvxpy that take the PSD cone); if none reports optimal, the
+objective is rescaled (a DPP parameter, ``1 / ||R||_2^2``: the same minimizer) and the path is
+tried again, before the fit fails.
 """
 
 from __future__ import annotations
-
-import warnings
 
 import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 
+from convex.solve import SolvePathError, solve_path, solver_options
 from envelope.features import monomial_pairs, n_features
 
 SOLVER_OPTIONS: dict[str, dict[str, float | int]] = {
@@ -153,7 +152,8 @@ class LsqEnvelopeModel:
     def solve(self) -> np.ndarray:
         """Solve with the rows added so far; return ``q: [p]``.
 
-        Each solver of ``solvers`` is tried in turn until one reports optimal.
+        The solver path (requested solver, then :data:`FALLBACK`) in each objective scaling
+        until one reports optimal.
 
         Raises
         ------
@@ -170,23 +170,20 @@ class LsqEnvelopeModel:
         # and interior-point solvers stall on them).
         self._lo_ws.value = np.concatenate([self._lo, -np.ones(K - k)])
         self._hi_ws.value = np.concatenate([np.where(self.upper, self._hi, 1.0), np.ones(K - k)])
-        tries = [(solver, scale) for solver in self.solvers for scale in self._scales]
-        for solver, scale in tries:
+        for scale in self._scales:
             self._weight.value = scale
-            what = f"{solver} (objective x {scale:.3g})"
+            path = [(name, solver_options(name, **SOLVER_OPTIONS[name])) for name in self.solvers]
             try:
-                with warnings.catch_warnings():
-                    # An inaccurate solution is not accepted: the next attempt follows.
-                    warnings.simplefilter("ignore", UserWarning)
-                    self._problem.solve(solver=solver, **SOLVER_OPTIONS[solver])
-            except cp.SolverError as exc:
-                self.failures.append(f"{what} failed with {k} points ({exc})")
+                report = solve_path(self._problem, path, what=f"lsq envelope ({k} points)")
+            except SolvePathError as exc:
+                if cp.INFEASIBLE in exc.statuses.values():
+                    raise ValueError(f"infeasible: {exc}") from exc
+                self.failures += [
+                    f"{n} (objective x {scale:.3g}): {v}" for n, v in exc.statuses.items()
+                ]
                 continue
-            status = self._problem.status
-            if status == cp.OPTIMAL:
-                self.solver_used = solver if scale == 1.0 else f"{solver} rescaled"
-                return np.asarray(self._q.value, dtype=float)
-            if status == cp.INFEASIBLE:
-                raise ValueError(f"infeasible: {solver} reports '{status}' with {k} points")
-            self.failures.append(f"{what} stopped with status '{status}' ({k} points)")
-        raise RuntimeError("every lsq solve failed: " + "; ".join(self.failures[-len(tries) :]))
+            self.failures += [f"{f} (objective x {scale:.3g})" for f in report.failures]
+            self.solver_used = report.solver if scale == 1.0 else f"{report.solver} rescaled"
+            return np.asarray(self._q.value, dtype=float)
+        tried = len(self._scales) * len(self.solvers)
+        raise RuntimeError("every lsq solve failed: " + "; ".join(self.failures[-tried:]))

@@ -13,7 +13,7 @@ from typing import Literal
 COORDS = tuple(f"x{i}" for i in range(6))
 """The state coordinates the quadratic may use."""
 
-ESTIMATOR_NAMES = ("paper", "subgaussian", "max", "quantile", "bound")
+ESTIMATOR_NAMES = ("paper", "subgaussian", "max", "quantile", "bound", "psi2")
 """The per-state size estimators of :mod:`envelope.statistics`."""
 
 
@@ -40,6 +40,14 @@ class EnvelopeOptions:
     bound_level, bound_confidence : quantile level the bound estimator covers, and the
         probability with which the bound holds.
     figures : write the figures.
+    calibrate : calibrate the fitted envelope by split conformal (:mod:`envelope.conformal`):
+        the ``lsq`` form becomes a central fit scaled on calibration states, the ``lp`` form's
+        upper envelope is scaled; promise ``P(||z|| <= Lambda(x)) >= 1 - alpha``.
+    alpha : miscoverage level of the calibration, in ``(0, 1)``.
+    calibration : share of the training states that calibrate (the rest fit), in ``(0, 1)``.
+    calibration_samples : ``all`` (every accepted sample, states weighted equally) or ``one``
+        (one sample per state).
+    symmetry : declared mirror axes (``x``, ``y``, ``z``) imposed on the fit.
     """
 
     form: Literal["lp", "lsq"] = "lp"
@@ -58,8 +66,20 @@ class EnvelopeOptions:
     bound_level: float = 0.95
     bound_confidence: float = 0.95
     figures: bool = True
+    calibrate: bool = False
+    alpha: float = 0.05
+    calibration: float = 0.5
+    calibration_samples: Literal["all", "one"] = "all"
+    symmetry: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        from envelope.symmetry import parse_symmetry
+
+        parse_symmetry(self.symmetry)
+        if not 0.0 < self.alpha < 1.0:
+            raise ValueError(f"alpha must lie in (0, 1), got {self.alpha}")
+        if not 0.0 < self.calibration < 1.0:
+            raise ValueError(f"calibration must lie in (0, 1), got {self.calibration}")
         if not self.estimators:
             raise ValueError("estimators: give at least one")
         for name in self.estimators:

@@ -321,3 +321,15 @@ def state_statistics(
             L = r[start + k - 1]
         states[f"L_{name}"] = L
     return StateStatistics(states=states, sample_state=pos, sample_norm=r)
+
+
+def per_state_quantile(stats: StateStatistics, level: float) -> np.ndarray:
+    """``[M]`` the empirical ``level`` quantile of ``||z||`` at each state (linear interpolation).
+
+    ``level`` in ``(0, 1)``; the accepted samples of ``stats`` are sorted by state and norm.
+    """
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must lie in (0, 1), got {level}")
+    n = np.bincount(stats.sample_state, minlength=len(stats.states))
+    start = np.concatenate([[0], np.cumsum(n)[:-1]])
+    return _sorted_quantile(stats.sample_norm, start, n, level)

@@ -80,8 +80,8 @@ def mirror_index(X: np.ndarray, signs: np.ndarray, rtol: float = 1e-9) -> np.nda
 def data_asymmetry(X: np.ndarray, L: np.ndarray, signs: np.ndarray) -> dict[str, Any]:
     """Mirror asymmetry of the per-state sizes ``L: [M]`` over the states ``X: [M, n]``.
 
-    Returns the number of mirror pairs (states on the mirror plane excluded), the largest and
-    median ``|log L(x) - log L(R x)|`` and the Wilcoxon signed-rank p-value of the paired
+    Returns the number of mirror pairs (states on the mirror plane excluded), the mean (the
+    systematic part) and the largest and median ``|log L(x) - log L(R x)|`` and the Wilcoxon signed-rank p-value of the paired
     log-ratios, each taken from the side where the first flipped coordinate is positive (a
     small p-value: the data show a systematic asymmetry).
     """
@@ -96,6 +96,7 @@ def data_asymmetry(X: np.ndarray, L: np.ndarray, signs: np.ndarray) -> dict[str,
     if i.size == 0:
         return {
             "n_pairs": 0,
+            "mean_log_ratio": None,
             "max_abs_log_ratio": None,
             "median_abs_log_ratio": None,
             "wilcoxon_p": None,
@@ -104,6 +105,7 @@ def data_asymmetry(X: np.ndarray, L: np.ndarray, signs: np.ndarray) -> dict[str,
     p = float(stats.wilcoxon(ratio).pvalue) if np.any(ratio != 0) and i.size >= 6 else None
     return {
         "n_pairs": int(i.size),
+        "mean_log_ratio": float(np.mean(ratio)),
         "max_abs_log_ratio": float(np.max(np.abs(ratio))),
         "median_abs_log_ratio": float(np.median(np.abs(ratio))),
         "wilcoxon_p": p,

@@ -133,6 +133,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="C",
         help="probability with which the bound holds (default 0.95)",
     )
+    fit.add_argument(
+        "--calibrate",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="split-conformal calibration: P(||z|| <= Lambda(x)) >= 1 - alpha (default: off)",
+    )
+    fit.add_argument(
+        "--alpha", type=float, help="miscoverage level of the calibration (default 0.05)"
+    )
+    fit.add_argument(
+        "--calibration",
+        type=float,
+        metavar="SHARE",
+        help="share of the training states that calibrate (default 0.5)",
+    )
+    fit.add_argument(
+        "--symmetry",
+        nargs="+",
+        metavar="AXIS",
+        help="declared mirror axes imposed on the fit: x, y, z (default: none)",
+    )
     fit.set_defaults(func=run_fit)
     show = sub.add_parser(
         "show",
@@ -163,6 +184,14 @@ def _print_table(fit: Any, out: Path) -> None:
             f"{name:<12} {d['coverage_train']:>9.3f} {hold_cov:>9} {samp_txt:>12} "
             f"{d['mean_gap_train']:>9.4f} {d['seconds']:>8.3f}"
         )
+        if "calibrated_holdout" in d:
+            c, r = d["calibration"], d["calibrated_holdout"]
+            lo, hi = r["coverage_ci"]
+            print(
+                f"  calibrated: {c['kind']} {c['value']:.4f} on {c['n']} states; held-out "
+                f"samples inside {r['sample_coverage']:.4f} [{lo:.4f}, {hi:.4f}] against "
+                f"{r['promise']:g}; mean Lambda / q_{r['promise']:g} {r['mean_ratio']:.3f}"
+            )
     print(f"wrote {out / 'envelope.json'} (estimator {fit.primary})")
 
 
