@@ -15,12 +15,27 @@ objective difference to the direct solve and whether the active sets agree. It m
 prints; it asserts nothing about time.
 
 ``--coverage`` runs the estimator study instead: synthetic datasets (400 states on spheres of
-10-30 m, the same non-convex size model) with errors uniform in the ball of radius ``Lambda``
-or Gaussian with ``sigma = Lambda / 2``, ``N`` samples per state, a 25% state holdout, the lp
-fit per estimator; it prints the held-out coverage of states and of individual samples.
+10-30 m, the same non-convex size model) with errors uniform in the ball of radius ``Lambda``,
+Gaussian with ``sigma = Lambda / 2`` or multivariate t (3 degrees of freedom, heavy-tailed),
+``N`` samples per state, a 25% state holdout, the lp fit (the upper envelope the LP computes)
+per estimator; it prints the held-out coverage of states and of individual samples and the gap.
+``--real DIR`` does the same on a measurement dataset (position-only quadratic, as the pipeline).
+
+``--calibrated TRAIN --test DIR [DIR ...]`` fits the calibrated envelope (central lsq fit of
+the per-state 95 % quantile, mirror symmetry in z, conformal scale at alpha = 0.05, half of the
+states calibrate) on the dataset TRAIN for ``--seeds`` split seeds, and prints for every test
+dataset the sample coverage (with its Clopper-Pearson interval) and the mean of ``Lambda(x)``
+over the per-state 95 % quantile, next to the pipeline's previous envelope (lp upper envelope of
+the same quantiles); and the mirror asymmetry ``|Lambda(x, y, z) - Lambda(x, y, -z)| / Lambda``
+of both on TRAIN's states.
+
+With the timing run, ``lsq central + cal`` times the calibrated envelope: the central lsq fit
+(constraint generation) on half of the M states and the conformal scale from 4 samples of each
+of the other half (scores, weighted quantile).
 
     python benchmarks/bench_envelope.py [--sizes 1000 10000 100000 1000000] [--direct-max N]
-    python benchmarks/bench_envelope.py --coverage
+    python benchmarks/bench_envelope.py --coverage [--real DIR]
+    python benchmarks/bench_envelope.py --calibrated TRAIN --test DIR [DIR ...] [--seeds K]
 """
 
 from __future__ import annotations
@@ -32,11 +47,14 @@ import time
 import cvxpy as cp
 import numpy as np
 
-from envelope.diagnostics import envelope_diagnostics, holdout_split
+from envelope.calibrated_fit import CalibrationOptions, fit_calibrated
+from envelope.dataset import read_dataset
+from envelope.diagnostics import coverage_report, envelope_diagnostics, holdout_split
 from envelope.features import Standardization, quadratic_features
 from envelope.fit import ACTIVE_TOL, FitOptions, fit_envelope
 from envelope.fit_lsq import SOLVER_OPTIONS, vec_to_q_quad
-from envelope.statistics import ESTIMATORS, state_statistics
+from envelope.statistics import per_state_quantile, state_statistics
+from envelope.symmetry import data_asymmetry, fit_asymmetry, reflection_signs
 from envelope.synthetic import SunRangeSize, grid_states, synthetic_frame
 
 
@@ -68,32 +86,139 @@ def paper_form(X: np.ndarray, L: np.ndarray) -> tuple[float, float, np.ndarray]:
     )
 
 
-def coverage_study() -> None:
+STUDY_ESTIMATORS = ("quantile", "max", "bound", "psi2", "subgaussian")
+"""The estimators compared (``bound`` where ``N >= 59``)."""
+
+
+def _study_rows(st, names, coords, label: str, holdout: float = 0.25) -> None:
+    """Fit the lp upper envelope per estimator on a state split; print one row each: held-out
+    state and sample coverage, mean gap to the estimator's own sizes, and the mean of
+    ``Lambda / q95`` over held-out states (q95 the per-state 95 % quantile, a common yardstick)."""
+    train, hold = holdout_split(len(st.states), holdout, seed=0)
+    q95 = per_state_quantile(st, 0.95)
+    for name in names:
+        L = st.sizes(name)
+        fit = fit_envelope(st.X()[train], L[train], coords)
+        d = envelope_diagnostics(fit, st.X(), L, train, hold, st.sample_state, st.sample_norm)
+        ratio = float(np.mean(fit(st.X()[hold]) / q95[hold]))
+        print(
+            f"| {label} | {name} | {d['coverage_holdout']:.3f} | "
+            f"{d['sample_coverage_holdout']:.4f} | {d['mean_gap_holdout']:.4f} | {ratio:.2f} |",
+            flush=True,
+        )
+
+
+def coverage_study(real: list[str]) -> None:
     """Held-out coverage of each estimator's envelope (see the module docstring)."""
+    print("estimator study: lp upper envelope, 25% of states held out")
+    print("| data, N | estimator | states held | samples held | mean gap held (m) | Lam/q95 |")
+    print("| --- | --- | ---: | ---: | ---: | ---: |")
     X = grid_states(np.linspace(10.0, 30.0, 5), 80, seed=0)
-    print("estimator coverage study: 400 states, lp fit, 25% of states held out")
-    print(
-        f"{'errors':<9} {'N':>4} {'estimator':<12} {'states held':>11} {'samples train':>13} "
-        f"{'samples held':>12} {'mean gap':>9}"
-    )
-    for model in ("ball", "gaussian"):
-        for N in (20, 60, 200):
+    for model in ("ball", "gaussian", "student"):
+        for N in (16, 60, 200):
             frame = synthetic_frame(X, SunRangeSize(), N, model, seed=N)
-            names = [e for e in ESTIMATORS if e != "bound" or N >= 59]
+            names = [e for e in STUDY_ESTIMATORS if e != "bound" or N >= 59]
             st = state_statistics(frame, names)
-            train, hold = holdout_split(len(st.states), 0.25, seed=0)
-            for name in names:
-                L = st.sizes(name)
-                fit = fit_envelope(st.X()[train], L[train])
-                d = envelope_diagnostics(
-                    fit, st.X(), L, train, hold, st.sample_state, st.sample_norm
-                )
-                print(
-                    f"{model:<9} {N:>4} {name:<12} {d['coverage_holdout']:>11.3f} "
-                    f"{d['sample_coverage_train']:>13.4f} {d['sample_coverage_holdout']:>12.4f} "
-                    f"{d['mean_gap_train']:>9.4f}",
-                    flush=True,
-                )
+            _study_rows(st, names, None, f"{model}, {N}")
+    for path in real:
+        ds = read_dataset(path, drop_empty_states=True)
+        names = [e for e in STUDY_ESTIMATORS if e != "bound"]
+        st = state_statistics(ds.frame, names)
+        N = int(np.median(st.states["n_accepted"]))
+        _study_rows(st, names, [0, 1, 2], f"{os.path.basename(path.rstrip('/'))}, {N}")
+
+
+def _mirror(fit, X: np.ndarray) -> float:
+    """Largest ``|Lambda(x) - Lambda(R_z x)| / Lambda(x)`` over ``X``."""
+    return fit_asymmetry(fit, X, reflection_signs(["z"]))
+
+
+def calibrated_study(train: str, tests: list[str], seeds: int) -> None:
+    """The calibrated envelope on fresh datasets (see the module docstring)."""
+
+    def load(path: str):
+        return state_statistics(read_dataset(path, drop_empty_states=True).frame, ["quantile"])
+
+    tr = load(train)
+    data = {os.path.basename(p.rstrip("/")): load(p) for p in tests}
+    X, L = tr.X(), tr.sizes("quantile")
+    old = fit_envelope(X, L, [0, 1, 2])
+    options = FitOptions(form="lsq", upper=False, symmetry=("z",))
+    print(f"calibrated envelope: trained on {train} ({len(X)} states), alpha = 0.05")
+    print("| envelope | seed | scale | test data | sample coverage [95% CI] | mean Lam/q95 |")
+    print("| --- | ---: | ---: | --- | ---: | ---: |")
+    rows = {name: [] for name in data}
+    for seed in range(seeds):
+        cf = fit_calibrated(
+            X,
+            L,
+            tr.sample_state,
+            tr.sample_norm,
+            coords=[0, 1, 2],
+            options=options,
+            calibration=CalibrationOptions(alpha=0.05, seed=seed),
+        )
+        for name, st in data.items():
+            r = coverage_report(
+                cf.fit(st.X()),
+                np.arange(len(st.states)),
+                st.sizes("quantile"),
+                st.sample_state,
+                st.sample_norm,
+            )
+            rows[name].append((r["sample_coverage"], r["mean_ratio"]))
+            lo, hi = r["coverage_ci"]
+            print(
+                f"| calibrated | {seed} | {cf.calibration.value:.4f} | {name} | "
+                f"{r['sample_coverage']:.4f} [{lo:.4f}, {hi:.4f}] | {r['mean_ratio']:.3f} |"
+            )
+    for name, st in data.items():
+        r = coverage_report(
+            old(st.X()),
+            np.arange(len(st.states)),
+            st.sizes("quantile"),
+            st.sample_state,
+            st.sample_norm,
+        )
+        lo, hi = r["coverage_ci"]
+        print(
+            f"| previous (lp upper) | - | - | {name} | {r['sample_coverage']:.4f} "
+            f"[{lo:.4f}, {hi:.4f}] | {r['mean_ratio']:.3f} |"
+        )
+    for name, values in rows.items():
+        v = np.array(values)
+        inside = np.mean((v[:, 0] >= 0.95) & (v[:, 0] <= 0.985))
+        print(
+            f"{name}: over {seeds} seeds coverage mean {v[:, 0].mean():.4f} "
+            f"(min {v[:, 0].min():.4f}, max {v[:, 0].max():.4f}, share in [0.95, 0.985] "
+            f"{inside:.2f}), mean Lam/q95 mean {v[:, 1].mean():.3f} (max {v[:, 1].max():.3f})"
+        )
+    sym = fit_calibrated(
+        X,
+        L,
+        tr.sample_state,
+        tr.sample_norm,
+        coords=[0, 1, 2],
+        options=options,
+    ).fit
+    band = (np.linalg.norm(X[:, :3], axis=1) >= 10.0) & (np.linalg.norm(X[:, :3], axis=1) <= 25.0)
+    print(
+        f"mirror z on {train} (10-25 m, {band.sum()} states): calibrated "
+        f"{_mirror(sym, X[band]):.2e}, previous {_mirror(old, X[band]):.3f}; data "
+        f"{data_asymmetry(X, L, reflection_signs(['z']))}"
+    )
+
+
+def calibrated_timing(M: int, samples: int = 4) -> float:
+    """Seconds of the central lsq fit on half of M synthetic states and the calibration on the
+    other half (``samples`` Gaussian samples per state)."""
+    X, L = synthetic(M)
+    rng = np.random.default_rng(1)
+    state = np.repeat(np.arange(M), samples)
+    norm = np.linalg.norm(rng.normal(size=(M * samples, 3)), axis=1) * (L[state] / 2.0)
+    start = time.perf_counter()
+    fit_calibrated(X, L, state, norm, options=FitOptions(form="lsq", upper=False, method="cg"))
+    return time.perf_counter() - start
 
 
 def main() -> None:
@@ -102,9 +227,16 @@ def main() -> None:
     parser.add_argument("--direct-max", type=int, default=100_000)
     parser.add_argument("--paper-max", type=int, default=100_000)
     parser.add_argument("--coverage", action="store_true", help="run the estimator study")
+    parser.add_argument("--real", nargs="*", default=[], help="measurement datasets (--coverage)")
+    parser.add_argument("--calibrated", metavar="TRAIN", help="run the calibrated study")
+    parser.add_argument("--test", nargs="*", default=[], help="test datasets (--calibrated)")
+    parser.add_argument("--seeds", type=int, default=20, help="split seeds (--calibrated)")
     args = parser.parse_args()
     if args.coverage:
-        coverage_study()
+        coverage_study(args.real)
+        return
+    if args.calibrated:
+        calibrated_study(args.calibrated, args.test, args.seeds)
         return
     print(f"envelope fit benchmark, 6D, {os.cpu_count()} CPUs, times in seconds (wall)")
     header = f"{'M':>9} {'form':<5} {'method':<7} {'seconds':>8} {'objective':>14} {'iters':>5} "
@@ -127,6 +259,11 @@ def main() -> None:
                     f"{M:>9} {form:<5} {method:<7} {fit.info['seconds']:>8.3f} "
                     f"{fit.objective:>14.8g} {fit.info['iterations']:>5} "
                     f"{fit.info['working_set']:>5} {rel:>9} {same:>11} {speed:>8}",
+                    flush=True,
+                )
+            if form == "lsq":
+                print(
+                    f"{M:>9} {'lsq':<5} {'central + cal':<7} {calibrated_timing(M):>8.3f}",
                     flush=True,
                 )
             if form == "lsq" and M <= args.paper_max:

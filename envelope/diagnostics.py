@@ -132,19 +132,26 @@ def coverage_report(
     ``q: [M]`` the per-state empirical quantile at the promised level; ``sample_state,
     sample_norm: [S]`` the accepted samples. Returns ``n_states``, ``n_samples``,
     ``sample_coverage`` with its 95 % Clopper-Pearson interval ``coverage_ci``,
+    ``state_weighted_coverage`` (the mean over states of their share inside: the quantity the
+    conformal guarantee is about),
     ``mean_ratio`` (mean of ``Lambda(x) / q_x``), ``median_ratio``, and ``min_lambda``.
     """
     where = np.zeros(Lam.size, dtype=bool)
     where[rows] = True
     mask = where[sample_state]
-    inside = int(np.sum(sample_norm[mask] <= Lam[sample_state[mask]]))
+    hit = sample_norm[mask] <= Lam[sample_state[mask]]
+    inside = int(np.sum(hit))
     n = int(mask.sum())
     ratio = Lam[rows] / q[rows]
+    per_state = np.bincount(sample_state[mask], weights=hit, minlength=Lam.size)
+    count = np.bincount(sample_state[mask], minlength=Lam.size)
+    seen = count > 0
     return {
         "n_states": int(np.asarray(rows).size),
         "n_samples": n,
         "sample_coverage": inside / n if n else None,
         "coverage_ci": clopper_pearson(inside, n) if n else None,
+        "state_weighted_coverage": float(np.mean(per_state[seen] / count[seen])) if n else None,
         "mean_ratio": float(np.mean(ratio)),
         "median_ratio": float(np.median(ratio)),
         "min_lambda": float(np.min(Lam[rows])),

@@ -6,7 +6,10 @@ instead of the renderer and the keypoint network: at state ``x`` with true size 
 
 - ``ball``: ``z`` uniform in the ball of radius ``Lambda(x)`` (the paper's uniform set model);
 - ``sphere``: ``z`` uniform on the sphere of radius ``Lambda(x)`` (every ``||z|| = Lambda``);
-- ``gaussian``: ``z ~ N(0, (Lambda(x) / 2)^2 I)`` (sub-Gaussian with ``sigma = Lambda / 2``).
+- ``gaussian``: ``z ~ N(0, (Lambda(x) / 2)^2 I)`` (sub-Gaussian with ``sigma = Lambda / 2``);
+- ``student``: ``z = (Lambda(x) / 2) g / sqrt(w / 3)``, ``g ~ N(0, I)``, ``w ~ chi^2_3``: the
+  multivariate t with 3 degrees of freedom, heavy-tailed (``P(||z|| > t) ~ t^-3``, not
+  sub-Gaussian).
 
 A sample is rejected (``ok`` false, NaN errors) with probability ``reject_prob``. Sample ``j`` of
 state ``i`` draws from ``SeedSequence([seed, i, j])``. Nothing here renders anything: the
@@ -32,7 +35,10 @@ from envelope.envelope_file import file_sha256
 SUN = np.array([-1.0, 0.0, 0.0])
 """Default Sun direction in the Hill frame (conventions.md)."""
 
-ERROR_MODELS = ("ball", "sphere", "gaussian")
+ERROR_MODELS = ("ball", "sphere", "gaussian", "student")
+
+STUDENT_DOF = 3.0
+"""Degrees of freedom of the ``student`` error model."""
 
 
 def sun_angle(P: np.ndarray, sun: np.ndarray = SUN) -> np.ndarray:
@@ -103,6 +109,8 @@ def _draw_errors(
     g = rng.normal(size=3)
     if model == "gaussian":
         z = 0.5 * radius * g
+    elif model == "student":
+        z = 0.5 * radius * g / np.sqrt(rng.chisquare(STUDENT_DOF) / STUDENT_DOF)
     else:
         u = g / np.linalg.norm(g)
         z = radius * u * (rng.uniform() ** (1.0 / 3.0) if model == "ball" else 1.0)
