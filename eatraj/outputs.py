@@ -1,10 +1,12 @@
 """Run directories: all-or-nothing writing of a command's results.
 
 A command opens a :class:`RunWriter` on its ``--out`` directory and writes every result file
-through it. Files go to a hidden staging directory inside ``--out``; when the ``with`` block
-ends without an exception they are moved into place (one ``os.replace`` each, atomic per file),
-and when it raises, the staging directory is removed, so a failed command leaves no partial
-results and does not touch files a previous run wrote there.
+through it. Files go to a hidden staging directory inside ``--out``, ``.staging-<pid>-<random>``;
+when the ``with`` block ends without an exception they are moved into place (one ``os.replace``
+each, atomic per file), and when it raises, the staging directory is removed, so a failed
+command leaves no partial results and does not touch files a previous run wrote there. A staging
+directory left by a killed process (SIGKILL) is removed by the next writer in that directory:
+only real directories with that name pattern whose process is gone.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Mapping
@@ -96,6 +99,37 @@ def check_out_dir(
             )
 
 
+STAGING_PREFIX = ".staging-"
+_STAGING = re.compile(r"^\.staging-(\d+)-[A-Za-z0-9_]+$")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_dead_staging(out: Path) -> list[Path]:
+    """Remove the staging directories in ``out`` left by writers whose process is gone.
+
+    Only real directories (not links) named ``.staging-<pid>-<random>`` count; returns them.
+    """
+    removed = []
+    for path in sorted(Path(out).glob(f"{STAGING_PREFIX}*")):
+        match = _STAGING.match(path.name)
+        if match is None or path.is_symlink() or not path.is_dir():
+            continue
+        if int(match.group(1)) == os.getpid() or _pid_alive(int(match.group(1))):
+            continue
+        shutil.rmtree(path, ignore_errors=True)
+        removed.append(path)
+    return removed
+
+
 class RunWriter:
     """Stage result files and move them into ``out`` only when the whole command succeeds.
 
@@ -118,7 +152,9 @@ class RunWriter:
     def __enter__(self) -> RunWriter:
         try:
             self.out.mkdir(parents=True, exist_ok=True)
-            self._staging = Path(tempfile.mkdtemp(prefix=".staging-", dir=self.out))
+            remove_dead_staging(self.out)
+            prefix = f"{STAGING_PREFIX}{os.getpid()}-"
+            self._staging = Path(tempfile.mkdtemp(prefix=prefix, dir=self.out))
         except OSError as exc:
             raise OSError(f"cannot write to output directory {self.out}: {exc.strerror}") from exc
         return self

@@ -1,10 +1,15 @@
 """Resumable stage chains: each stage runs once per configuration and is skipped afterwards.
 
 A stage writes into ``out/<name>/`` and, when it completes, records ``out/<name>/stage.json``
-with its *key*: the hash of its own configuration chained with the keys of the stages before
-it. On a later run a stage whose ``stage.json`` holds the same key is skipped (its recorded
-summary is reused), so re-running an unchanged chain takes seconds and a changed setting reruns
-that stage and every stage after it. ``from_stage`` forces a rerun from a named stage on.
+with its *key* (the hash of its own configuration chained with the keys of the stages before
+it), its summary and its outputs with their SHA-256 (:mod:`eatraj.stage_outputs`). On a later
+run a stage whose ``stage.json`` holds the same key and whose recorded outputs are intact is
+skipped (its recorded summary is reused), so re-running an unchanged chain takes seconds and a
+changed setting reruns that stage and every stage after it. A damaged or missing output reruns
+the stage and those after it, with one log line saying so. ``from_stage`` forces a rerun from a
+named stage on. After a rerun, the files the previous run recorded and this one did not write
+are removed; no other file in the stage's directory is touched, and a stage directory that is
+a symbolic link is refused.
 
 A failure inside a stage is re-raised as :class:`StageError` naming the stage; the outputs of
 the stages before it are untouched.
@@ -14,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import tempfile
 import time
@@ -22,10 +28,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from eatraj import stage_outputs
 from eatraj.config import config_hash
 from eatraj.outputs import dumps_json
 
 MARKER = "stage.json"
+
+log = logging.getLogger("eatraj.stages")
 
 
 class StageError(ValueError):
@@ -42,11 +51,14 @@ class Stage:
     config : the stage's own configuration (a config dataclass; hashed).
     run : ``run(stage_dir, results) -> summary``; ``results`` maps earlier stage names to
         their summaries. The summary must be JSON-ready.
+    job_dirs : ``job_dirs(stage_dir) -> [dir]``, the job directories the last run used (all
+        their files are the stage's outputs, rewritten or not); none by default.
     """
 
     name: str
     config: Any
     run: Callable[[Path, dict[str, dict[str, Any]]], dict[str, Any]]
+    job_dirs: Callable[[Path], list[Path]] | None = None
 
 
 def _chain_key(previous: str, config: Any) -> str:
@@ -67,21 +79,64 @@ def _write_marker(stage_dir: Path, record: dict[str, Any]) -> None:
     os.replace(tmp, stage_dir / MARKER)
 
 
+def _reusable(stage_dir: Path, marker: dict[str, Any] | None, key: str, name: str) -> bool:
+    """Whether the recorded run of the stage has ``key`` and intact outputs (logs if not)."""
+    if marker is None or marker.get("key") != key:
+        return False
+    damaged = stage_outputs.first_damaged(stage_dir, marker.get("outputs", {}))
+    if damaged is not None:
+        log.warning(
+            "stage %s: its output %s/%s is missing or damaged; rerunning %s and the stages "
+            "after it",
+            name,
+            name,
+            damaged,
+            name,
+        )
+        return False
+    return True
+
+
+def _run_stage(
+    stage: Stage, stage_dir: Path, key: str, summaries: dict[str, Any], previous: dict[str, str]
+) -> dict[str, Any]:
+    """Run one stage, record its outputs and remove the stale ones of the previous run."""
+    (stage_dir / MARKER).unlink(missing_ok=True)
+    stage_dir.mkdir(parents=True, exist_ok=True)
+    before = stage_outputs.snapshot(stage_dir, MARKER)
+    start = time.perf_counter()
+    try:
+        summary = json.loads(dumps_json(stage.run(stage_dir, summaries)))
+    except (ValueError, RuntimeError, OSError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise StageError(f"stage {stage.name}: {first}") from exc
+    seconds = time.perf_counter() - start
+    jobs = stage.job_dirs(stage_dir) if stage.job_dirs is not None else []
+    after = stage_outputs.snapshot(stage_dir, MARKER)
+    outputs = stage_outputs.written(stage_dir, before, after, jobs)
+    stage_outputs.remove_stale(stage_dir, set(previous) - set(outputs))
+    record = {"key": key, "seconds": seconds, "summary": summary, "outputs": outputs}
+    _write_marker(stage_dir, record)
+    return record
+
+
 def run_chain(
     stages: Sequence[Stage], out: Path, from_stage: str | None = None
 ) -> dict[str, dict[str, Any]]:
-    """Run ``stages`` in order under ``out``; return per stage ``{key, seconds, skipped, summary}``.
+    """Run ``stages`` in order under ``out``; return per stage ``{key, seconds, skipped, summary,
+    outputs}``.
 
     Raises
     ------
     ValueError
-        If ``from_stage`` names no stage.
+        If ``from_stage`` names no stage, or a stage directory is a symbolic link.
     StageError
         If a stage raises ``ValueError``, ``RuntimeError`` or ``OSError``.
     """
     names = [s.name for s in stages]
     if from_stage is not None and from_stage not in names:
         raise ValueError(f"--from: unknown stage '{from_stage}' (stages: {', '.join(names)})")
+    check_stage_dirs(out, names)
     forced = names.index(from_stage) if from_stage is not None else len(names)
     records: dict[str, dict[str, Any]] = {}
     summaries: dict[str, dict[str, Any]] = {}
@@ -90,20 +145,36 @@ def run_chain(
         key = _chain_key(key, stage.config)
         stage_dir = Path(out) / stage.name
         marker = _read_marker(stage_dir)
-        if i < forced and marker is not None and marker.get("key") == key:
+        if i < forced and _reusable(stage_dir, marker, key, stage.name):
             records[stage.name] = {**marker, "skipped": True}
             summaries[stage.name] = marker["summary"]
             continue
-        (stage_dir / MARKER).unlink(missing_ok=True)
-        stage_dir.mkdir(parents=True, exist_ok=True)
-        start = time.perf_counter()
-        try:
-            summary = json.loads(dumps_json(stage.run(stage_dir, summaries)))
-        except (ValueError, RuntimeError, OSError) as exc:
-            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise StageError(f"stage {stage.name}: {first}") from exc
-        record = {"key": key, "seconds": time.perf_counter() - start, "summary": summary}
-        _write_marker(stage_dir, record)
+        forced = min(forced, i)
+        previous = (marker or {}).get("outputs", {})
+        record = _run_stage(stage, stage_dir, key, summaries, previous)
         records[stage.name] = {**record, "skipped": False}
-        summaries[stage.name] = summary
+        summaries[stage.name] = record["summary"]
     return records
+
+
+def check_stage_dirs(out: Path, names: Sequence[str]) -> None:
+    """Refuse a run directory or stage directory that is a symbolic link (nothing is written
+    through a link), or a stage path that is not a directory.
+
+    Raises
+    ------
+    ValueError
+        Naming the path.
+    """
+    out = Path(out)
+    if out.is_symlink():
+        raise ValueError(f"--out {out} is a symbolic link; give the directory it points to")
+    for name in names:
+        path = out / name
+        if path.is_symlink():
+            raise ValueError(
+                f"{path} is a symbolic link; the pipeline writes only inside --out "
+                "(remove the link or use another --out)"
+            )
+        if path.exists() and not path.is_dir():
+            raise ValueError(f"{path} exists and is not a directory (the {name} stage's)")

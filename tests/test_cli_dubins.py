@@ -52,7 +52,7 @@ def test_plan_dubins_writes_the_run_directory(tmp_path: Path) -> None:
         ("", ["--gamma", "-1"], "gamma must be finite and >= 0"),
         ("epsilon = nan\n", [], "epsilon: must be finite"),
         ("lq_Q = [[-1.0, 0, 0, 0, 0, 0]" + ", [0, 1, 0, 0, 0, 0]" * 5 + "]\n", [], "lq_Q"),
-        ("v_max = 0.01\n", [], "subproblem not solved (CLARABEL: infeasible; SCS: infeasible)"),
+        ("v_max = 0.01\n", [], "CLARABEL: infeasible"),
     ],
 )
 def test_bad_input_gives_one_error_line(

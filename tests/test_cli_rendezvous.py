@@ -102,3 +102,15 @@ def test_bad_input_is_one_error_line_and_no_outputs(tmp_path: Path, capsys, case
     assert len(errors) == 1 and message in errors[0], err
     assert [line for line in err if "error" in line.lower()] == errors
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_out_is_checked_before_planning(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """A file where --out belongs is refused at once (before the plans are computed)."""
+    target = tmp_path / "file"
+    target.write_text("mine")
+    for scenario in ("rendezvous", "dubins"):
+        capsys.readouterr()
+        assert main(["plan", scenario, "--out", str(target)]) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "not a directory" in err[0]
+    assert target.read_text() == "mine"

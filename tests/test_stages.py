@@ -76,3 +76,39 @@ def test_report_markdown_and_self_contained_html(tmp_path: Path) -> None:
     page = report.html()
     assert "data:image/png;base64," in page and "&lt;measured&gt;" in page
     assert "fig.png" not in page
+
+
+def test_only_recorded_outputs_are_removed_and_damaged_ones_rerun(tmp_path: Path) -> None:
+    calls: list[str] = []
+
+    def writer(names: list[str]) -> Stage:
+        def run(stage_dir: Path, results: dict) -> dict:
+            calls.append(",".join(names))
+            for name in names:
+                (stage_dir / name).parent.mkdir(parents=True, exist_ok=True)
+                (stage_dir / name).write_text(name)
+            return {}
+
+        return Stage("only", _Cfg(len(names)), run)
+
+    run_chain([writer(["a.txt", "sub/b.txt"])], tmp_path)
+    (tmp_path / "only" / "user.txt").write_text("mine")
+    (tmp_path / "only" / "sub" / "user.txt").write_text("mine too")
+    run_chain([writer(["c.txt"])], tmp_path)  # a changed config writes other files
+    names = {p.relative_to(tmp_path / "only").as_posix() for p in (tmp_path / "only").rglob("*")}
+    assert names == {"c.txt", "user.txt", "sub", "sub/user.txt", "stage.json"}
+    run_chain([writer(["c.txt"])], tmp_path)
+    assert calls == ["a.txt,sub/b.txt", "c.txt"]  # intact: skipped
+    (tmp_path / "only" / "c.txt").write_text("damaged")
+    run_chain([writer(["c.txt"])], tmp_path)
+    assert calls[-1] == "c.txt" and (tmp_path / "only" / "c.txt").read_text() == "c.txt"
+
+
+def test_a_linked_stage_directory_is_refused(tmp_path: Path) -> None:
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "first").symlink_to(elsewhere, target_is_directory=True)
+    with pytest.raises(ValueError, match="is a symbolic link"):
+        run_chain(_chain([]), tmp_path / "out")
+    assert list(elsewhere.iterdir()) == []

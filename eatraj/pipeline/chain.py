@@ -7,6 +7,7 @@ in order, skipping the unchanged ones, and :func:`run_pipeline` writes ``out/sum
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from pathlib import Path
 from typing import Any
@@ -16,7 +17,8 @@ from eatraj.config import to_dict
 from eatraj.outputs import RunWriter, package_version
 from eatraj.pipeline.context import Context
 from eatraj.pipeline_config import PipelineConfig
-from eatraj.stages import Stage, run_chain
+from eatraj.stages import Stage, check_stage_dirs, run_chain
+from render.manifest import directory_lock
 
 
 def build_stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
@@ -29,7 +31,7 @@ def build_stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
     """
     ctx = Context.create(cfg, out)
     modules = [importlib.import_module(f"{pipeline.__name__}.{name}") for name in pipeline.STAGES]
-    return [module.stage(ctx) for module in modules]
+    return [dataclasses.replace(module.stage(ctx), job_dirs=ctx.job_dirs) for module in modules]
 
 
 def _stage_records(records: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -47,17 +49,32 @@ def _stage_records(records: dict[str, dict[str, Any]]) -> dict[str, dict[str, An
 def run_pipeline(cfg: PipelineConfig, out: Path, from_stage: str | None = None) -> dict[str, Any]:
     """Run (or resume) the pipeline into ``out``; write and return ``out/summary.json``.
 
+    The checks come first (stage directories that are links, the model files); then ``out`` is
+    locked for the run (:func:`render.manifest.directory_lock`: a second pipeline into the same
+    ``out`` is refused while this one runs) and the previous ``summary.json`` removed.
+
     Raises
     ------
     ValueError
-        For an unknown ``from_stage``; :class:`eatraj.stages.StageError` (a ``ValueError``)
-        naming the stage that failed, with the outputs of the earlier stages kept.
+        For an unknown ``from_stage``, a link where a stage directory belongs, an ``out`` in
+        use by another run; :class:`eatraj.stages.StageError` (a ``ValueError``) naming the
+        stage that failed, with the outputs of the earlier stages kept.
     """
     out = Path(out)
-    (out / "summary.json").unlink(missing_ok=True)  # it would describe an earlier run
-    records = run_chain(build_stages(cfg, out), out, from_stage)
+    check_stage_dirs(out, pipeline.STAGES)
+    stages = build_stages(cfg, out)
+    with directory_lock(out):
+        (out / "summary.json").unlink(missing_ok=True)  # it would describe an earlier run
+        records = run_chain(stages, out, from_stage)
+        summary = _summary(cfg, records)
+        with RunWriter(out) as writer:
+            writer.write_json("summary.json", summary)
+    return summary
+
+
+def _summary(cfg: PipelineConfig, records: dict[str, dict[str, Any]]) -> dict[str, Any]:
     stages = _stage_records(records)
-    summary = {
+    return {
         "version": package_version(),
         "config": to_dict(cfg),
         "stages": stages,
@@ -65,6 +82,3 @@ def run_pipeline(cfg: PipelineConfig, out: Path, from_stage: str | None = None) 
         "report": {"markdown": "report/report.md", "html": "report/report.html"},
         **pipeline_report.headline({name: rec["summary"] for name, rec in records.items()}),
     }
-    with RunWriter(out) as writer:
-        writer.write_json("summary.json", summary)
-    return summary

@@ -9,8 +9,7 @@ measurement job on explicit states (:meth:`Context.measurement_job`).
 from __future__ import annotations
 
 import hashlib
-import shutil
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -52,12 +51,15 @@ class Context:
     out : the run directory (``--out``).
     sensor : the perception sensor's identity (hashed into the job keys).
     scenario : the rendezvous scenario with the rendered Sun (:attr:`PipelineConfig.scenario`).
+    jobs : the job directories :meth:`measurement_job` ran in (their files are the outputs of
+        the stage whose directory holds them, :meth:`job_dirs`).
     """
 
     cfg: PipelineConfig
     out: Path
     sensor: Sensor
     scenario: RendezvousScenario
+    jobs: list[Path] = field(default_factory=list, compare=False, repr=False)
 
     @classmethod
     def create(cls, cfg: PipelineConfig, out: Path) -> Context:
@@ -86,6 +88,7 @@ class Context:
         from render.job import JobSpec
 
         cfg = self.cfg
+        self.jobs.append(Path(out))
         return run_measurement(
             JobSpec(states, samples, seed, shard),
             out,
@@ -98,19 +101,12 @@ class Context:
             scheduler=cfg.scheduler,
         )
 
+    def job_dirs(self, stage_dir: Path) -> list[Path]:
+        """The job directories run in under ``stage_dir``."""
+        return [job for job in self.jobs if Path(stage_dir) in job.parents]
+
 
 def job_name(prefix: str, key: Any, states: np.ndarray) -> str:
     """``<prefix>-<12 hex>``: a job directory named by its key and its states ``[N, 6]``."""
     digest = hashlib.sha256(f"{config_hash(key)}:".encode() + states.tobytes()).hexdigest()
     return f"{prefix}-{digest[:12]}"
-
-
-def keep_only(stage_dir: Path, keep: set[str]) -> None:
-    """Remove what an earlier run of the stage left in ``stage_dir``, except ``keep``."""
-    for entry in stage_dir.iterdir():
-        if entry.name in keep:
-            continue
-        if entry.is_dir():
-            shutil.rmtree(entry)
-        else:
-            entry.unlink()

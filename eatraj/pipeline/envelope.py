@@ -13,7 +13,7 @@ from typing import Any
 
 from eatraj.config import to_dict
 from eatraj.outputs import RunWriter, package_version
-from eatraj.pipeline.context import Context, keep_only
+from eatraj.pipeline.context import Context
 from eatraj.stages import Stage
 
 DIAGNOSTICS = (
@@ -33,7 +33,6 @@ DIAGNOSTICS = (
 def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, Any]:
     from envelope.fit_dataset import fit_dataset
 
-    keep_only(stage_dir, set())
     data = ctx.out / results["measure"]["dataset"]
     version = package_version()
     fit = fit_dataset(data, ctx.cfg.envelope, version)

@@ -39,7 +39,7 @@ import pandas as pd
 
 from eatraj import closed_loop
 from eatraj.outputs import RunWriter
-from eatraj.pipeline.context import Context, Sensor, job_name, keep_only
+from eatraj.pipeline.context import Context, Sensor, job_name
 from eatraj.pipeline_config import EvaluateStageConfig
 from eatraj.stages import Stage
 from eatraj.trajectories import read_trajectories
@@ -117,7 +117,6 @@ def _perception_job(ctx: Context, stage_dir: Path, states: np.ndarray) -> tuple[
     """Run (or resume) the perception job on the plans' nodes ``states: [K (T+1), 6]``."""
     ev = ctx.cfg.evaluate
     name = job_name("perception", EvaluateKey(ctx.sensor, ev), states)
-    keep_only(stage_dir, {name})
     job = ctx.measurement_job(
         states, ev.perception_rollouts, ev.seed, ev.shard_size, stage_dir / name
     )
@@ -247,7 +246,6 @@ def _run_closed_loop(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> 
     from planner.sensors import QuadraticSensor
 
     ev, scenario = ctx.cfg.evaluate, ctx.scenario
-    keep_only(stage_dir, set())
     runs = read_trajectories(ctx.out / "plan" / "trajectories.parquet")
     lambdas = [r.labels["lambda_obs"] for r in runs]
     env = load_envelope(ctx.out / results["envelope"]["envelope_file"], state_dim=6)

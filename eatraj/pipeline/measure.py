@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from eatraj.pipeline.context import Context, Sensor, job_name, keep_only
+from eatraj.pipeline.context import Context, Sensor, job_name
 from eatraj.pipeline_config import MeasureStageConfig
 from eatraj.stages import Stage
 
@@ -34,7 +34,6 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
     m, cam = ctx.cfg.measure, ctx.cfg.scene.camera
     states = states_from_grid(m.grid)
     name = job_name("dataset", MeasureKey(ctx.sensor, m), states)
-    keep_only(stage_dir, {name})
     job = ctx.measurement_job(
         states, m.samples_per_state, m.root_seed, m.shard_size, stage_dir / name
     )

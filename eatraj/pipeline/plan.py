@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from eatraj.outputs import RunWriter
-from eatraj.pipeline.context import Context, keep_only
+from eatraj.pipeline.context import Context
 from eatraj.stages import Stage
 from eatraj.trajectories import write_trajectories
 from planner.rendezvous_scenario import RendezvousScenario
@@ -49,7 +49,6 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
     from envelope.envelope_file import load_envelope
     from planner.rendezvous import Rendezvous
 
-    keep_only(stage_dir, set())
     scenario = ctx.scenario
     env = load_envelope(ctx.out / results["envelope"]["envelope_file"], state_dim=6)
     problem = Rendezvous(scenario, env, ctx.cfg.plan.scvx)

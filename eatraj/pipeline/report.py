@@ -11,12 +11,11 @@ from pathlib import Path
 from typing import Any
 
 from eatraj import pipeline_report
-from eatraj.pipeline.context import Context, keep_only
+from eatraj.pipeline.context import Context
 from eatraj.stages import Stage
 
 
 def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, Any]:
-    keep_only(stage_dir, set())
     return pipeline_report.write_report(
         ctx.out, stage_dir, results, ctx.scenario, ctx.cfg.report.dpi
     )

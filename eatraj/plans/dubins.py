@@ -119,10 +119,11 @@ def handle(args: argparse.Namespace) -> int:
     import logging
 
     from eatraj.config import resolve, to_dict
-    from eatraj.outputs import RunWriter, package_version
+    from eatraj.outputs import RunWriter, check_out_dir, package_version
 
     overrides = {"gamma": args.gamma, "rollouts": args.rollouts, "seed": args.seed}
     cfg = resolve(DubinsPlanConfig, args.config, overrides)
+    check_out_dir(args.out)
     log = logging.getLogger("eatraj.plan.dubins")
 
     from planner.dubins_scenario import sweep

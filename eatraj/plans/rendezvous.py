@@ -76,7 +76,7 @@ def handle(args: argparse.Namespace) -> int:
     import logging
 
     from eatraj.config import resolve, to_dict
-    from eatraj.outputs import RunWriter, package_version
+    from eatraj.outputs import RunWriter, check_out_dir, package_version
     from envelope.envelope_file import file_sha256, load_envelope
     from planner.rendezvous import Rendezvous
 
@@ -88,6 +88,7 @@ def handle(args: argparse.Namespace) -> int:
         "seed": args.seed,
     }
     cfg = resolve(RendezvousPlanConfig, args.config, overrides)
+    check_out_dir(args.out)
     sc = cfg.scenario
     envelope = load_envelope(cfg.envelope, state_dim=6)
     rz = Rendezvous(sc, envelope, cfg.scvx)
