@@ -162,9 +162,19 @@ def load_weights(
             f"{path} holds architecture {info.architecture!r}, expected {expect_architecture!r}"
         )
     if expect_keypoints is not None and tuple(info.keypoints) != tuple(expect_keypoints):
+        if len(info.keypoints) != len(expect_keypoints):
+            raise ValueError(
+                f"{path} detects {len(info.keypoints)} keypoints, the target model has "
+                f"{len(expect_keypoints)}"
+            )
+        first = next(
+            i
+            for i, (a, b) in enumerate(zip(info.keypoints, expect_keypoints, strict=True))
+            if a != b
+        )
         raise ValueError(
-            f"{path} detects {len(info.keypoints)} keypoints {list(info.keypoints[:3])}..., "
-            f"the target model has {len(expect_keypoints)} {list(expect_keypoints[:3])}..."
+            f"{path} detects other keypoints than the target model (keypoint {first} is "
+            f"{info.keypoints[first]!r}, the target's {expect_keypoints[first]!r})"
         )
     net = build_network(info.architecture, len(info.keypoints))
     expected = net.state_dict()

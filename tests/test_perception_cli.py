@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from perception.train import train
 from perception.weights import ModelInfo, save_weights
 from render.grids import spherical_grid
 from render.job import JobSpec, run_job
+from render.target import load_target
 from render.task import RenderTask
 
 torch.set_num_threads(2)
@@ -51,7 +53,10 @@ def test_training_smoke_loss_falls_on_rendered_images(tiny_dataset: Path, tmp_pa
 
 def test_train_command_writes_model_and_resumes(tiny_dataset: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "train"
+    config = tmp_path / "train.toml"
+    config.write_text("batch_size = 8\n")  # 44 training samples: the default 64 is refused
     args = ["perception", "train", "--data", str(tiny_dataset), "--out", str(out), "--epochs", "1"]
+    args += ["--config", str(config)]
     assert main(args) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["epochs"] == 1 and summary["config"]["epochs"] == 1
@@ -79,6 +84,9 @@ def test_bad_inputs_give_one_error_line(tiny_dataset: Path, tmp_path: Path, caps
         rows.drop(columns=[c for c in rows.columns if c.startswith("kp")]).to_parquet(
             unlabeled / name
         )
+        # Record the new shard's checksum (the readers verify every shard they read).
+        digest = hashlib.sha256((unlabeled / name).read_bytes()).hexdigest()
+        manifest["shards"][str(k)]["sha256"] = digest
     (unlabeled / "manifest.json").write_text(json.dumps(manifest))
     out = tmp_path / "out"
     assert main(["perception", "train", "--data", str(unlabeled), "--out", str(out)]) == 1
@@ -97,7 +105,7 @@ def test_bad_inputs_give_one_error_line(tiny_dataset: Path, tmp_path: Path, caps
 
     small = tmp_path / "small.safetensors"
     save_weights(
-        small, KeypointNet(11), ModelInfo("keypoint-cnn-v1", tuple("abcdefghijk"), (64, 64))
+        small, KeypointNet(11), ModelInfo("keypoint-cnn-v1", load_target().keypoint_names, (64, 64))
     )
     assert main(["perception", "eval", "--model", str(small), "--out", str(out)]) == 1
     assert "expects 64 x 64 images" in _one_error_line(capsys, "perception eval")

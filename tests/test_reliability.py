@@ -224,7 +224,7 @@ def test_weights_metadata_is_type_and_bound_checked(tmp_path) -> None:
             _weights(tmp_path / "three.safetensors", {}),
             expect_keypoints=tuple(load_target().keypoint_names),
         )
-    with pytest.raises(ValueError, match="detects 11 keypoints"):
+    with pytest.raises(ValueError, match="detects 11 keypoints, the target model has 3"):
         load_weights(eleven, expect_keypoints=tuple("abc"))
     # Non-finite weights are refused.
     net = KeypointNet(3)
@@ -445,7 +445,6 @@ def _certificates(folder: Path) -> dict[str, Path]:
     return {"ca": ca, "cert": cert, "key": key}
 
 
-@pytest.mark.slow
 @pytest.mark.skipif(not Path("/usr/bin/openssl").exists(), reason="needs openssl")
 def test_render_over_a_tls_scheduler_matches_the_local_engine(tmp_path, capsys) -> None:
     from dask.distributed import LocalCluster
