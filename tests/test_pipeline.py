@@ -68,11 +68,14 @@ def test_tiny_pipeline_writes_report_and_summary(tiny_run: Path) -> None:
     md = (tiny_run / "report" / "report.md").read_text()
     assert "| lambda_obs | converged | final Sun angle (deg)" in md
     assert "have ||z|| <= Lambda(x)" in md and "lambda_obs = 3: mean error" in md
-    assert "Verdict: lambda_obs = 3 " in md and "confirm what the envelope predicts" in md
+    assert "Verdict: lambda_obs = 3 " in md and "what the envelope predicts" in md
     for name in ("trajectories", "envelope", "measurements", "errors", "scvx_history"):
         assert f"({name}.png)" in md and (tiny_run / "report" / f"{name}.png").is_file()
+    for name in ("terminal_dispersion", "keepout_distance", "error_nees"):  # closed loop
+        assert f"({name}.png)" in md and (tiny_run / "report" / f"{name}.png").is_file()
+    assert "## Closed-loop guidance" in md and "Innovation gate" in md
     page = (tiny_run / "report" / "report.html").read_text()
-    assert page.count("data:image/png;base64,") == 5 and ".png" not in page
+    assert page.count("data:image/png;base64,") == 8 and ".png" not in page
     series = pd.read_parquet(tiny_run / "evaluate" / "series.parquet")
     assert set(series["source"]) == {"envelope", "perception"} and len(series) == 2 * 4 * 16
 
@@ -87,16 +90,27 @@ def test_rerun_skips_every_stage(tiny_run: Path, capsys: pytest.CaptureFixture) 
     assert "measure   skipped" in capsys.readouterr().out
 
 
-def test_from_stage_reruns_from_it_and_resumes_the_job(tiny_run: Path, tmp_path: Path) -> None:
+def test_from_stage_reruns_from_it_with_the_same_numbers(tiny_run: Path, tmp_path: Path) -> None:
     out = tmp_path / "run"
     shutil.copytree(tiny_run, out)
-    shards = {p: p.stat().st_mtime_ns for p in (out / "evaluate").glob("perception-*/shard-*")}
     before = _summary(out)["per_lambda_obs"]
     assert main(["pipeline", "--config", str(TINY), "--out", str(out), "--from", "evaluate"]) == 0
     summary = _summary(out)
     assert [summary["stages"][s]["skipped"] for s in STAGES] == [True, True, True, False, False]
+    assert summary["per_lambda_obs"] == before  # same seeds, same numbers (closed loop)
+
+
+def test_replay_mode_resumes_its_job(tiny_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    shutil.copytree(tiny_run, out)
+    cfg = _config(tmp_path, {"[evaluate]\n": '[evaluate]\nmode = "replay"\n'})
+    assert main(["pipeline", "--config", str(cfg), "--out", str(out)]) == 0
+    assert _summary(out)["stages"]["evaluate"]["skipped"] is False  # the mode is in the key
+    shards = {p: p.stat().st_mtime_ns for p in (out / "evaluate").glob("perception-*/shard-*")}
+    before = _summary(out)["per_lambda_obs"]
+    assert main(["pipeline", "--config", str(cfg), "--out", str(out), "--from", "evaluate"]) == 0
     assert shards and {p: p.stat().st_mtime_ns for p in shards} == shards
-    assert summary["per_lambda_obs"] == before  # same seeds, same numbers
+    assert _summary(out)["per_lambda_obs"] == before
 
 
 def test_bad_input_stops_at_its_stage_and_keeps_earlier_outputs(
@@ -123,6 +137,38 @@ def test_bad_grid_stops_at_measure(tmp_path: Path, capsys: pytest.CaptureFixture
     assert main(["pipeline", "--config", str(cfg), "--out", str(tmp_path / "run")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("eatraj pipeline: error: stage measure: ")
+
+
+@pytest.mark.parametrize(
+    ("line", "key"),
+    [
+        ('mode = "open_loop"\n', "evaluate.mode"),
+        ('[evaluate.loop]\nestimator = "ekf"\n', "evaluate.loop.estimator"),
+        (
+            "[evaluate.loop.disturbances]\naccel_sigma = -1e-6\n",
+            "evaluate.loop.disturbances: accel_sigma",
+        ),
+        (
+            "[evaluate.loop.disturbances]\nP0 = [[1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0], "
+            "[0, 0, 1, 0, 0, 0], [0, 0, 0, 1, 0, 0], [0, 0, 0, 0, 1, 0], [0, 0, 0, 0, 0, -1]]\n",
+            "evaluate.loop.disturbances: P0 must be positive semidefinite",
+        ),
+    ],
+)
+def test_bad_closed_loop_config_names_the_key(
+    tiny_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture, line: str, key: str
+) -> None:
+    out = tmp_path / "run"
+    shutil.copytree(tiny_run, out)
+    kept = {s: (out / s / "stage.json").read_text() for s in STAGES}
+    text = TINY.read_text().replace("[report]\n", line + "\n[report]\n")
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    capsys.readouterr()
+    assert main(["pipeline", "--config", str(cfg), "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("eatraj pipeline: error: ") and key in err[0]
+    assert {s: (out / s / "stage.json").read_text() for s in STAGES} == kept
 
 
 def test_bad_config_names_the_key(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
