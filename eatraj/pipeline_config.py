@@ -14,7 +14,8 @@ command:
   of ``eatraj envelope fit`` but ``data`` and ``out``, which are the measure stage's dataset and
   the envelope stage's directory);
 - ``[plan]``: the ``lambda_obs`` sweep and the rendezvous scenario
-  (:class:`planner.rendezvous_scenario.RendezvousScenario`) and SCvx settings; the scenario's Sun is ``scene.sun.direction``;
+  (:class:`planner.rendezvous_scenario.RendezvousScenario`) and SCvx settings; the scenario's
+  Sun is ``scene.sun.direction``;
 - ``[evaluate]``: the closed loop (or the replay) of every plan, roll-outs and seed of both
   measurement sources, ``[evaluate.loop]`` the closed loop's settings;
 - ``[report]``: figure resolution.
@@ -63,16 +64,16 @@ class PipelineGrid(GridConfig):
 @dataclass(frozen=True)
 class PipelineEnvelope(EnvelopeOptions):
     """``[envelope]``: the envelope fit's options (:class:`envelope.options.EnvelopeOptions`,
-    those of ``eatraj envelope fit`` without ``data`` and ``out``) and defaults (``lp``, 20% held out) with
-    these changes: the per-state size is the 95% ``quantile`` of ``||z||`` instead of the ``max``
-    (the worst of 16 samples is set by rare PnP outliers, which are more frequent on the unlit
-    side, so it exaggerates the lighting against the range; docs/pipeline.md has both outcomes);
-    the quadratic is in the position only, because the image
-    does not depend on the velocity and velocity coefficients fitted to sample noise let the
-    planner lower ``Lambda`` (even below 0) by choosing velocities; no lsq comparison fit (a
-    diagnostic, not needed downstream); and grid states whose samples were all rejected (the
-    sensor sees nothing there, e.g. the unlit target far away) are left out of the fit and
-    counted in the envelope stage's summary, instead of stopping the pipeline."""
+    those of ``eatraj envelope fit`` without ``data`` and ``out``) and defaults (``lp``, 20% held
+    out) with these changes: the per-state size is the 95% ``quantile`` of ``||z||`` instead of
+    the ``max`` (the worst of 16 samples is set by rare PnP outliers, which are more frequent on
+    the unlit side, so it exaggerates the lighting against the range; docs/pipeline.md has both
+    outcomes); the quadratic is in the position only, because the image does not depend on the
+    velocity and velocity coefficients fitted to sample noise let the planner lower ``Lambda``
+    (even below 0) by choosing velocities; no lsq comparison fit (a diagnostic, not needed
+    downstream); and grid states whose samples were all rejected (the sensor sees nothing there,
+    e.g. the unlit target far away) are left out of the fit and counted in the envelope stage's
+    summary, instead of stopping the pipeline."""
 
     estimators: list[str] = field(default_factory=lambda: ["quantile"])
     coords: list[str] = field(default_factory=lambda: ["x0", "x1", "x2"])

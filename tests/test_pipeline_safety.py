@@ -1,6 +1,7 @@
 """`eatraj pipeline` never deletes what is not its own (issue 14): user files inside and outside
 --out survive, links are refused, a second run into the same --out is refused, summary.json
-survives a failed check, damaged outputs are re-made, and killed writers' staging folders go."""
+survives a failed check, damaged outputs are re-made, killed writers' staging folders go; and
+a new stage is one module and one list entry."""
 
 from __future__ import annotations
 
@@ -65,7 +66,8 @@ def test_user_files_inside_and_outside_out_survive_a_rerun(tiny_run: Path, tmp_p
     cfg.write_text(TINY.read_text().replace("[envelope]\n", "[envelope]\nfigures = false\n"))
     assert main(["pipeline", "--config", str(cfg), "--out", str(out), "--from", "envelope"]) == 0
     assert {rel: (out / rel).read_text() for rel in mine} == mine
-    assert outside.read_text() == "outside" and (out / "report" / "link_to_outside.txt").is_symlink()
+    assert outside.read_text() == "outside"
+    assert (out / "report" / "link_to_outside.txt").is_symlink()
     # the figure the earlier run recorded and this one did not write is removed, nothing else
     assert not (out / "envelope" / "fit-quantile.png").exists()
     assert (out / "envelope" / "envelope.json").is_file()
@@ -188,3 +190,43 @@ def test_a_killed_writers_staging_folder_is_cleaned_by_the_next(tmp_path: Path) 
     assert all(p.exists() for p in not_ours) and live.is_dir()
     assert (outside / "keep.txt").read_text() == "keep"
     assert remove_dead_staging(out) == []
+
+
+HELLO = '''"""Pipeline stage ``hello``: counts the plans (a test of how a stage is added)."""
+
+from eatraj.outputs import RunWriter
+from eatraj.stages import Stage
+
+
+def stage(ctx):
+    def run(stage_dir, results):
+        n = len(results["plan"]["plans"])
+        with RunWriter(stage_dir) as writer:
+            writer.write_text("hello.txt", f"{n} plans")
+        return {"plans": n}
+
+    return Stage("hello", ctx.cfg.report, run)
+'''
+
+
+def test_a_new_stage_is_one_module_and_one_list_entry(
+    tiny_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """docs/pipeline.md, "Adding a stage": write ``eatraj/pipeline/<name>.py`` with
+    ``stage(ctx)`` and add the name to ``STAGES``; nothing else changes."""
+    import eatraj.pipeline
+
+    package = tmp_path / "plugin"
+    package.mkdir()
+    (package / "hello.py").write_text(HELLO)
+    monkeypatch.setattr(eatraj.pipeline, "__path__", [*eatraj.pipeline.__path__, str(package)])
+    monkeypatch.setattr(eatraj.pipeline, "STAGES", [*STAGES[:-1], "hello", STAGES[-1]])
+    monkeypatch.delitem(sys.modules, "eatraj.pipeline.hello", raising=False)
+    out = _copy(tiny_run, tmp_path)
+    assert main(["pipeline", "--config", str(TINY), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert list(summary["stages"]) == [*STAGES[:-1], "hello", STAGES[-1]]
+    ran = [name for name, s in summary["stages"].items() if not s["skipped"]]
+    assert ran == ["hello", "report"]  # the earlier stages are reused, the report follows
+    assert (out / "hello" / "hello.txt").read_text() == "4 plans"
+    assert "| hello |" in (out / "report" / "report.md").read_text()  # stage times table

@@ -14,8 +14,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from eatraj import pipeline
 from eatraj.job_options import add_job_arguments, job_overrides
-from eatraj.pipeline import STAGES
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -33,7 +33,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--from",
         dest="from_stage",
-        choices=STAGES,
+        choices=pipeline.STAGES,
         default=None,
         help="rerun from this stage on (earlier stages are reused when unchanged)",
     )
