@@ -244,7 +244,7 @@ def _calibration_diagnostics(
     for axis in AXES:
         signs = reflection_signs([axis])
         data = data_asymmetry(X, L, signs)
-        if data["n_pairs"]:
+        if data["n_pairs"] or axis in options.symmetry:
             symmetry[axis] = {
                 "declared": axis in options.symmetry,
                 "data": data,
