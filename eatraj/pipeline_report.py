@@ -259,6 +259,151 @@ def _stage_times(out: Path, names: list[str]) -> list[list[Any]]:
     return rows
 
 
+PLAN_COLUMNS = (
+    ("lambda_obs", "lambda_obs"),
+    ("converged", "converged"),
+    ("final Sun angle (deg)", "final_sun_angle_deg"),
+    ("fuel sum ||u_t|| (m/s^2)", "fuel"),
+    ("delta-v (m/s)", "delta_v_mps"),
+    ("max range (m)", "max_range_m"),
+    ("D_lower", "D_lower"),
+    ("surrogate Dhat", "D_lower_surrogate"),
+    ("(a) mean err", "envelope_mean_error"),
+    ("(a) max err", "envelope_max_error"),
+    ("(b) mean err", "perception_mean_error"),
+    ("(b) SE", "perception_mean_error_se"),
+    ("(b) max err", "perception_max_error"),
+    ("(b) accepted", "perception_acceptance"),
+    ("(b) inside", "perception_inside_share"),
+)
+"""The per-plan table: header and :func:`headline` row key."""
+
+
+def _range_warning(head: dict[str, Any], range_m: list[float]) -> str | None:
+    """A warning naming the plans that leave the measured ranges, or ``None``."""
+    outside = [r for r in head["per_lambda_obs"] if r["leaves_measured_ranges"]]
+    if not outside:
+        return None
+    lo, hi = range_m
+    return (
+        "Warning: the plans for lambda_obs = "
+        + ", ".join(f"{r['lambda_obs']:g}" for r in outside)
+        + f" leave the measured ranges {lo:g}-{hi:g} m (max range: "
+        + ", ".join(f"{r['max_range_m']:.1f} m" for r in outside)
+        + "); there the envelope they were planned with is an extrapolation."
+    )
+
+
+def _inside_text(inside: dict[str, Any]) -> str:
+    return (
+        f"Predicted error bound on the perception-in-the-loop measurements: "
+        f"{inside['inside_share']:.4f} of the {inside['n_accepted']} accepted measurements "
+        f"({inside['n_outside']} outside) have ||z|| <= Lambda(x); "
+        f"{inside['n_measurements'] - inside['n_accepted']} of the "
+        f"{inside['n_measurements']} were rejected by the PnP rule (acceptance "
+        f"{inside['acceptance']:.4f}) and are missing measurements for the observer."
+    )
+
+
+def _setup_text(ev: dict[str, Any]) -> str:
+    rollouts_a = ev["plans"][0]["envelope"]["rollouts"]
+    rollouts_b = ev["plans"][0]["perception"]["rollouts"]
+    return (
+        f"(a): {rollouts_a} roll-outs per plan, measurements uniform in the ball of radius "
+        f"Lambda(x_t); (b): {rollouts_b} roll-outs per plan, each node rendered from the "
+        "true state with a fresh random attitude, background and camera noise, keypoints by "
+        "the CNN, position by PnP; rejected estimates are missing measurements. "
+        + closed_loop_report.setup_sentence(ev)
+        + " D_lower is the stacked lower bound "
+        "D_O^l with its outer max (0 when the bound is not positive); the surrogate is the "
+        "value the planner maximizes."
+    )
+
+
+def _result_section(
+    report: Report, run: RunWriter, results: dict[str, Any], head: dict[str, Any], plot: Any
+) -> None:
+    """Verdict, comparisons, warnings, the per-plan table and the trajectories figure."""
+    report.heading("Result")
+    report.paragraph(f"Verdict: {verdict_text(head)}")
+    report.paragraph(
+        "Perception in the loop (b), the mean estimation error ||xhat_t - x_t|| over the "
+        "nodes and roll-outs (state error, metres and m/s), each plan against the "
+        f"smallest lambda_obs: {comparison_text(results, 'perception')}"
+    )
+    report.paragraph(
+        "With measurements drawn from the envelope's output sets (a), the prediction the "
+        f"planner optimizes: {comparison_text(results, 'envelope')}"
+    )
+    warning = _range_warning(head, results["measure"]["range_m"])
+    if warning:
+        report.paragraph(warning)
+    report.paragraph(_inside_text(results["evaluate"]["inside"]))
+    rows = [
+        [("yes" if r[k] else "NO") if k == "converged" else r[k] for _, k in PLAN_COLUMNS]
+        for r in head["per_lambda_obs"]
+    ]
+    report.table([name for name, _ in PLAN_COLUMNS], rows)
+    report.paragraph(_setup_text(results["evaluate"]))
+    path = run.path("trajectories.png")
+    plot(path)
+    report.figure(path, "Planned trajectories with the keep-out sphere and the Sun")
+
+
+def _envelope_section(
+    report: Report, run: RunWriter, out: Path, results: dict[str, Any], dpi: int
+) -> None:
+    """The measurement job and the envelope's coverage, its figure and the measurements'."""
+    env, ms = results["envelope"], results["measure"]
+    report.heading("Learned envelope")
+    report.paragraph(
+        f"Measurement job: {ms['samples']} samples over {ms['states']} states (acceptance "
+        f"{ms['acceptance']:.4f}). Envelope estimator '{env['estimator']}', "
+        f"coordinates {env['coords']} (dropped: {env['dropped_coords']}): state coverage "
+        f"train {_fmt(env['coverage_train'], 4)}, held-out "
+        f"{_fmt(env['coverage_holdout'], 4)}; sample coverage train "
+        f"{_fmt(env['sample_coverage_train'], 4)}, held-out "
+        f"{_fmt(env['sample_coverage_holdout'], 4)}; min eig Q "
+        f"{_fmt(env['min_eig_Q'], 3)}."
+    )
+    fit_png = out / env["figure"]
+    if fit_png.is_file():
+        path = run.path("envelope.png")
+        shutil.copyfile(fit_png, path)
+        report.figure(path, "Envelope against the Sun angle and the range (measure grid)")
+    path = run.path("measurements.png")
+    plot_measurements(path, pd.read_parquet(out / "evaluate" / "measurements.parquet"), dpi)
+    report.figure(path, "Perception-in-the-loop errors against the predicted set size")
+
+
+def _closed_loop_section(
+    report: Report, run: RunWriter, out: Path, ev: dict[str, Any], dpi: int
+) -> None:
+    report.heading("Closed loop over time")
+    path = run.path("errors.png")
+    plot_errors(path, pd.read_parquet(out / "evaluate" / "series.parquet"), dpi)
+    report.figure(path, "Estimation error and covariance trace over time, (a) and (b)")
+    if ev.get("mode") == "closed_loop":
+        closed_loop_report.write_section(report, run, out, ev, dpi)
+
+
+def _scvx_section(report: Report, run: RunWriter, plans: list[dict[str, Any]], dpi: int) -> None:
+    report.heading("SCvx")
+    path = run.path("scvx_history.png")
+    colors = _colors(len(plans))
+    histories = [
+        (f"lambda_obs = {p['lambda_obs']:g}", c, p["history"])
+        for p, c in zip(plans, colors, strict=True)
+    ]
+    plot_scvx_history(path, histories, dpi)
+    report.figure(path, "SCvx histories per lambda_obs")
+    keys = ("lambda_obs", "iterations", "reason", "seconds", "min_keepout_margin")
+    report.table(
+        ["lambda_obs", "iterations", "reason", "seconds", "min keep-out margin (m)"],
+        [[p[k] for k in keys] for p in plans],
+    )
+
+
 def write_report(
     out: Path,
     stage_dir: Path,
@@ -270,150 +415,14 @@ def write_report(
     head = headline(results)
     frame = pd.read_parquet(out / "plan" / "trajectories.parquet")
     plans = json.loads((out / "plan" / "plans.json").read_text())
-    series = pd.read_parquet(out / "evaluate" / "series.parquet")
-    meas = pd.read_parquet(out / "evaluate" / "measurements.parquet")
-    env, ev, ms = results["envelope"], results["evaluate"], results["measure"]
     report = Report("Estimation-aware rendezvous with the learned perception envelope")
     with RunWriter(stage_dir) as run:
-        report.heading("Result")
-        report.paragraph(f"Verdict: {verdict_text(head)}")
-        report.paragraph(
-            "Perception in the loop (b), the mean estimation error ||xhat_t - x_t|| over the "
-            "nodes and roll-outs (state error, metres and m/s), each plan against the "
-            f"smallest lambda_obs: {comparison_text(results, 'perception')}"
+        _result_section(
+            report, run, results, head, lambda path: plot_trajectories(path, frame, scenario, dpi)
         )
-        report.paragraph(
-            "With measurements drawn from the envelope's output sets (a), the prediction the "
-            f"planner optimizes: {comparison_text(results, 'envelope')}"
-        )
-        outside = [r["lambda_obs"] for r in head["per_lambda_obs"] if r["leaves_measured_ranges"]]
-        lo, hi = ms["range_m"]
-        if outside:
-            report.paragraph(
-                "Warning: the plans for lambda_obs = "
-                + ", ".join(f"{v:g}" for v in outside)
-                + f" leave the measured ranges {lo:g}-{hi:g} m (max range: "
-                + ", ".join(
-                    f"{r['max_range_m']:.1f} m"
-                    for r in head["per_lambda_obs"]
-                    if r["leaves_measured_ranges"]
-                )
-                + "); there the envelope they were planned with is an extrapolation."
-            )
-        inside = ev["inside"]
-        report.paragraph(
-            f"Predicted error bound on the perception-in-the-loop measurements: "
-            f"{inside['inside_share']:.4f} of the {inside['n_accepted']} accepted measurements "
-            f"({inside['n_outside']} outside) have ||z|| <= Lambda(x); "
-            f"{inside['n_measurements'] - inside['n_accepted']} of the "
-            f"{inside['n_measurements']} were rejected by the PnP rule (acceptance "
-            f"{inside['acceptance']:.4f}) and are missing measurements for the observer."
-        )
-        columns = [
-            "lambda_obs",
-            "converged",
-            "final Sun angle (deg)",
-            "fuel sum ||u_t|| (m/s^2)",
-            "delta-v (m/s)",
-            "max range (m)",
-            "D_lower",
-            "surrogate Dhat",
-            "(a) mean err",
-            "(a) max err",
-            "(b) mean err",
-            "(b) SE",
-            "(b) max err",
-            "(b) accepted",
-            "(b) inside",
-        ]
-        report.table(
-            columns,
-            [
-                [
-                    r["lambda_obs"],
-                    "yes" if r["converged"] else "NO",
-                    r["final_sun_angle_deg"],
-                    r["fuel"],
-                    r["delta_v_mps"],
-                    r["max_range_m"],
-                    r["D_lower"],
-                    r["D_lower_surrogate"],
-                    r["envelope_mean_error"],
-                    r["envelope_max_error"],
-                    r["perception_mean_error"],
-                    r["perception_mean_error_se"],
-                    r["perception_max_error"],
-                    r["perception_acceptance"],
-                    r["perception_inside_share"],
-                ]
-                for r in head["per_lambda_obs"]
-            ],
-        )
-        rollouts_a = ev["plans"][0]["envelope"]["rollouts"]
-        rollouts_b = ev["plans"][0]["perception"]["rollouts"]
-        report.paragraph(
-            f"(a): {rollouts_a} roll-outs per plan, measurements uniform in the ball of radius "
-            f"Lambda(x_t); (b): {rollouts_b} roll-outs per plan, each node rendered from the "
-            "true state with a fresh random attitude, background and camera noise, keypoints by "
-            "the CNN, position by PnP; rejected estimates are missing measurements. "
-            + closed_loop_report.setup_sentence(ev)
-            + " D_lower is the stacked lower bound "
-            "D_O^l with its outer max (0 when the bound is not positive); the surrogate is the "
-            "value the planner maximizes."
-        )
-        path = run.path("trajectories.png")
-        plot_trajectories(path, frame, scenario, dpi)
-        report.figure(path, "Planned trajectories with the keep-out sphere and the Sun")
-
-        report.heading("Learned envelope")
-        report.paragraph(
-            f"Measurement job: {ms['samples']} samples over {ms['states']} states (acceptance "
-            f"{ms['acceptance']:.4f}). Envelope estimator '{env['estimator']}', "
-            f"coordinates {env['coords']} (dropped: {env['dropped_coords']}): state coverage "
-            f"train {_fmt(env['coverage_train'], 4)}, held-out "
-            f"{_fmt(env['coverage_holdout'], 4)}; sample coverage train "
-            f"{_fmt(env['sample_coverage_train'], 4)}, held-out "
-            f"{_fmt(env['sample_coverage_holdout'], 4)}; min eig Q "
-            f"{_fmt(env['min_eig_Q'], 3)}."
-        )
-        fit_png = out / env["figure"]
-        if fit_png.is_file():
-            path = run.path("envelope.png")
-            shutil.copyfile(fit_png, path)
-            report.figure(path, "Envelope against the Sun angle and the range (measure grid)")
-        path = run.path("measurements.png")
-        plot_measurements(path, meas, dpi)
-        report.figure(path, "Perception-in-the-loop errors against the predicted set size")
-
-        report.heading("Closed loop over time")
-        path = run.path("errors.png")
-        plot_errors(path, series, dpi)
-        report.figure(path, "Estimation error and covariance trace over time, (a) and (b)")
-        if ev.get("mode") == "closed_loop":
-            closed_loop_report.write_section(report, run, out, ev, dpi)
-
-        report.heading("SCvx")
-        path = run.path("scvx_history.png")
-        colors = _colors(len(plans))
-        histories = [
-            (f"lambda_obs = {p['lambda_obs']:g}", c, p["history"])
-            for p, c in zip(plans, colors, strict=True)
-        ]
-        plot_scvx_history(path, histories, dpi)
-        report.figure(path, "SCvx histories per lambda_obs")
-        report.table(
-            ["lambda_obs", "iterations", "reason", "seconds", "min keep-out margin (m)"],
-            [
-                [
-                    p["lambda_obs"],
-                    p["iterations"],
-                    p["reason"],
-                    p["seconds"],
-                    p["min_keepout_margin"],
-                ]
-                for p in plans
-            ],
-        )
+        _envelope_section(report, run, out, results, dpi)
+        _closed_loop_section(report, run, out, results["evaluate"], dpi)
+        _scvx_section(report, run, plans, dpi)
         report.heading("Stage times")
         report.paragraph(
             "Wall seconds of each stage when it last ran (summary.json has this run's)."
