@@ -82,6 +82,8 @@ def save_weights(path: Path, net: KeypointNet, info: ModelInfo) -> None:
 def read_info(path: Path) -> ModelInfo:
     """Read only the metadata of a weights file; ``ValueError`` if it is not one."""
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"weights file {path} is a directory, not a file")
     if not path.is_file():
         raise OSError(f"weights file not found: {path}")
     try:

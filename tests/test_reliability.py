@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from _tiny_data import render_tiny, rewrite_manifest_sha, run_cli, snapshot
+from _tiny_data import TINY_RENDER, render_tiny, rewrite_manifest_sha, run_cli, snapshot
 from safetensors.torch import save_file
 
 from eatraj.limits import check_rollouts
@@ -148,6 +148,34 @@ def test_second_job_into_the_same_directory_is_refused(tmp_path, capsys) -> None
     with directory_lock(fresh):
         with pytest.raises(ValueError, match="in use"), directory_lock(fresh):
             pass
+
+
+def test_two_concurrent_jobs_into_one_directory_lose_nothing(tmp_path, capsys) -> None:
+    config = tmp_path / "c.toml"
+    config.write_text(TINY_RENDER.replace("samples_per_state = 2", "samples_per_state = 20"))
+    reference = tmp_path / "reference"
+    assert run_cli(["render", "--config", config, "--out", reference], capsys)[0] == 0
+    out = tmp_path / "shared"
+    command = [
+        sys.executable,
+        "-m",
+        "eatraj.cli",
+        "render",
+        "--config",
+        str(config),
+        "--out",
+        str(out),
+    ]
+    procs = [subprocess.Popen(command, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    results = [(p.wait(timeout=300), p.stderr.read()) for p in procs]
+    for rc, err in results:
+        errors = [line for line in err.splitlines() if "error" in line]
+        assert rc == 0 or (rc == 1 and len(errors) == 1 and "in use by another job" in errors[0])
+    assert any(rc == 0 for rc, _ in results)
+    pd.testing.assert_frame_equal(read_rows(out), read_rows(reference))
+    assert {k: v for k, v in snapshot(out).items() if k != "manifest.json"} == {
+        k: v for k, v in snapshot(reference).items() if k != "manifest.json"
+    }
 
 
 def test_engine_is_checked_before_the_manifest_is_written(tmp_path, capsys, monkeypatch) -> None:
