@@ -29,6 +29,83 @@ class EnvelopeFitConfig(EnvelopeOptions):
     out: Path | None = None
 
 
+FIT_FLAGS: tuple[tuple[str, dict[str, Any], str], ...] = (
+    (
+        "form",
+        {"choices": ["lp", "lsq"]},
+        "lp: total gap, diagonally dominant Q, HiGHS; lsq: squared gap, PSD cone (eq:envqp)",
+    ),
+    (
+        "estimators",
+        {"nargs": "+", "metavar": "NAME"},
+        f"size estimator(s), first one -> envelope.json: {', '.join(ESTIMATOR_NAMES)}",
+    ),
+    ("coords", {"nargs": "+", "metavar": "XK"}, "state coordinates in the quadratic"),
+    ("holdout", {"type": float}, "share of states held out"),
+    ("margin", {"type": float}, "metres added to every target"),
+    ("max_gap", {"type": float}, "cap on Lambda - L at every training state (metres)"),
+    (
+        "weight",
+        {"choices": ["uniform", "samples"]},
+        "per-state weight in the objective (samples: accepted sample count)",
+    ),
+    (
+        "empty_states",
+        {"choices": ["error", "drop"]},
+        "grid states whose samples were all "
+        "rejected: an error or left out of the fit (counted in summary.json)",
+    ),
+    (
+        "method",
+        {"choices": ["auto", "direct", "cg"]},
+        "direct solve or constraint generation (auto: cg above 2000 states)",
+    ),
+    ("compare", {"action": argparse.BooleanOptionalAction}, "also fit the other form and compare"),
+    ("figures", {"action": argparse.BooleanOptionalAction}, "write the figures"),
+    ("seed", {"type": int}, "seed of the holdout split"),
+    ("lsq_solver", {"choices": ["CLARABEL", "SCS"]}, "conic solver of the lsq form"),
+    ("quantile_level", {"type": float, "metavar": "Q"}, "level of the quantile estimator"),
+    ("bound_level", {"type": float, "metavar": "Q"}, "quantile level the bound estimator covers"),
+    ("bound_confidence", {"type": float, "metavar": "C"}, "probability with which the bound holds"),
+    (
+        "calibrate",
+        {"action": argparse.BooleanOptionalAction},
+        "split-conformal calibration: P(||z|| <= Lambda(x)) >= 1 - alpha",
+    ),
+    ("alpha", {"type": float}, "miscoverage level of the calibration"),
+    (
+        "calibration",
+        {"type": float, "metavar": "SHARE"},
+        "share of the training states that calibrate",
+    ),
+    (
+        "symmetry",
+        {"nargs": "+", "metavar": "AXIS"},
+        "declared mirror axes imposed on the fit: x, y, z",
+    ),
+)
+"""``envelope fit``'s option flags: :class:`EnvelopeFitConfig` field, argparse keywords, help
+(the flag is the field with dashes; ``estimators`` is ``--estimator``; the help's default is the
+dataclass default)."""
+
+
+def _default_text(value: Any) -> str:
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if isinstance(value, list):
+        return " ".join(str(v) for v in value) if value else "none"
+    return "none" if value is None else str(value)
+
+
+def _add_fit_flags(fit: argparse.ArgumentParser) -> None:
+    defaults = EnvelopeFitConfig()
+    for name, kwargs, text in FIT_FLAGS:
+        flag = "--estimator" if name == "estimators" else "--" + name.replace("_", "-")
+        default = _default_text(getattr(defaults, name))
+        extra = {"default": None} if kwargs.get("action") else {}
+        fit.add_argument(flag, dest=name, help=f"{text} (default: {default})", **kwargs, **extra)
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``envelope fit`` and ``envelope show``."""
     parser = subparsers.add_parser(
@@ -48,112 +125,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     fit.add_argument(
         "--config", type=Path, metavar="FILE", help="TOML file with any of these options"
     )
-    fit.add_argument(
-        "--form",
-        choices=["lp", "lsq"],
-        help="lp (default): total gap, diagonally "
-        "dominant Q, HiGHS; lsq: squared gap, PSD cone (eq:envqp)",
-    )
-    fit.add_argument(
-        "--estimator",
-        dest="estimators",
-        nargs="+",
-        metavar="NAME",
-        help=f"size estimator(s), first one -> envelope.json: {', '.join(ESTIMATOR_NAMES)} "
-        "(default: max)",
-    )
-    fit.add_argument(
-        "--coords",
-        nargs="+",
-        metavar="XK",
-        help="state coordinates in the quadratic (default: x0 .. x5)",
-    )
-    fit.add_argument("--holdout", type=float, help="share of states held out (default 0.2)")
-    fit.add_argument("--margin", type=float, help="metres added to every target (default 0)")
-    fit.add_argument(
-        "--max-gap",
-        dest="max_gap",
-        type=float,
-        help="cap on Lambda - L at every training state (metres)",
-    )
-    fit.add_argument(
-        "--weight",
-        choices=["uniform", "samples"],
-        help="per-state weight in the objective (samples: accepted sample count)",
-    )
-    fit.add_argument(
-        "--empty-states",
-        dest="empty_states",
-        choices=["error", "drop"],
-        help="grid states whose samples were all rejected: an error (default) or left out of "
-        "the fit (counted in summary.json)",
-    )
-    fit.add_argument(
-        "--method",
-        choices=["auto", "direct", "cg"],
-        help="direct solve or constraint generation (auto: cg above 2000 states)",
-    )
-    fit.add_argument(
-        "--compare",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="also fit the other form and compare (default: on)",
-    )
-    fit.add_argument(
-        "--figures",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="write the figures (default: on)",
-    )
-    fit.add_argument("--seed", type=int, help="seed of the holdout split (default 0)")
-    fit.add_argument(
-        "--lsq-solver",
-        dest="lsq_solver",
-        choices=["CLARABEL", "SCS"],
-        help="conic solver of the lsq form (default CLARABEL)",
-    )
-    fit.add_argument(
-        "--quantile-level",
-        dest="quantile_level",
-        type=float,
-        metavar="Q",
-        help="level of the quantile estimator (default 0.95)",
-    )
-    fit.add_argument(
-        "--bound-level",
-        dest="bound_level",
-        type=float,
-        metavar="Q",
-        help="quantile level the bound estimator covers (default 0.95)",
-    )
-    fit.add_argument(
-        "--bound-confidence",
-        dest="bound_confidence",
-        type=float,
-        metavar="C",
-        help="probability with which the bound holds (default 0.95)",
-    )
-    fit.add_argument(
-        "--calibrate",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="split-conformal calibration: P(||z|| <= Lambda(x)) >= 1 - alpha (default: off)",
-    )
-    fit.add_argument(
-        "--alpha", type=float, help="miscoverage level of the calibration (default 0.05)"
-    )
-    fit.add_argument(
-        "--calibration",
-        type=float,
-        metavar="SHARE",
-        help="share of the training states that calibrate (default 0.5)",
-    )
-    fit.add_argument(
-        "--symmetry",
-        nargs="+",
-        metavar="AXIS",
-        help="declared mirror axes imposed on the fit: x, y, z (default: none)",
-    )
+    _add_fit_flags(fit)
     fit.set_defaults(func=run_fit)
     show = sub.add_parser(
         "show",
