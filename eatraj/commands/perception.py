@@ -19,7 +19,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from eatraj.config import config_hash, resolve, to_dict
 from eatraj.job_options import add_job_arguments, check_job_fields, job_config, job_overrides
@@ -122,13 +122,37 @@ def _training_figure(history: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def _training_provenance(cfg: TrainConfig, data: Any, history: list[dict]) -> dict[str, Any]:
+    """The model file's provenance: dataset, its root seeds (with the init model's), command."""
+    from perception.weights import read_info
+    from render.manifest import Dataset
+
+    manifest = Dataset.read_manifest(Path(cfg.data))
+    seeds = [int(manifest["job"]["root_seed"])]
+    if cfg.init is not None:
+        init_prov = read_info(cfg.init).provenance
+        seeds += init_prov.get("dataset_root_seeds") or [init_prov.get("dataset_root_seed")]
+    return {
+        "dataset": str(cfg.data),
+        "dataset_manifest_hash": data.manifest_hash,
+        "dataset_root_seed": manifest["job"]["root_seed"],
+        "dataset_root_seeds": seeds,
+        "init": None if cfg.init is None else str(cfg.init),
+        "dataset_rows": len(data.images),
+        "config": to_dict(cfg),
+        "command": shlex.join(["eatraj", *sys.argv[1:]]),
+        "history": history,
+        "version": package_version(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+
+
 def train_handler(args: argparse.Namespace) -> int:
     """Resolve options, load the dataset, train (or resume), write the model and summary."""
     from perception.dataset import load_render_dataset
     from perception.network import ARCHITECTURE
     from perception.train import train
-    from perception.weights import ModelInfo, read_info, save_weights
-    from render.manifest import Dataset
+    from perception.weights import ModelInfo, save_weights
 
     overrides = {"data": args.data, "epochs": args.epochs, "seed": args.seed, "init": args.init}
     cfg = resolve(TrainConfig, args.config, overrides)
@@ -143,24 +167,7 @@ def train_handler(args: argparse.Namespace) -> int:
     ).hexdigest()
     start = time.perf_counter()
     net, history = train(data, args.out, cfg, digest)
-    manifest = Dataset.read_manifest(Path(cfg.data))
-    seeds = [int(manifest["job"]["root_seed"])]
-    if cfg.init is not None:
-        init_prov = read_info(cfg.init).provenance
-        seeds += init_prov.get("dataset_root_seeds") or [init_prov.get("dataset_root_seed")]
-    provenance = {
-        "dataset": str(cfg.data),
-        "dataset_manifest_hash": data.manifest_hash,
-        "dataset_root_seed": manifest["job"]["root_seed"],
-        "dataset_root_seeds": seeds,
-        "init": None if cfg.init is None else str(cfg.init),
-        "dataset_rows": len(data.images),
-        "config": to_dict(cfg),
-        "command": shlex.join(["eatraj", *sys.argv[1:]]),
-        "history": history,
-        "version": package_version(),
-        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-    }
+    provenance = _training_provenance(cfg, data, history)
     info = ModelInfo(ARCHITECTURE, data.keypoint_names, data.image_size, provenance)
     with RunWriter(args.out) as run:
         save_weights(run.path("model.safetensors"), net, info)
@@ -228,6 +235,44 @@ def _errors_figure(rows, cfg: EvalConfig, path: Path) -> None:
     plt.close(fig)
 
 
+EVAL_TARGETS = {"well_lit_acceptance_min": 0.95, "well_lit_rel_median_max": 0.015}
+"""The shipped model's targets on well-lit held-out states (docs/perception.md)."""
+
+MODEL_PROVENANCE_KEYS = (
+    "dataset",
+    "dataset_root_seeds",
+    "dataset_manifest_hash",
+    "command",
+    "init",
+)
+
+
+def _eval_summary(
+    cfg: EvalConfig, model: Path, info: Any, data_dir: Path, result: Any, metrics: dict
+) -> dict[str, Any]:
+    """``summary.json`` of ``perception eval``: model, eval set, metrics and targets."""
+    lit = metrics["well_lit"]
+    met = (
+        lit.get("acceptance", 0) >= EVAL_TARGETS["well_lit_acceptance_min"]
+        and (lit.get("rel_median") or 1.0) <= EVAL_TARGETS["well_lit_rel_median_max"]
+    )
+    return {
+        "version": package_version(),
+        "config": to_dict(cfg),
+        "model": str(model),
+        "model_provenance": {k: info.provenance.get(k) for k in MODEL_PROVENANCE_KEYS},
+        "eval_set": {
+            "dir": str(data_dir),
+            "rows": result.n_rows,
+            "root_seed": cfg.root_seed,
+            "manifest_hash": result.manifest.get("job_hash"),
+            "seconds": result.seconds,
+        },
+        **metrics,
+        "targets": EVAL_TARGETS | {"met": bool(met)},
+    }
+
+
 def eval_handler(args: argparse.Namespace) -> int:
     """Render the held-out set with the measurement job and summarise the errors."""
     from perception.evaluate import summarize
@@ -272,40 +317,9 @@ def eval_handler(args: argparse.Namespace) -> int:
         rows, cfg.range_edges_m, cam.K, (cam.height, cam.width), cfg.lit_deg, cfg.dark_deg
     )
     lit = metrics["well_lit"]
-    targets = {
-        "well_lit_acceptance_min": 0.95,
-        "well_lit_rel_median_max": 0.015,
-        "met": bool(lit.get("acceptance", 0) >= 0.95 and (lit.get("rel_median") or 1.0) <= 0.015),
-    }
     with RunWriter(args.out) as run:
         _errors_figure(rows, cfg, run.path("errors.png"))
-        run.write_json(
-            "summary.json",
-            {
-                "version": package_version(),
-                "config": to_dict(cfg),
-                "model": str(model),
-                "model_provenance": {
-                    k: info.provenance.get(k)
-                    for k in (
-                        "dataset",
-                        "dataset_root_seeds",
-                        "dataset_manifest_hash",
-                        "command",
-                        "init",
-                    )
-                },
-                "eval_set": {
-                    "dir": str(data_dir),
-                    "rows": result.n_rows,
-                    "root_seed": cfg.root_seed,
-                    "manifest_hash": result.manifest.get("job_hash"),
-                    "seconds": result.seconds,
-                },
-                **metrics,
-                "targets": targets,
-            },
-        )
+        run.write_json("summary.json", _eval_summary(cfg, model, info, data_dir, result, metrics))
     dark_ratio = metrics["state_dependence"]["poorly_vs_well_lit"]["rel_median_ratio"]
     print(
         f"well-lit: acceptance {lit.get('acceptance', float('nan')):.3f}, median ||z||/range "
