@@ -305,6 +305,34 @@ def _inside_text(inside: dict[str, Any]) -> str:
     )
 
 
+def _promise_text(results: dict[str, Any]) -> str:
+    """Per plan: the in-loop share inside with its 95 % Clopper-Pearson interval, against the
+    calibrated envelope's promise ``1 - alpha`` (docs/envelope.md)."""
+    from envelope.diagnostics import clopper_pearson
+
+    parts = []
+    for plan in results["evaluate"]["plans"]:
+        inside = plan["inside"]
+        n = inside["n_accepted"]
+        if n:
+            lo, hi = clopper_pearson(n - inside["n_outside"], n)
+            parts.append(
+                f"lambda_obs = {plan['lambda_obs']:g}: {inside['inside_share']:.4f} "
+                f"[{lo:.4f}, {hi:.4f}]"
+            )
+    cal = results["envelope"].get("calibration")
+    promise = (
+        f"against the calibrated envelope's promise 1 - alpha = {1 - cal['alpha']:g} (made for "
+        "states drawn like the measured grid; a plan's states are not such a draw)"
+        if cal
+        else "(the envelope is not calibrated: it makes no coverage promise)"
+    )
+    return (
+        "Share of accepted in-loop measurements inside the predicted set, per plan, with its "
+        f"95 % Clopper-Pearson interval: {'; '.join(parts)}; {promise}."
+    )
+
+
 def _setup_text(ev: dict[str, Any]) -> str:
     rollouts_a = ev["plans"][0]["envelope"]["rollouts"]
     rollouts_b = ev["plans"][0]["perception"]["rollouts"]
@@ -339,6 +367,7 @@ def _result_section(
     if warning:
         report.paragraph(warning)
     report.paragraph(_inside_text(results["evaluate"]["inside"]))
+    report.paragraph(_promise_text(results))
     rows = [
         [("yes" if r[k] else "NO") if k == "converged" else r[k] for _, k in PLAN_COLUMNS]
         for r in head["per_lambda_obs"]

@@ -26,6 +26,8 @@ DIAGNOSTICS = (
     "min_eig_Q",
     "coords",
     "dropped_coords",
+    "calibration",
+    "calibrated_holdout",
 )
 """The primary estimator's diagnostics copied into the stage summary."""
 
