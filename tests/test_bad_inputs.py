@@ -198,6 +198,14 @@ def mkdirs(*names: str, files: dict[str, str] | None = None) -> Callable[[Ctx], 
     return setup
 
 
+def symlinked_report(c: Ctx) -> None:
+    """Setup: ``{d}/out/report`` is a symlink to ``{d}/mine`` (which holds a file)."""
+    (c.d / "mine").mkdir()
+    (c.d / "mine" / "keep.txt").write_text("mine")
+    (c.d / "out").mkdir()
+    (c.d / "out" / "report").symlink_to(c.d / "mine")
+
+
 def checkpoint(data: bytes | None = None, config_hash: str = "other") -> Callable[[Ctx], None]:
     """Setup: ``{d}/run/checkpoint.safetensors``, raw ``data`` or a valid file of another run."""
 
@@ -824,6 +832,13 @@ CASES: list[Case] = [
     Case("envelope fit", "unknown key", F + " --config {d}/c.toml", cfg("solver = 1\n")),
     Case("envelope fit", "config is binary", F + " --config {d}/c.toml", cfg(BINARY)),
     Case(
+        "envelope fit",
+        "--out is the --data directory",
+        "envelope fit --data {d}/ds --out {d}/ds",
+        {},
+        copy_measure(lambda ds: None),
+    ),
+    Case(
         "envelope fit", "--out is a file", "envelope fit --data {measure} --out {d}/c.toml", cfg("")
     ),
     # ------------------------------------------------------------------------ envelope show
@@ -1104,6 +1119,27 @@ CASES: list[Case] = [
     Case("pipeline", "--workers -1", P + " --workers -1"),
     Case("pipeline", "engine unknown", P + " --config {d}/c.toml", cfg('engine = "gpu"\n')),
     Case("pipeline", "--out is a file", "pipeline --out {d}/c.toml", cfg("")),
+    Case(
+        "pipeline",
+        "model missing, a summary.json of the user's in --out",
+        P + " --config {d}/c.toml",
+        cfg('model = "none.safetensors"\n'),
+        mkdirs("out", files={"out/summary.json": '{"mine": true}'}),
+    ),
+    Case(
+        "pipeline",
+        "unknown key, the user's notes in --out/report",
+        P + " --config {d}/c.toml",
+        cfg("stages = 3\n"),
+        mkdirs("out/report", files={"out/report/my_notes.md": "notes"}),
+    ),
+    Case(
+        "pipeline",
+        "bad config, --out/report a symlink to the user's folder",
+        P + " --config {d}/c.toml",
+        cfg("[measure]\nsamples_per_state = 0\n"),
+        symlinked_report,
+    ),
 ]
 
 

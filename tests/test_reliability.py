@@ -213,6 +213,24 @@ def test_camera_intrinsics_are_validated(tmp_path, capsys) -> None:
     assert rc == 1 and err == [
         "eatraj render: error: scene.camera: height must be in 1..16384 pixels, got -5"
     ]
+    # In a real process: exit 1 and the one line, not PyBullet's std::bad_alloc abort (134).
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "eatraj.cli",
+            "render",
+            "--config",
+            str(config),
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 1 and proc.stderr.strip().splitlines() == err
+    assert not (tmp_path / "o").exists()
 
 
 def _weights(path: Path, meta_change: dict[str, str], n_keypoints: int = 3) -> Path:
