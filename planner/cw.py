@@ -9,6 +9,8 @@ y along-track, z cross-track), input ``u: [3]`` the Ego's acceleration (m/s^2), 
     ddz = -n^2 z + uz
 
 discretized exactly with a zero-order hold on ``u``: ``[[A, B], [0, I]] = expm([[Ac, Bc], [0, 0]] dt)``.
+Between the nodes the same formula with ``tau`` in ``(0, dt)`` gives the continuous-time ZOH
+trajectory ``x(t_k + tau) = A(tau) x_k + B(tau) u_k`` (:meth:`ClohessyWiltshire.between`).
 """
 
 from __future__ import annotations
@@ -60,6 +62,24 @@ class ClohessyWiltshire(LinearModel):
         if not (np.isfinite(n) and n > 0):
             raise ValueError(f"mean motion must be positive and finite, got {n}")
         self.mean_motion = float(n)
-        A, B = zoh(*cw_continuous(n), dt)
+        self.Ac, self.Bc = cw_continuous(n)
+        A, B = zoh(self.Ac, self.Bc, dt)
         C = np.hstack([np.eye(3), np.zeros((3, 3))])
         super().__init__(A, B, C, dt)
+
+    def substeps(self, points: int) -> tuple[np.ndarray, np.ndarray]:
+        """``A(tau_j): [points+1, 6, 6]``, ``B(tau_j): [points+1, 6, 3]`` at ``tau_j = j dt / points``
+        (computed once per ``points``)."""
+        cache = self.__dict__.setdefault("_substeps", {})
+        if points not in cache:
+            pairs = [zoh(self.Ac, self.Bc, j * self.dt / points) for j in range(points + 1)]
+            cache[points] = (np.stack([a for a, _ in pairs]), np.stack([b for _, b in pairs]))
+        return cache[points]
+
+    def between(self, X: np.ndarray, U: np.ndarray, points: int) -> np.ndarray:
+        """The ZOH trajectory at ``points + 1`` instants per step (both nodes included).
+
+        ``X: [T+1, 6]``, ``U: [T, 3]`` -> ``[T, points+1, 6]``, ``x(t_k + j dt / points)``.
+        """
+        A, B = self.substeps(points)
+        return np.einsum("jab,tb->tja", A, X[:-1]) + np.einsum("jab,tb->tja", B, U)

@@ -57,6 +57,7 @@ import numpy as np
 
 from envelope.envelope_file import QuadraticEnvelope
 from planner.cw import ClohessyWiltshire
+from planner.keepout import intersample_margin, intersample_tightening, keepout_constraint
 from planner.observability import D_lower, observability_factors, surrogate_cvx
 from planner.observer import (
     MonteCarloResult,
@@ -66,8 +67,8 @@ from planner.observer import (
     run_observer,
     sample_measurements,
 )
-from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
-from planner.scvx import NodeConstraint, SCvx, SCvxResult
+from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario, scales
+from planner.scvx import SCvx, SCvxResult
 from planner.scvx_settings import SCvxSettings
 from planner.sensors import QuadraticSensor
 
@@ -139,20 +140,6 @@ def default_envelope(
     )
 
 
-def keepout_constraint(radius: float) -> NodeConstraint:
-    """``s(x) = d^2 - ||C x||^2 <= 0`` with ``C = [I 0]`` and its Jacobian ``-2 C'C x``."""
-
-    def g(X: np.ndarray) -> np.ndarray:
-        return (radius**2 - np.sum(X[..., :3] ** 2, axis=-1))[..., None]
-
-    def jac(X: np.ndarray) -> np.ndarray:
-        J = np.zeros(X.shape[:-1] + (1, X.shape[-1]))
-        J[..., 0, :3] = -2.0 * X[..., :3]
-        return J
-
-    return NodeConstraint(g=g, jac=jac, q=1, name="keep-out", columns=(0, 1, 2))
-
-
 def sun_angle(P: np.ndarray, sun: np.ndarray) -> np.ndarray:
     """Angle in radians between ``p/||p||`` and the Sun direction. ``P: [..., 3]`` -> ``[...]``."""
     P = np.asarray(P, dtype=float)
@@ -173,6 +160,8 @@ class RendezvousPlan:
     scvx : the SCvx result (its ``X`` is the last iterate).
     rollout_gap : ``max |X - scvx.X|``, how far the iterate is from the exact rollout.
     min_keepout_margin : ``min_t ||p_t|| - d`` on ``X`` (m).
+    min_intersample_margin : ``min ||p(t)|| - d`` on the continuous-time ZOH trajectory,
+        propagated at 100 instants per step (m).
     final_position : ``p_T`` (m).
     final_sun_angle_deg : Sun angle of ``p_T``.
     D_lower : ``D_O^l`` of ``X`` (Eq:Obs_lb2, with the outer max).
@@ -186,6 +175,7 @@ class RendezvousPlan:
     scvx: SCvxResult
     rollout_gap: float
     min_keepout_margin: float
+    min_intersample_margin: float
     final_position: np.ndarray
     final_sun_angle_deg: float
     D_lower: float
@@ -195,8 +185,13 @@ class RendezvousPlan:
 
     @property
     def converged(self) -> bool:
-        """SCvx converged, and the rollout meets the keep-out sphere and the dynamics."""
-        return self.scvx.converged and self.min_keepout_margin >= -1e-6 and self.rollout_gap <= 1e-6
+        """SCvx converged, and the rollout meets the dynamics and the keep-out sphere at and
+        between the nodes."""
+        return (
+            self.scvx.converged
+            and min(self.min_keepout_margin, self.min_intersample_margin) >= -1e-6
+            and self.rollout_gap <= 1e-6
+        )
 
     def summary(self) -> dict[str, Any]:
         """The per-run entry of summary.json (see docs/rendezvous.md)."""
@@ -213,6 +208,7 @@ class RendezvousPlan:
             "max_keepout_slack": r.max_slack,
             "rollout_gap": self.rollout_gap,
             "min_keepout_margin": self.min_keepout_margin,
+            "min_intersample_margin": self.min_intersample_margin,
             "final_position": self.final_position.tolist(),
             "final_sun_angle_deg": self.final_sun_angle_deg,
             "D_lower": self.D_lower,
@@ -254,15 +250,20 @@ class Rendezvous:
         self._r = factors.s2 * sc.eps  # [T+1] radii of the Lipschitz term
         self._W = np.diag([*sc.q_position, sc.q_velocity, sc.q_velocity, sc.q_velocity])
         self.lambda_obs = cp.Parameter(nonneg=True, value=0.0, name="lambda_obs")
+        L_p, L_v, L_u = scales(sc)
         self.solver = SCvx(
             self.model,
             self.T,
             self._cost_cvx,
             self._cost_value,
-            [keepout_constraint(sc.keepout_radius)],
+            [
+                keepout_constraint(
+                    sc.keepout_radius, intersample_tightening(self.model, sc.keepout_radius)
+                )
+            ],
             settings,
-            x_scale=np.array([sc.position_scale] * 3 + [sc.velocity_scale] * 3),
-            u_scale=np.full(3, sc.input_scale),
+            x_scale=np.array([L_p] * 3 + [L_v] * 3),
+            u_scale=np.full(3, L_u),
         )
 
     # -------------------------------------------------------------- costs
@@ -352,6 +353,9 @@ class Rendezvous:
             rollout_gap=float(np.abs(X - result.X).max()),
             min_keepout_margin=float(
                 np.min(np.linalg.norm(P, axis=1)) - self.scenario.keepout_radius
+            ),
+            min_intersample_margin=intersample_margin(
+                self.model, X, result.U, self.scenario.keepout_radius
             ),
             final_position=P[-1].copy(),
             final_sun_angle_deg=float(np.degrees(sun_angle(P[-1], self.scenario.sun_unit))),

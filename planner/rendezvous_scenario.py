@@ -14,10 +14,10 @@ import numpy as np
 from planner.scvx_settings import SCvxSettings
 
 RENDEZVOUS_SCVX = SCvxSettings(
-    penalty=1e3, trust_region=1.0, trust_region_max=1e2, tol_cost=1e-6, max_iterations=100
+    penalty=1e3, trust_region=1.0, trust_region_max=1e2, tol_cost=1e-7, max_iterations=100
 )
-"""SCvx settings of the scenario: ``lambda3 = 1e3``; the trust region is in units of
-``input_scale`` (1 = 0.01 m/s^2)."""
+"""SCvx settings of the scenario: ``lambda3 = 1e3``; the trust region is in units of the
+input scale (:func:`scales`)."""
 
 
 @dataclass(frozen=True)
@@ -42,7 +42,8 @@ class RendezvousScenario:
     eps : radius of the initial-state sphere of ``D_O^l`` (state units).
     lipschitz : ``"exact"`` (closed form of the quadratic envelope) or ``"ball"`` (``2M/r``).
     bound_form : ``"stacked"`` (valid lower bound) or ``"paper"`` (as printed).
-    position_scale, velocity_scale, input_scale : variable scaling of the subproblem.
+    position_scale, velocity_scale, input_scale : variable scaling of the subproblem (m, m/s,
+        m/s^2); ``None`` (default) derives each from the problem (:func:`scales`).
     initial_reference : the first SCvx reference, with zero inputs: ``"hold"`` repeats ``x0``
         at every node (not dynamically consistent: the virtual control absorbs that in the
         first iteration), ``"drift"`` is the unforced rollout from ``x0``. Neither assumes
@@ -65,9 +66,9 @@ class RendezvousScenario:
     eps: float = 0.01
     lipschitz: Literal["exact", "ball"] = "exact"
     bound_form: Literal["stacked", "paper"] = "stacked"
-    position_scale: float = 10.0
-    velocity_scale: float = 0.1
-    input_scale: float = 0.01
+    position_scale: float | None = None
+    velocity_scale: float | None = None
+    input_scale: float | None = None
     initial_reference: Literal["hold", "drift"] = "hold"
 
     def __post_init__(self) -> None:
@@ -86,12 +87,12 @@ class RendezvousScenario:
             "r_input": self.r_input,
             "lambda1": self.lambda1,
             "eps": self.eps,
-            "position_scale": self.position_scale,
-            "velocity_scale": self.velocity_scale,
-            "input_scale": self.input_scale,
         }
+        for key in ("position_scale", "velocity_scale", "input_scale"):
+            if getattr(self, key) is not None:
+                positive[key] = getattr(self, key)
         for key, value in positive.items():
-            if not value > 0:
+            if not (isinstance(value, int | float) and np.isfinite(value) and value > 0):
                 raise ValueError(f"{key} must be positive, got {value}")
         if self.q_velocity < 0 or self.lambda2 < 0:
             raise ValueError("q_velocity and lambda2 must be nonnegative")
@@ -105,3 +106,34 @@ class RendezvousScenario:
         """``s: [3]``, the Sun direction normalized."""
         s = np.asarray(self.sun, dtype=float)
         return s / np.linalg.norm(s)
+
+
+def scales(sc: RendezvousScenario) -> tuple[float, float, float]:
+    """Position, velocity and input scales ``(L_p, L_v, L_u)`` of the subproblem variables.
+
+    Derived from the problem, each replaced by the scenario's own value where it sets one:
+
+    * ``L_p = max(||p_0||, d)``: the initial range or the keep-out radius;
+    * ``tau = min(T dt, (r_input / max q_position)^(1/4), sqrt(r_input / q_velocity))``: the
+      horizon, or the time constants of the task weights if shorter (an input ``u`` held for
+      ``tau`` costs as much as the offset ``u tau^2`` or the velocity ``u tau`` it makes);
+    * ``L_v = max(||v_0||, L_p / tau)``, ``L_u = max(L_v / tau, L_p / tau^2)``.
+
+    The rule is dimensionally consistent, so a task in other units (lengths or times scaled)
+    gets scaled variables of the same size. The scenario has no input bound; with one,
+    ``L_u`` would be the smaller of the two. For the default: 23.4 m, 0.97 m/s, 0.041 m/s^2.
+    """
+    p0, v0 = np.asarray(sc.x0[:3]), np.asarray(sc.x0[3:])
+    L_p = max(float(np.linalg.norm(p0)), sc.keepout_radius)
+    tau = (sc.nodes - 1) * sc.dt
+    if max(sc.q_position) > 0:
+        tau = min(tau, (sc.r_input / max(sc.q_position)) ** 0.25)
+    if sc.q_velocity > 0:
+        tau = min(tau, (sc.r_input / sc.q_velocity) ** 0.5)
+    L_v = max(float(np.linalg.norm(v0)), L_p / tau)
+    L_u = max(L_v / tau, L_p / tau**2)
+    return (
+        L_p if sc.position_scale is None else sc.position_scale,
+        L_v if sc.velocity_scale is None else sc.velocity_scale,
+        L_u if sc.input_scale is None else sc.input_scale,
+    )

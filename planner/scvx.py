@@ -61,6 +61,7 @@ iteration and each solver's status.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -77,6 +78,7 @@ from convex.solve import (
     solver_options,
 )
 from planner.model import LinearModel, Model
+from planner.scvx_rules import StopReason, accept_step, certified
 from planner.scvx_settings import SCvxSettings
 
 log = logging.getLogger(__name__)
@@ -101,6 +103,12 @@ class NodeConstraint:
     name : used in logs and error messages.
     columns : the state indices ``g`` depends on (``None``: all); only these columns of the
         Jacobian become subproblem parameters.
+    tighten : optional ``(X: [T+1, n], U: [T, m]) -> [T+1, q]`` non-negative margin added to
+        ``g`` (``g + tighten <= 0`` is imposed), evaluated at the reference and held fixed in
+        the subproblem, e.g. a conservative inter-sample margin.
+    concave : ``g`` is concave, so its linearization at ANY point over-estimates it and the
+        subproblem stays conservative wherever it is linearized; SCvx may then linearize it at
+        an extrapolated point (``SCvxSettings.extrapolate``).
     """
 
     g: Callable[[np.ndarray], np.ndarray]
@@ -108,6 +116,8 @@ class NodeConstraint:
     q: int
     name: str
     columns: tuple[int, ...] | None = None
+    tighten: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+    concave: bool = False
 
 
 @dataclass
@@ -119,7 +129,10 @@ class SCvxResult:
     X : ``[T+1, n]`` states of the last accepted iterate (the subproblem solution).
     U : ``[T, m]`` inputs of the last accepted iterate.
     V : ``[T, n_v]`` its virtual control; ``S``: ``[T+1, q]`` its slack.
-    converged, reason : whether the stopping rule was met, and why the loop ended.
+    converged, stop : whether the stopping rule was met, and why the loop ended
+        (:class:`~planner.scvx_rules.StopReason`); ``reason`` says it in words.
+    step_tail, cost_tail : the stopping rule's estimates of the remaining change (scaled
+        variables) and merit decrease at the returned iterate (``inf``: not estimable).
     iterations : subproblems solved (accepted and rejected).
     max_virtual_control : ``max |E v|`` of the returned iterate.
     max_slack : ``max s`` of the returned iterate.
@@ -137,6 +150,9 @@ class SCvxResult:
     S: np.ndarray
     converged: bool
     reason: str
+    stop: StopReason
+    step_tail: float
+    cost_tail: float
     iterations: int
     max_virtual_control: float
     max_slack: float
@@ -276,7 +292,7 @@ class SCvx:
             self.Uh - self.Ubar <= self.Delta,
             self.Ubar - self.Uh <= self.Delta,
         ]
-        penalty = cp.sum(cp.abs(Ev) @ self.x_scale)  # 1-norm of the physical defect
+        penalty = cp.sum(cp.abs(Ev))  # 1-norm of the scaled defect (defect / x_scale)
         if q:
             self.S = cp.Variable((T + 1, q), nonneg=True, name="S")
             self.G_cols = {j: cp.Parameter((T + 1, q), name=f"G{j}") for j in self._g_columns()}
@@ -317,9 +333,18 @@ class SCvx:
         return self._problems[solver]
 
     def _set_reference(
-        self, Xbar: np.ndarray, Ubar: np.ndarray, x_init: np.ndarray, Delta: float
+        self,
+        Xbar: np.ndarray,
+        Ubar: np.ndarray,
+        x_init: np.ndarray,
+        Delta: float,
+        margin: np.ndarray | None = None,
+        X_lin: np.ndarray | None = None,
     ) -> None:
-        """Write the (scaled) linearization around ``(Xbar, Ubar)`` into the parameters."""
+        """Write the (scaled) linearization around ``(Xbar, Ubar)`` into the parameters, the
+        constraints tightened by ``margin: [T+1, q]`` (default: none); the concave ones are
+        linearized at ``X_lin`` instead where it is given."""
+        margin = 0.0 if margin is None else margin
         xs, us = self.x_scale, self.u_scale
         if self.c is not None:  # time-varying linearization (LTI models have it built in)
             A, B, c = linearize_dynamics(self.model, Xbar, Ubar)
@@ -329,15 +354,44 @@ class SCvx:
             for j, Bj in enumerate(self.B_cols):
                 Bj.value = B[:, :, j]
             self.c.value = c / xs
+            self._linear = (A, B, c / xs)
+        else:
+            A, B = self._scaled_AB(self.model.A, self.model.B)
+            self._linear = (A[None], B[None], np.zeros((1, self.model.n)))
         self.Ubar.value = Ubar / us
         self.x_init.value = x_init / xs
         self.Delta.value = Delta
         if self.S is not None:
-            gbar = self._g(Xbar)  # [T+1, q]
-            G = np.concatenate([con.jac(Xbar) for con in self.constraints], axis=1)  # [T+1, q, n]
-            self.g_offset.value = gbar - np.einsum("tqj,tj->tq", G, Xbar)
+            at = [
+                X_lin if (X_lin is not None and con.concave) else Xbar for con in self.constraints
+            ]
+            gbar = np.concatenate(
+                [
+                    con.g(Xc) - np.einsum("tqj,tj->tq", con.jac(Xc), Xc)
+                    for con, Xc in zip(self.constraints, at, strict=True)
+                ],
+                axis=1,
+            )
+            G = np.concatenate(
+                [con.jac(Xc) for con, Xc in zip(self.constraints, at, strict=True)], axis=1
+            )  # [T+1, q, n]
+            self.g_offset.value = gbar + margin
             for j, Gj in self.G_cols.items():
                 Gj.value = G[:, :, j] * xs[j]
+            self._G_scaled = G * xs
+
+    def _residual(self) -> float:
+        """``lambda3`` times the solver's own residual in the subproblem's dynamics and
+        constraint rows (scaled units): the round-off of the solution, which the ratio test
+        allows for (on 150 nodes it is ~1e-9 per row, and ~1e-4 of merit after ``lambda3``)."""
+        Xh, Uh, Ev = self.Xh.value, self.Uh.value, self.V.value @ self.E.T
+        A, B, c = self._linear
+        pred = np.einsum("tij,tj->ti", A, Xh[:-1]) + np.einsum("tij,tj->ti", B, Uh) + c + Ev
+        total = float(np.abs(Xh[1:] - pred).sum() + np.abs(Xh[0] - self.x_init.value).sum())
+        if self.S is not None:
+            lin = np.einsum("tqj,tj->tq", self._G_scaled, Xh) + self.g_offset.value
+            total += float(np.maximum(lin - self.S.value, 0.0).sum())
+        return self.settings.penalty * total
 
     def _g(self, X: np.ndarray) -> np.ndarray:
         """All node constraints stacked: ``[T+1, q]`` (``q = 0`` without constraints)."""
@@ -345,13 +399,22 @@ class SCvx:
             return np.zeros((X.shape[0], 0))
         return np.concatenate([con.g(X) for con in self.constraints], axis=1)
 
+    def margins(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """The constraints' ``tighten`` margins at ``(X, U)``, stacked: ``[T+1, q]``."""
+        parts = [
+            np.zeros((X.shape[0], con.q)) if con.tighten is None else con.tighten(X, U)
+            for con in self.constraints
+        ]
+        return np.concatenate(parts, axis=1) if parts else np.zeros((X.shape[0], 0))
+
     # ------------------------------------------------------------------ merit
-    def merit(self, X: np.ndarray, U: np.ndarray) -> float:
-        """Nonlinear merit ``phi``: cost plus exact penalties on defects and violations."""
-        value = self.cost_value(X, U) + self.settings.penalty * float(
-            np.abs(dynamics_defect(self.model, X, U)).sum()
-        )
-        return value + self.settings.penalty * float(np.maximum(self._g(X), 0.0).sum())
+    def merit(self, X: np.ndarray, U: np.ndarray, margin: np.ndarray | float = 0.0) -> float:
+        """Nonlinear merit ``phi``: cost plus exact penalties on the scaled defects and the
+        violations of ``g + margin <= 0`` (``margin: [T+1, q]``, held at the reference's)."""
+        defect = dynamics_defect(self.model, X, U) / self.x_scale
+        value = self.cost_value(X, U) + self.settings.penalty * float(np.abs(defect).sum())
+        violation = np.maximum(self._g(X) + margin, 0.0)
+        return value + self.settings.penalty * float(violation.sum())
 
     def _names(self) -> tuple[str, ...]:
         """The solver path: the primary solver, then the fallbacks (each once)."""
@@ -390,12 +453,14 @@ class SCvx:
         virtual control absorbs at first). Each ``history`` entry holds ``iteration``,
         ``trust_region`` (the ``Delta`` used), ``cost`` (``J0`` of the candidate), ``merit``
         (``phi`` of the candidate), ``predicted`` (``L``), ``rho``, ``accepted``,
-        ``virtual_control`` (``max |E v|``), ``slack`` (``max s``), ``violation`` (the true
-        ``max(g, 0)`` of the candidate), ``solver``, ``solver_failures`` (the solvers tried
-        before it, with their statuses), ``solver_iterations``, ``solve_seconds``
-        (the solver call), ``cvxpy_seconds`` (applying parameters and unpacking),
-        ``seconds`` (the whole iteration) and ``overhead_seconds`` (``seconds`` minus
-        ``solve_seconds``: cvxpy, linearization, merit and bookkeeping in Python).
+        ``virtual_control`` (``max |E v|``, state units), ``slack`` (``max s``), ``violation``
+        (the true ``max(g, 0)`` of the candidate), ``step`` (largest scaled change),
+        ``step_tail`` and ``cost_tail`` (the stopping rule's estimates, ``null`` when not
+        estimable), ``solver``, ``solver_failures`` (the solvers tried before it, with their
+        statuses), ``solver_iterations``, ``solve_seconds`` (the solver call),
+        ``cvxpy_seconds`` (applying parameters and unpacking), ``seconds`` (the whole
+        iteration) and ``overhead_seconds`` (``seconds`` minus ``solve_seconds``:
+        cvxpy, linearization, merit and bookkeeping in Python).
 
         Raises
         ------
@@ -407,31 +472,46 @@ class SCvx:
         x_init = np.asarray(x_init, dtype=float)
         Xbar, Ubar = np.array(X, dtype=float), np.array(U, dtype=float)
         Xbar[0] = x_init
-        phi_ref = self.merit(Xbar, Ubar)
         # The reference as an iterate: the virtual control and slack that make it consistent.
         V0 = (dynamics_defect(self.model, Xbar, Ubar) / self.x_scale) @ np.linalg.pinv(self.E).T
-        S0 = np.maximum(self._g(Xbar), 0.0) if self.constraints else np.zeros((self.T + 1, 0))
+        S0 = np.maximum(self._g(Xbar) + self.margins(Xbar, Ubar), 0.0)
         best = (Xbar, Ubar, V0, S0)
+        margin = np.zeros_like(S0)
+        X_prev, plain_run = None, 0
         Delta = st.trust_region
         history: list[dict[str, Any]] = []
-        converged, reason = False, f"iteration cap ({st.max_iterations}) reached"
+        steps: list[float] = []
+        decreases: list[float] = []
+        step_tail = cost_tail = math.inf
+        stop = StopReason.ITERATION_CAP
+        reason = f"iteration cap ({st.max_iterations}) reached"
         for k in range(st.max_iterations):
             t_iter = time.perf_counter()
-            self._set_reference(Xbar, Ubar, x_init, Delta)
+            # The margins follow the reference but never shrink (a ratchet: the margin is a
+            # function of the inputs, and a free one can make the iterates cycle); both merits
+            # of the ratio test use the same margin.
+            margin = np.maximum(margin, self.margins(Xbar, Ubar))
+            phi_ref = self.merit(Xbar, Ubar, margin)
+            X_lin = self._extrapolated(Xbar, X_prev, steps, plain_run)
+            self._set_reference(Xbar, Ubar, x_init, Delta, margin, X_lin)
             report = self._solve_subproblem(k)
-            problem = report.problem
-            t_solve = report.solve_seconds
             Xn, Un = self.Xh.value * self.x_scale, self.Uh.value * self.u_scale
             Vn = self.V.value.copy()
             Sn = np.maximum(self.S.value, 0.0) if self.S is not None else S0
-            phi_new = self.merit(Xn, Un)
-            predicted = float(problem.value)
+            phi_new = self.merit(Xn, Un, margin)
+            predicted = float(report.problem.value)
             actual, expected = phi_ref - phi_new, phi_ref - predicted
-            # No predicted decrease (up to round-off): the reference is already stationary.
-            rho = actual / expected if expected > 1e-12 * max(1.0, abs(phi_ref)) else 1.0
-            v_max = float(np.abs((Vn @ self.E.T) * self.x_scale).max())
+            # Decreases are compared beyond the solution's round-off eta (both within it: the
+            # reference is already stationary and the step is taken, rho = 1).
+            eta = self._residual() + 1e-12 * max(1.0, abs(phi_ref))
+            rho = (actual + eta) / (expected + eta) if expected + eta > 0 else 1.0
+            v_scaled = float(np.abs(Vn @ self.E.T).max())
             s_max = float(Sn.max()) if Sn.size else 0.0
-            accepted = rho >= st.rho0
+            if X_lin is None:
+                accepted, Delta_next = accept_step(rho, Delta, st)
+            else:  # an extrapolated linearization: taken if it does not raise the merit
+                accepted, Delta_next = actual >= -eta, Delta
+            step = self._step(Xn - Xbar, Un - Ubar)
             entry: dict[str, Any] = {
                 "iteration": k,
                 "trust_region": Delta,
@@ -440,36 +520,38 @@ class SCvx:
                 "predicted": predicted,
                 "rho": rho,
                 "accepted": bool(accepted),
-                "virtual_control": v_max,
+                "extrapolated": X_lin is not None,
+                "virtual_control": float(np.abs((Vn @ self.E.T) * self.x_scale).max()),
                 "slack": s_max,
                 "violation": self._violation(Xn),
+                "step": step,
                 "solver": report.solver,
                 "solver_failures": list(report.failures),
                 "solver_iterations": report.iterations,
-                "solve_seconds": t_solve,
+                "solve_seconds": report.solve_seconds,
                 "cvxpy_seconds": report.compile_seconds,
             }
-            change = abs(actual) / max(1.0, abs(phi_ref))
+            done = False
+            plain_run = plain_run + 1 if (accepted and X_lin is None) else 0
             if accepted:
-                Xbar, Ubar, phi_ref = Xn, Un, phi_new
+                X_prev, Xbar, Ubar = Xbar, Xn, Un
                 best = (Xn, Un, Vn, Sn)
-            if rho < st.rho1:
-                Delta = Delta / st.shrink
-            elif rho >= st.rho2:
-                Delta = min(Delta * st.grow, st.trust_region_max)
+                steps.append(step)
+                decreases.append(actual)
+                feasible = v_scaled <= st.tol_feasibility and s_max <= st.tol_feasibility
+                done, step_tail, cost_tail = certified(steps, decreases, phi_new, feasible, st)
+            entry["step_tail"] = step_tail if math.isfinite(step_tail) else None
+            entry["cost_tail"] = cost_tail if math.isfinite(cost_tail) else None
+            Delta = Delta_next
             entry["seconds"] = time.perf_counter() - t_iter
-            entry["overhead_seconds"] = entry["seconds"] - t_solve
+            entry["overhead_seconds"] = entry["seconds"] - report.solve_seconds
             history.append(entry)
             log.debug("SCvx %s", entry)
-            if (
-                accepted
-                and v_max <= st.tol_feasibility
-                and s_max <= st.tol_feasibility
-                and change <= st.tol_cost
-            ):
-                converged, reason = True, "converged"
+            if done:
+                stop, reason = StopReason.CONVERGED, str(StopReason.CONVERGED)
                 break
             if Delta < st.trust_region_min:
+                stop = StopReason.TRUST_REGION_MIN
                 reason = f"trust region fell below {st.trust_region_min:g} at iteration {k}"
                 break
         Xb, Ub, Vb, Sb = best
@@ -478,8 +560,11 @@ class SCvx:
             U=Ub,
             V=Vb,
             S=Sb,
-            converged=converged,
+            converged=stop is StopReason.CONVERGED,
             reason=reason,
+            stop=stop,
+            step_tail=step_tail,
+            cost_tail=cost_tail,
             iterations=len(history),
             max_virtual_control=float(np.abs((Vb @ self.E.T) * self.x_scale).max()),
             max_slack=float(Sb.max()) if Sb.size else 0.0,
@@ -491,6 +576,32 @@ class SCvx:
             seconds=time.perf_counter() - start,
             history=history,
         )
+
+    def _extrapolated(
+        self, Xbar: np.ndarray, X_prev: np.ndarray | None, steps: list[float], plain_run: int
+    ) -> np.ndarray | None:
+        """Where to linearize the concave constraints: an Aitken extrapolation of the last two
+        plain steps, or ``None`` (at the reference).
+
+        Nodes resting on a concave constraint (the keep-out sphere) slide along it at a linear
+        rate ``theta`` (the ratio of the last two steps); linearizing at
+        ``Xbar + theta / (1 - theta) (Xbar - X_prev)``, the estimate of the limit, skips that
+        slide. Only after two plain accepted steps with ``0.2 < theta < 1`` (a slow slide);
+        the factor is capped at ``extrapolate_max``.
+        """
+        if not (self.settings.extrapolate and plain_run >= 2 and X_prev is not None):
+            return None
+        if not any(con.concave for con in self.constraints) or steps[-2] <= 0:
+            return None
+        theta = steps[-1] / steps[-2]
+        if not 0.2 < theta < 1.0:
+            return None
+        omega = min(theta / (1.0 - theta), self.settings.extrapolate_max)
+        return Xbar + omega * (Xbar - X_prev)
+
+    def _step(self, dX: np.ndarray, dU: np.ndarray) -> float:
+        """Largest change of a scaled variable: ``max(|dX| / x_scale, |dU| / u_scale)``."""
+        return float(max(np.abs(dX / self.x_scale).max(), np.abs(dU / self.u_scale).max()))
 
     def _violation(self, X: np.ndarray) -> float:
         """``max(g(x_t), 0)`` over nodes and constraints (0 without constraints)."""

@@ -7,6 +7,7 @@ built.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -19,12 +20,17 @@ class SCvxSettings:
     penalty : weight of the exact 1-norm penalties on virtual control and slack
         (the paper's ``lambda3``; sec:scvx_imp uses 1e3).
     trust_region : initial ``Delta``, the bound on ``||u_t - ubar_t||_inf`` in *scaled* input
-        units (``u / u_scale``).
+        units (``u / u_scale``, so its unit follows the problem's scale).
     trust_region_min, trust_region_max : bounds of ``Delta``; falling below the minimum stops.
     rho0, rho1, rho2 : ratio-test thresholds, ``rho0 < rho1 < rho2``.
     shrink, grow : trust-region factors (``> 1``).
-    tol_feasibility : bound on ``max |E v|`` (state units) and ``max s`` for convergence.
-    tol_cost : bound on the relative merit change for convergence.
+    tol_feasibility : bound on ``max |E v|`` (scaled state units, ``/ x_scale``) and ``max s``
+        (the constraints' own, dimensionless units) for convergence.
+    tol_cost : bound on the estimated remaining relative merit decrease (the geometric tail
+        of :func:`planner.scvx_rules.certified`): the returned cost is within ``tol_cost``
+        (relative) of the limit of the iteration.
+    tol_step : bound on the estimated remaining change of any scaled variable: every state
+        and input (the end point too) is within ``tol_step`` scales of the limit.
     max_iterations : iteration cap (accepted and rejected steps together).
     solver : primary cvxpy solver name.
     fallback_solvers : tried in order when the primary does not return ``optimal``.
@@ -37,6 +43,10 @@ class SCvxSettings:
         of :func:`convex.solve.solve_path`; default: ``optimal`` only).
     warm_start : let the solvers reuse their previous data/factorization between iterations
         (cvxpy's ``warm_start``).
+    extrapolate, extrapolate_max : linearize the concave node constraints at an Aitken
+        extrapolation of the last two steps when the iterates slide slowly along them
+        (:meth:`planner.scvx.SCvx._extrapolated`), with the factor capped at
+        ``extrapolate_max``; such a step is kept only when it does not raise the merit.
     """
 
     penalty: float = 1e3
@@ -49,7 +59,8 @@ class SCvxSettings:
     shrink: float = 2.0
     grow: float = 3.2
     tol_feasibility: float = 1e-6
-    tol_cost: float = 1e-6
+    tol_cost: float = 1e-7
+    tol_step: float = 1e-5
     max_iterations: int = 100
     solver: str = "CLARABEL"
     fallback_solvers: tuple[str, ...] = ("SCS",)
@@ -57,10 +68,10 @@ class SCvxSettings:
     equilibrate: bool = False
     accept_inaccurate: bool = False
     warm_start: bool = True
+    extrapolate: bool = True
+    extrapolate_max: float = 20.0
 
     def __post_init__(self) -> None:
-        if not self.penalty > 0:
-            raise ValueError(f"penalty must be positive, got {self.penalty}")
         if not 0 < self.trust_region_min <= self.trust_region <= self.trust_region_max:
             raise ValueError(
                 "trust region must satisfy 0 < trust_region_min <= trust_region <= "
@@ -71,8 +82,12 @@ class SCvxSettings:
             raise ValueError(f"need rho0 < rho1 < rho2, got {self.rho0}, {self.rho1}, {self.rho2}")
         if not (self.shrink > 1 and self.grow > 1):
             raise ValueError(f"shrink and grow must exceed 1, got {self.shrink}, {self.grow}")
-        if not (self.tol_feasibility > 0 and self.tol_cost > 0):
-            raise ValueError("tol_feasibility and tol_cost must be positive")
+        for key in ("penalty", "tol_feasibility", "tol_cost", "tol_step"):
+            value = getattr(self, key)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{key} must be a positive number, got {value}")
+        if not self.extrapolate_max > 0:
+            raise ValueError(f"extrapolate_max must be positive, got {self.extrapolate_max}")
         if self.max_iterations < 1:
             raise ValueError(f"max_iterations must be at least 1, got {self.max_iterations}")
         if self.solver_max_iterations is not None and self.solver_max_iterations < 1:

@@ -175,14 +175,19 @@ def test_bad_settings_and_arguments() -> None:
         ({"rho0": 0.5}, "rho0 < rho1 < rho2"),
         ({"shrink": 1.0}, "shrink and grow"),
         ({"trust_region": 1e3}, "trust region"),
-        ({"tol_cost": 0.0}, "tol_feasibility and tol_cost"),
+        ({"tol_cost": 0.0}, "^tol_cost must be a positive number"),
+        ({"tol_step": -1e-5}, "^tol_step must be a positive number"),
+        ({"tol_feasibility": float("nan")}, "^tol_feasibility must be a positive number"),
+        ({"penalty": 0}, "^penalty must be a positive number"),
         ({"max_iterations": 0}, "max_iterations"),
     ]:
         with pytest.raises(ValueError, match=message):
             replace(SETTINGS, **kwargs)
     model = double_integrator()
-    with pytest.raises(ValueError, match="not installed"):
+    with pytest.raises(ValueError, match="^solver: solver 'NO_SUCH_SOLVER' is not installed"):
         SCvx(model, T, cost, cost_value, [], replace(SETTINGS, solver="NO_SUCH_SOLVER"))
+    with pytest.raises(ValueError, match="^fallback_solvers: solver 'NOPE' is not installed"):
+        SCvx(model, T, cost, cost_value, [], replace(SETTINGS, fallback_solvers=("NOPE",)))
     with pytest.raises(ValueError, match="full row rank"):
         SCvx(model, T, cost, cost_value, [], SETTINGS, E=np.zeros((4, 4)))
     with pytest.raises(ValueError, match="x_scale"):
