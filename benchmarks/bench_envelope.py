@@ -36,6 +36,13 @@ of the other half (scores, weighted quantile).
     python benchmarks/bench_envelope.py [--sizes 1000 10000 100000 1000000] [--direct-max N]
     python benchmarks/bench_envelope.py --coverage [--real DIR]
     python benchmarks/bench_envelope.py --calibrated TRAIN --test DIR [DIR ...] [--seeds K]
+    python benchmarks/bench_envelope.py --choices DATA
+    python benchmarks/bench_envelope.py --statistics TRAIN --test DIR [DIR ...]
+
+``--choices DATA`` compares the calibrated envelope's options (upper or central fit, scale or
+offset, symmetry, targets, weights) on random 50/30/20 fit / calibration / test splits of DATA,
+the data the choices are made on. ``--statistics TRAIN --test ...`` measures the calibrated
+envelope of each per-state statistic (quantile, max, psi2, subgaussian) on fresh data.
 """
 
 from __future__ import annotations
@@ -48,6 +55,7 @@ import cvxpy as cp
 import numpy as np
 
 from envelope.calibrated_fit import CalibrationOptions, fit_calibrated
+from envelope.conformal import calibrate
 from envelope.dataset import read_dataset
 from envelope.diagnostics import coverage_report, envelope_diagnostics, holdout_split
 from envelope.features import Standardization, quadratic_features
@@ -209,6 +217,96 @@ def calibrated_study(train: str, tests: list[str], seeds: int) -> None:
     )
 
 
+def choices_study(path: str, splits: int = 20) -> None:
+    """The calibrated envelope's options on one dataset (the data the choices are made on):
+    random 50/30/20 fit / calibration / test splits by state, one sample per calibration state;
+    test sample coverage (mean, sd), mean Lambda / q95 and the smallest Lambda."""
+    st = state_statistics(read_dataset(path, drop_empty_states=True).frame, ["quantile"])
+    X, M = st.X(), len(st.states)
+    q95, q90 = st.sizes("quantile"), st.states["q90"].to_numpy()
+    mean = st.states["mean_norm"].to_numpy()
+    n_acc = st.states["n_accepted"].to_numpy(float)
+    central = FitOptions(form="lsq", upper=False)
+    candidates = {
+        "lp upper envelope of q95, scale": (q95, FitOptions(), None, "scale"),
+        "lsq central fit of q95, scale": (q95, central, None, "scale"),
+        "lsq central fit of q95, offset": (q95, central, None, "offset"),
+        "lsq central fit of q95, symmetry z, scale": (
+            q95,
+            FitOptions(form="lsq", upper=False, symmetry=("z",)),
+            None,
+            "scale",
+        ),
+        "lsq central fit of the mean norm, scale": (mean, central, None, "scale"),
+        "lsq central fit of q90, scale": (q90, central, None, "scale"),
+        "lsq central fit of q95, weights 1/L^2, scale": (
+            q95,
+            central,
+            1.0 / np.maximum(q95, 1e-3) ** 2,
+            "scale",
+        ),
+        "lsq central fit of q95, weights = accepted count, scale": (q95, central, n_acc, "scale"),
+    }
+    print(f"calibration choices on {path}: {splits} splits 50/30/20 by state, alpha = 0.05")
+    print("| Lambda_0, calibration | test coverage (mean, sd) | mean Lam/q95 | min Lambda (m) |")
+    print("| --- | ---: | ---: | ---: |")
+    for name, (L, options, w, kind) in candidates.items():
+        rows = []
+        for rep in range(splits):
+            perm = np.random.default_rng(100 + rep).permutation(M)
+            fit_rows, cal, test = np.split(perm, [int(0.5 * M), int(0.8 * M)])
+            weights = None if w is None else w[fit_rows]
+            lam0 = fit_envelope(X[fit_rows], L[fit_rows], [0, 1, 2], weights, options)(X)
+            c = calibrate(lam0, cal, st.sample_state, st.sample_norm, 0.05, kind, "one", rep)
+            lam = c.value * lam0 if kind == "scale" else lam0 + c.value
+            r = coverage_report(lam, test, q95, st.sample_state, st.sample_norm)
+            rows.append((r["sample_coverage"], r["mean_ratio"], lam.min()))
+        v = np.array(rows)
+        print(
+            f"| {name} | {v[:, 0].mean():.4f} ({v[:, 0].std():.3f}) | {v[:, 1].mean():.3f} | "
+            f"{v[:, 2].min():.3f} |"
+        )
+
+
+def statistics_study(train: str, tests: list[str], seeds: int = 10) -> None:
+    """The calibrated envelope (central fit, symmetry z, alpha = 0.05) of each per-state
+    statistic of ``train``, measured on the test datasets over ``seeds`` split seeds."""
+    names = ["quantile", "max", "psi2", "subgaussian"]
+
+    def load(path: str):
+        return state_statistics(read_dataset(path, drop_empty_states=True).frame, names)
+
+    tr = load(train)
+    data = {os.path.basename(p.rstrip("/")): load(p) for p in tests}
+    options = FitOptions(form="lsq", upper=False, symmetry=("z",))
+    print(f"calibrated envelope per statistic, trained on {train}, {seeds} split seeds")
+    print("| statistic | test data | sample coverage, mean (min-max) | mean Lam/q95 |")
+    print("| --- | --- | ---: | ---: |")
+    for name in names:
+        for label, st in data.items():
+            q = per_state_quantile(st, 0.95)
+            rows = []
+            for seed in range(seeds):
+                cf = fit_calibrated(
+                    tr.X(),
+                    tr.sizes(name),
+                    tr.sample_state,
+                    tr.sample_norm,
+                    coords=[0, 1, 2],
+                    options=options,
+                    calibration=CalibrationOptions(seed=seed),
+                )
+                r = coverage_report(
+                    cf.fit(st.X()), np.arange(len(st.states)), q, st.sample_state, st.sample_norm
+                )
+                rows.append((r["sample_coverage"], r["mean_ratio"]))
+            v = np.array(rows)
+            print(
+                f"| {name} | {label} | {v[:, 0].mean():.4f} ({v[:, 0].min():.4f}-"
+                f"{v[:, 0].max():.4f}) | {v[:, 1].mean():.3f} |"
+            )
+
+
 def calibrated_timing(M: int, samples: int = 4) -> float:
     """Seconds of the central lsq fit on half of M synthetic states and the calibration on the
     other half (``samples`` Gaussian samples per state)."""
@@ -231,7 +329,17 @@ def main() -> None:
     parser.add_argument("--calibrated", metavar="TRAIN", help="run the calibrated study")
     parser.add_argument("--test", nargs="*", default=[], help="test datasets (--calibrated)")
     parser.add_argument("--seeds", type=int, default=20, help="split seeds (--calibrated)")
+    parser.add_argument("--choices", metavar="DATA", help="run the calibration choices study")
+    parser.add_argument(
+        "--statistics", metavar="TRAIN", help="calibrated envelope per statistic (with --test)"
+    )
     args = parser.parse_args()
+    if args.choices:
+        choices_study(args.choices)
+        return
+    if args.statistics:
+        statistics_study(args.statistics, args.test)
+        return
     if args.coverage:
         coverage_study(args.real)
         return
