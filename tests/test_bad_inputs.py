@@ -10,7 +10,7 @@ The table is generated from the results: ``EATRAJ_WRITE_BAD_INPUTS=1 .venv/bin/p
 tests/test_bad_inputs.py`` rewrites docs/bad-inputs.md; the default run compares it with the
 committed file, so a changed message or a new case fails until the table is regenerated.
 Paths in messages are shown as ``<case>``, ``<render>``, ``<measure>`` and ``<repo>``, hex digests
-as ``<hash>``.
+as ``<hash>``, the lists of known config keys as ``...`` (they grow with every new option).
 """
 
 from __future__ import annotations
@@ -1161,6 +1161,7 @@ def _normalise(text: str, ctx: Ctx) -> str:
         (REPO, "<repo>"),
     ):
         text = text.replace(str(path), name)
+    text = re.sub(r"\(known keys: [^)]*\)", "(known keys: ...)", text)
     return re.sub(r"\b[0-9a-f]{12,64}\b", "<hash>", text)
 
 
@@ -1238,7 +1239,7 @@ def _table(results: list[tuple[Case, dict[str, object] | None]]) -> str:
         "exactly one line, with no traceback and no internal error, and no file under the case's",
         "folder (its inputs and `--out`) or of the shared datasets changed. Paths are shown as",
         "`<case>` (the case's folder), `<render>`, `<noimages>`, `<measure>` (the shared tiny",
-        "datasets) and `<repo>`; hex digests as `<hash>`.",
+        "datasets) and `<repo>`; hex digests as `<hash>`, lists of known config keys as `...`.",
         "",
         f"{len(results)} cases over {len(COMMANDS)} subcommands ("
         + ", ".join(f"{c}: {n}" for c, n in counts.items())
