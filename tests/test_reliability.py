@@ -369,6 +369,23 @@ def test_size_limits_refuse_before_anything_is_built(tmp_path, capsys, monkeypat
         assert not (tmp_path / "p").exists()
     # Refusals are immediate (no grid, rows or roll-outs are built).
     assert time.perf_counter() - start < 60
+    # `eatraj --allow-large` lifts the grid limit for the command (the job then fails on its
+    # first state, inside the target, not on its size).
+    big = tmp_path / "big.toml"
+    big.write_text(
+        "[grid]\nrange_m = [0.1]\nazimuth_deg = ["
+        + ", ".join(f"{0.3 * i:.1f}" for i in range(1000))
+        + "]\nelevation_deg = ["
+        + ", ".join(f"{-80 + 0.08 * i:.2f}" for i in range(2000))
+        + "]\n"
+    )
+    rc, _, err = run_cli(["render", "--config", big, "--out", tmp_path / "o"], capsys)
+    assert rc == 1 and "number of states is 2,000,000, above the limit" in err[0]
+    rc, _, err = run_cli(
+        ["--allow-large", "render", "--config", big, "--out", tmp_path / "o"], capsys
+    )
+    assert rc == 1 and len(err) == 1 and "inside the target" in err[0], err
+    assert not (tmp_path / "o").exists() and ALLOW_LARGE_ENV not in os.environ
     monkeypatch.setenv(ALLOW_LARGE_ENV, "1")
     check_rollouts(10**12)
     assert states_from_grid(
