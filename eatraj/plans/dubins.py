@@ -11,13 +11,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from eatraj.config import check_sweep
 from eatraj.figures import save_error_figures
 from eatraj.limits import MAX_GAMMA, check_rollouts, check_sweep_bound
+from eatraj.plans import add_plan_arguments, resolve_plan
 from eatraj.trajectories import write_trajectories
 
 
@@ -106,24 +106,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "deviations for each exploration bound gamma with the light source at (1, 0), then "
         "evaluate each plan with a Luenberger-observer Monte Carlo.",
     )
-    p.add_argument("--gamma", type=float, nargs="+", default=None, help="exploration bounds")
-    p.add_argument("--rollouts", type=int, default=None, help="Monte Carlo roll-outs per plan")
-    p.add_argument("--seed", type=int, default=None, help="root seed of the Monte Carlo")
-    p.add_argument("--config", type=Path, default=None, help="TOML file with these options")
-    p.add_argument("--out", type=Path, required=True, help="run directory")
-    p.set_defaults(func=handle)
+    add_plan_arguments(p, "gamma", "exploration bounds", handle)
 
 
 def handle(args: argparse.Namespace) -> int:
     """Resolve the config, run the sweep, write the run directory."""
     import logging
 
-    from eatraj.config import resolve, to_dict
-    from eatraj.outputs import RunWriter, check_out_dir, package_version
+    from eatraj.config import to_dict
+    from eatraj.outputs import RunWriter, package_version
 
-    overrides = {"gamma": args.gamma, "rollouts": args.rollouts, "seed": args.seed}
-    cfg = resolve(DubinsPlanConfig, args.config, overrides)
-    check_out_dir(args.out)
+    cfg = resolve_plan(DubinsPlanConfig, args, ("gamma", "rollouts", "seed"))
     log = logging.getLogger("eatraj.plan.dubins")
 
     from planner.dubins_scenario import sweep

@@ -17,6 +17,7 @@ import numpy as np
 from eatraj.config import check_sweep
 from eatraj.figures import draw_keepout_and_sun, plot_scvx_history, save_error_figures
 from eatraj.limits import MAX_LAMBDA_OBS, check_rollouts, check_sweep_bound
+from eatraj.plans import add_plan_arguments, resolve_plan
 from eatraj.trajectories import write_trajectories
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
@@ -60,35 +61,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "lambda_obs, with the sensor-size envelope of an envelope file (default: Sun along -x), "
         "then evaluate each plan with a Luenberger-observer Monte Carlo.",
     )
-    p.add_argument(
-        "--lambda-obs", type=float, nargs="+", default=None, help="observability weights"
-    )
+    add_plan_arguments(p, "lambda_obs", "observability weights", handle)
     p.add_argument("--envelope", type=Path, default=None, help="envelope JSON file")
-    p.add_argument("--rollouts", type=int, default=None, help="Monte Carlo roll-outs per plan")
-    p.add_argument("--seed", type=int, default=None, help="root seed of the Monte Carlo")
-    p.add_argument("--config", type=Path, default=None, help="TOML file with these options")
-    p.add_argument("--out", type=Path, required=True, help="run directory")
-    p.set_defaults(func=handle)
 
 
 def handle(args: argparse.Namespace) -> int:
     """Resolve the config, plan and evaluate every ``lambda_obs``, write the run directory."""
     import logging
 
-    from eatraj.config import resolve, to_dict
-    from eatraj.outputs import RunWriter, check_out_dir, package_version
+    from eatraj.config import to_dict
+    from eatraj.outputs import RunWriter, package_version
     from envelope.envelope_file import file_sha256, load_envelope
     from planner.rendezvous import Rendezvous
 
     log = logging.getLogger("eatraj.plan.rendezvous")
-    overrides = {
-        "lambda_obs": args.lambda_obs,
-        "envelope": args.envelope,
-        "rollouts": args.rollouts,
-        "seed": args.seed,
-    }
-    cfg = resolve(RendezvousPlanConfig, args.config, overrides)
-    check_out_dir(args.out)
+    cfg = resolve_plan(RendezvousPlanConfig, args, ("lambda_obs", "envelope", "rollouts", "seed"))
     sc = cfg.scenario
     envelope = load_envelope(cfg.envelope, state_dim=6)
     rz = Rendezvous(sc, envelope, cfg.scvx)
