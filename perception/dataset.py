@@ -86,6 +86,22 @@ def keypoint_columns(rows: pd.DataFrame, n_keypoints: int) -> tuple[np.ndarray, 
     return uv, visible
 
 
+POSE_COLUMNS = ("target_qx", "target_qy", "target_qz", "target_qw", "x0", "x1", "x2")
+"""Columns the symmetric twin labels are computed from (target attitude, camera position)."""
+
+
+def _camera_matrix(path: Path, manifest: dict) -> np.ndarray:
+    """The intrinsics ``K: [3, 3]`` the manifest records; ``ValueError`` when absent or bad."""
+    camera = manifest.get("camera")
+    try:
+        K = np.asarray(camera["K"], dtype=float)
+    except (TypeError, KeyError, ValueError) as exc:
+        raise ValueError(f"dataset {path}: manifest.json records no camera matrix K") from exc
+    if K.shape != (3, 3) or not np.isfinite(K).all():
+        raise ValueError(f"dataset {path}: manifest.json camera K must be a finite 3 x 3 matrix")
+    return K
+
+
 def load_render_dataset(path: Path) -> KeypointData:
     """Read a complete render dataset directory (``eatraj render``) with its images.
 
@@ -96,7 +112,10 @@ def load_render_dataset(path: Path) -> KeypointData:
     """
     path = Path(path)
     manifest = Dataset.read_manifest(path)
-    names = tuple(manifest.get("keypoint_names") or ())
+    names = manifest.get("keypoint_names") or ()
+    if not isinstance(names, list | tuple) or not all(isinstance(n, str) for n in names):
+        raise ValueError(f"dataset {path}: keypoint_names in manifest.json is not a list of names")
+    names = tuple(names)
     if not names:
         raise ValueError(f"dataset {path} has no keypoint labels (no keypoint_names in manifest)")
     rows = read_rows(path)
@@ -106,12 +125,17 @@ def load_render_dataset(path: Path) -> KeypointData:
     target = load_target()
     if tuple(target.keypoint_names) != names:
         raise ValueError(f"dataset {path} keypoints {names} are not the target model's")
-    camera_matrix = np.asarray(manifest["camera"]["K"], dtype=float)
+    missing = [c for c in (*POSE_COLUMNS, "image_index") if c not in rows.columns]
+    if missing:
+        raise ValueError(
+            f"dataset {path} has no column {missing[0]!r}; render it with the render task"
+        )
+    camera_matrix = _camera_matrix(path, manifest)
     images = load_images(path, rows)
     uv_alt, visible_alt = alternative_labels(
         target.keypoints,
-        rows[["target_qx", "target_qy", "target_qz", "target_qw"]].to_numpy(float),
-        rows[["x0", "x1", "x2"]].to_numpy(float),
+        rows[list(POSE_COLUMNS[:4])].to_numpy(float),
+        rows[list(POSE_COLUMNS[4:])].to_numpy(float),
         camera_matrix,
         images.shape[1:3],
         visible,
@@ -123,7 +147,7 @@ def load_render_dataset(path: Path) -> KeypointData:
         state_index=rows["state_index"].to_numpy(np.int64),
         keypoint_names=names,
         camera_matrix=camera_matrix,
-        manifest_hash=str(manifest["job_hash"]),
+        manifest_hash=str(manifest.get("job_hash", "")),
         uv_alt=uv_alt,
         visible_alt=visible_alt,
     )

@@ -175,6 +175,15 @@ def image_index(ds: Path) -> None:
     rewrite_manifest_sha(ds, 0, "sha256", shard.read_bytes())
 
 
+def drop_attitude(ds: Path) -> None:
+    """Remove the target attitude columns from every shard (checksums recorded)."""
+    manifest = json.loads((ds / "manifest.json").read_text())
+    for k in range(manifest["n_shards"]):
+        shard = ds / f"shard-{k:05d}.parquet"
+        pd.read_parquet(shard).drop(columns=["target_qw"]).to_parquet(shard, index=False)
+        rewrite_manifest_sha(ds, k, "sha256", shard.read_bytes())
+
+
 def manifest_edit(edit: Callable[[dict], None]) -> Callable[[Path], None]:
     def change(ds: Path) -> None:
         manifest = json.loads((ds / "manifest.json").read_text())
@@ -651,6 +660,27 @@ CASES: list[Case] = [
         "perception train --data {d}/ds --out {d}/out",
         {},
         copy_render(manifest_edit(lambda m: m.update(format="other/9"))),
+    ),
+    Case(
+        "perception train",
+        "manifest without the camera matrix",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        copy_render(manifest_edit(lambda m: m.pop("camera"))),
+    ),
+    Case(
+        "perception train",
+        "manifest keypoint_names a number",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        copy_render(manifest_edit(lambda m: m.update(keypoint_names=11))),
+    ),
+    Case(
+        "perception train",
+        "rows without the target attitude",
+        "perception train --data {d}/ds --out {d}/out",
+        {},
+        copy_render(drop_attitude),
     ),
     Case(
         "perception train",
