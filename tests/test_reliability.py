@@ -419,6 +419,17 @@ def test_command_line_errors_are_one_line_and_exit_1(tmp_path, capsys) -> None:
     assert not (tmp_path / "o").exists()
 
 
+def test_an_unexpected_exception_is_one_internal_error_line(tmp_path, capsys, monkeypatch) -> None:
+    import eatraj.commands.render as render_command
+
+    def broken(args):
+        raise KeyError("a bug")
+
+    monkeypatch.setattr(render_command, "handler", broken)
+    rc, _, err = run_cli(["render", "--out", tmp_path / "o"], capsys)
+    assert rc == 1 and err == ["eatraj render: internal error: KeyError: 'a bug'"]
+
+
 def test_dask_tls_options_configure_the_client(tmp_path, capsys) -> None:
     import dask
 
