@@ -28,8 +28,9 @@ the threshold, ``s >= T``. For ``"one"`` (continuous scores) also ``P <= 1 - alp
 What is exchangeable: states drawn i.i.d. from the distribution the grid states were drawn from,
 each with its own i.i.d. samples (a random state-level split of the grid makes the calibration
 states and a new grid state exchangeable; the samples of one state share that state, so they
-are not exchangeable with those of other states, which is why the weighting is by state). The promise is marginal: over the
-calibration states and their errors, the new state and its error. What it does not cover:
+are not exchangeable with those of other states, which is why the weighting is by state). The
+promise is marginal: over the calibration states and their errors, the new state and its
+error. What it does not cover:
 coverage conditional on a particular state (some states are covered less, others more);
 states outside the measured region or off the grid's distribution (states between the grid
 points are an interpolation, checked by measurement, not guaranteed); the shift the planner
@@ -43,8 +44,8 @@ position error proportional to range), so ``||z|| / Lambda_0(x)`` is closer to i
 distributed across states than ``||z|| - Lambda_0(x)``, and a scale gives sets proportional to
 the fitted size instead of widening the small ones most; ``s > 0`` keeps ``Q`` PSD and the
 envelope in the same quadratic family and file format (``Q, b, c`` all times ``s``). The
-offset form is provided for comparison (:func:`calibrate_offset`); docs/envelope.md has both
-measured.
+offset form is provided for comparison (``calibrate(..., kind="offset")``); docs/envelope.md
+has both measured.
 
 Too few calibration states: ``n / (n + 1) < 1 - alpha`` (``n < (1 - alpha) / alpha``, 19 at
 ``alpha = 0.05``) means no finite scale has the guarantee: an error. When

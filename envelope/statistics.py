@@ -173,7 +173,7 @@ def order_statistic_rank(n: np.ndarray, level: float, confidence: float) -> np.n
 
 
 def psi2_norm(r: np.ndarray, group: np.ndarray, n_groups: int, iters: int = 60) -> np.ndarray:
-    """Empirical psi_2 norm of each group of samples: smallest ``K`` with mean ``exp(r^2/K^2) <= 2``.
+    """Empirical psi_2 norm per group: the smallest ``K`` with mean ``exp(r^2 / K^2) <= 2``.
 
     Parameters
     ----------

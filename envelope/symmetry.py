@@ -81,9 +81,10 @@ def data_asymmetry(X: np.ndarray, L: np.ndarray, signs: np.ndarray) -> dict[str,
     """Mirror asymmetry of the per-state sizes ``L: [M]`` over the states ``X: [M, n]``.
 
     Returns the number of mirror pairs (states on the mirror plane excluded), the mean (the
-    systematic part) and the largest and median ``|log L(x) - log L(R x)|`` and the Wilcoxon signed-rank p-value of the paired
-    log-ratios, each taken from the side where the first flipped coordinate is positive (a
-    small p-value: the data show a systematic asymmetry).
+    systematic part) and the largest and median absolute value of ``log L(x) - log L(R x)``,
+    and the Wilcoxon signed-rank p-value of the paired log-ratios, each taken from the side
+    where the first flipped coordinate is positive (a small p-value: the data show a
+    systematic asymmetry).
     """
     j = mirror_index(X, signs)
     flipped = X[:, signs < 0]
