@@ -1,5 +1,8 @@
 """Pipeline stage ``plan``: one SCvx rendezvous plan per ``lambda_obs`` with the learned envelope.
 
+Each plan solves Eq:sat_obs (cost minus ``lambda_obs D_lower``; CW dynamics Eq:HCWx-Eq:HCWz,
+keep-out eq:constraint, within the measured range when ``[plan] within_measured_range``).
+
 Writes ``plan/trajectories.parquet`` (:mod:`eatraj.trajectories`, label column ``lambda_obs``)
 and ``plan/plans.json`` (the planner's summaries with the SCvx histories); its summary holds one
 entry per plan with the fuel ``sum_t ||u_t||``, the delta-v, the largest range and whether the

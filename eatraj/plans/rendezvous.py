@@ -1,8 +1,10 @@
 """``eatraj plan rendezvous``: estimation-aware rendezvous with a keep-out sphere (sec:sat).
 
-Plans one SCvx trajectory per ``lambda_obs`` on the same compiled subproblem, evaluates each
-with the observer Monte Carlo, and writes ``summary.json``, ``trajectories.parquet``,
-``monte_carlo.parquet`` and four figures into ``--out`` (see docs/rendezvous.md).
+Plans one SCvx trajectory per ``lambda_obs`` of Eq:sat_obs (Clohessy-Wiltshire dynamics
+Eq:HCWx-Eq:HCWz, keep-out eq:constraint) on the same compiled subproblem, evaluates each with
+the observer Monte Carlo, and writes ``summary.json``, ``trajectories.parquet``
+(:mod:`eatraj.trajectories`, ``t`` in seconds), ``monte_carlo.parquet`` and four figures into
+``--out`` (see docs/rendezvous.md).
 """
 
 from __future__ import annotations
