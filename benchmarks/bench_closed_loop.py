@@ -12,9 +12,11 @@ and on the same machine:
 3. the same closed loop with a free sensor (``y = p``): the simulator's own cost.
 
 Prints wall seconds, rendered measurements and seconds per measurement, and the ratio closed loop
-/ replay. ``--order`` alternates the two for a loaded machine. Measures only; asserts nothing.
+/ replay (``--repeats`` alternates the two, for a loaded machine). ``--nodes N`` flies only the
+first ``N`` nodes of every plan: the same per-node batch as the pipeline (all plans x ``R``), in
+less time. Measures only; asserts nothing.
 
-    python benchmarks/bench_closed_loop.py --run DIR [--rollouts R] [--workers N]
+    python benchmarks/bench_closed_loop.py --run DIR [--rollouts R] [--nodes N] [--workers N]
         [--engine local|dask] [--repeats K]
 """
 
@@ -80,10 +82,14 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--engine", choices=("local", "dask"), default="local")
     parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument("--nodes", type=int, default=None, help="first N nodes of every plan")
     args = parser.parse_args()
     cfg = dataclasses.replace(PipelineConfig(), workers=args.workers, engine=args.engine)
     ctx = Context.create(cfg, args.run)
     runs = read_trajectories(args.run / "plan" / "trajectories.parquet")
+    if args.nodes is not None:
+        n = args.nodes
+        runs = [dataclasses.replace(r, t=r.t[:n], X=r.X[:n], U=r.U[: n - 1]) for r in runs]
     env = load_envelope(args.run / "envelope" / "envelope.json", state_dim=6)
     sensor = QuadraticSensor.from_envelope(env)
     R = args.rollouts or cfg.evaluate.perception_rollouts

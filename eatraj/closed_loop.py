@@ -29,6 +29,8 @@ the observer treats as missing), and the observer's estimates into error statist
 
 from __future__ import annotations
 
+import logging
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -171,6 +173,9 @@ def inside_share(rows: pd.DataFrame, Lambda: np.ndarray) -> dict[str, float | in
     }
 
 
+log = logging.getLogger(__name__)
+PROGRESS_S = 10.0
+
 RENDERED_COLUMNS = ("y0", "y1", "y2", "ok", "z_norm", "range_m", "sun_angle_rad")
 """The measurement task's columns that the closed loop keeps."""
 
@@ -190,6 +195,21 @@ class RenderedMeasure:
         self.runner = runner
         self.K, self.R, self.nodes, self.seed = n_plans, rollouts, nodes, seed
         self._frames: list[pd.DataFrame] = []
+        self._start = self._last = time.perf_counter()
+
+    def _progress(self, t: int) -> None:
+        """A log line every ``PROGRESS_S`` seconds: node, renders, rate."""
+        now = time.perf_counter()
+        if now - self._last >= PROGRESS_S or t == self.nodes - 1:
+            self._last = now
+            n = (t + 1) * self.K * self.R
+            log.info(
+                "closed loop: node %d/%d, %d renders, %.1f renders/s",
+                t + 1,
+                self.nodes,
+                n,
+                n / max(now - self._start, 1e-9),
+            )
 
     def __call__(self, t: int, X: np.ndarray) -> np.ndarray:
         """``Y: [K R, 3]`` at node ``t`` for the true states ``X: [K R, 6]`` (NaN: rejected)."""
@@ -203,6 +223,7 @@ class RenderedMeasure:
         self._frames.append(frame)
         Y = np.array(rows[["y0", "y1", "y2"]], dtype=float)
         Y[~rows["ok"].to_numpy(bool)] = np.nan
+        self._progress(t)
         return Y
 
     def rows(self) -> pd.DataFrame:

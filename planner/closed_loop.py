@@ -333,6 +333,14 @@ class Flight:
                 _mean_se(err_u.mean(axis=1))
             )
             out["ungated_max_estimation_error"] = float(err_u.max())
+            # What the gate changed: the largest difference of the two estimates, and the
+            # errors of both at the nodes where a measurement was gated.
+            out["gating_effect_max"] = float(
+                np.linalg.norm(self.Xhat_ungated - self.Xhat, axis=-1).max()
+            )
+            at = self.gated
+            out["error_at_gated_max"] = float(err[at].max()) if at.any() else float("nan")
+            out["ungated_error_at_gated_max"] = float(err_u[at].max()) if at.any() else float("nan")
         used_d2 = self.d2[self.used]
         out["max_used_d2"] = float(used_d2.max()) if used_d2.size else float("nan")
         if self.cfg.estimator == "kalman" and np.isfinite(self.NEES).all():

@@ -201,12 +201,17 @@ def gating_sentence(ev: dict[str, Any]) -> str:
         parts.append(
             f"lambda_obs = {p['lambda_obs']:g}: {_fmt(m['max_estimation_error'], 3)} gated vs "
             f"{_fmt(m['ungated_max_estimation_error'], 3)} ungated ({m['gated']} of "
-            f"{m['measurements']} measurements gated, {m['missing']} rejected by PnP)"
+            f"{m['measurements']} measurements gated, {m['missing']} rejected by PnP; at the "
+            f"gated nodes {_fmt(m.get('error_at_gated_max'), 3)} vs "
+            f"{_fmt(m.get('ungated_error_at_gated_max'), 3)}; the gate moved the estimate by at "
+            f"most {_fmt(m.get('gating_effect_max'), 3)}; largest accepted d^2 "
+            f"{_fmt(m['max_used_d2'], 4)})"
         )
+    threshold = float(chi2.ppf(ev["gate_probability"], 3))
     return (
-        f"Innovation gate (chi-square 3 dof, probability {ev['gate_probability']:g}), rendered "
-        "sensor, the same roll-outs and measurements (the ungated filter runs alongside and does "
-        "not steer), max estimation error: " + "; ".join(parts) + "."
+        f"Innovation gate (chi-square 3 dof, probability {ev['gate_probability']:g}, d^2 <= "
+        f"{threshold:.4g}), rendered sensor, the same roll-outs and measurements (the ungated "
+        "filter runs alongside and does not steer), max estimation error: " + "; ".join(parts) + "."
     )
 
 
