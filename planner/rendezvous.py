@@ -24,10 +24,18 @@ target's Hill frame, state ``x = [p, v]: [6]``, input ``u: [3]`` (m/s^2), output
   ``Phi_t = A^t`` and ``s1 = sigma_min(O_T)``, ``s2(t) = sigma_max(A^t)`` are constants computed
   once: the surrogate is concave in the trajectory as it stands, and only the keep-out
   constraint needs linearizing.
-* Keep-out: ``s(x) = d^2 - ||C x||^2 <= 0`` with ``S = ds/dx = -2 C'C x``, linearized by SCvx
-  around each iterate as ``s(xbar) + S (x - xbar) <= slack`` (:mod:`planner.scvx`). ``s`` is
-  concave, so the linearization over-estimates it: every subproblem solution with zero slack
-  is outside the sphere (the tangent half-space lies outside the sphere).
+* Keep-out (:mod:`planner.keepout`): ``g(x) = 1 - ||C x|| / d <= 0`` (dimensionless),
+  linearized by SCvx around each iterate as ``g(xbar) + G (x - xbar) <= slack``
+  (:mod:`planner.scvx`). ``g`` is concave, so the linearization over-estimates it: every
+  subproblem solution with zero slack is outside the sphere (the tangent half-space lies
+  outside the sphere). Between the nodes the continuous-time ZOH trajectory is kept out too:
+  each node is held outside the sphere by a margin of 1.5 times the inter-sample dip of the
+  CW propagation of its steps (``keepout_between_nodes``, on by default), and the plan's
+  ``min_intersample_margin`` is measured on a 100-point-per-step propagation.
+* Scaling: the subproblem variables are ``x / x_scale``, ``u / u_scale`` with scales derived
+  from the problem (:func:`planner.rendezvous_scenario.scales`: initial state, keep-out radius,
+  horizon and the time constants of the task weights), so the trust region (in units of
+  ``u_scale``), the penalties and the tolerances mean the same at any length or time scale.
 * Weights (sec:scvx_imp): ``lambda1 = 0.1``, ``lambda2 = 0.1``, and ``lambda3 = 1e3`` is the
   SCvx penalty on virtual control and slack (:data:`RENDEZVOUS_SCVX`).
 
@@ -167,6 +175,11 @@ class RendezvousPlan:
     D_lower : ``D_O^l`` of ``X`` (Eq:Obs_lb2, with the outer max).
     D_lower_surrogate : the surrogate ``Dhat_O^l`` (eq:cost1, no max) that the planner maximizes.
     task_cost : ``sum_t c(x_t, u_t)`` (unweighted).
+    mc : the observer Monte Carlo (:meth:`Rendezvous.evaluate`), or ``None``.
+    margin_tolerance : keep-out and rollout-gap tolerance of :attr:`converged` (``1e-7 d``: 1e-6 m for the
+        default 10 m sphere).
+    between_nodes : whether :attr:`converged` asks the ZOH trajectory between the nodes to stay
+        out too (the scenario's ``keepout_between_nodes``).
     """
 
     lambda_obs: float
@@ -182,16 +195,18 @@ class RendezvousPlan:
     D_lower_surrogate: float
     task_cost: float
     mc: MonteCarloResult | None = field(default=None)
+    margin_tolerance: float = 1e-6
+    between_nodes: bool = True
 
     @property
     def converged(self) -> bool:
-        """SCvx converged, and the rollout meets the dynamics and the keep-out sphere at and
-        between the nodes."""
-        return (
-            self.scvx.converged
-            and min(self.min_keepout_margin, self.min_intersample_margin) >= -1e-6
-            and self.rollout_gap <= 1e-6
-        )
+        """SCvx converged, and the rollout meets the dynamics and the keep-out sphere (at the
+        nodes, and between them where the scenario asks for it) to ``margin_tolerance`` m."""
+        margin = self.min_keepout_margin
+        if self.between_nodes:
+            margin = min(margin, self.min_intersample_margin)
+        tol = self.margin_tolerance
+        return self.scvx.converged and margin >= -tol and self.rollout_gap <= tol
 
     def summary(self) -> dict[str, Any]:
         """The per-run entry of summary.json (see docs/rendezvous.md)."""
@@ -258,7 +273,10 @@ class Rendezvous:
             self._cost_value,
             [
                 keepout_constraint(
-                    sc.keepout_radius, intersample_tightening(self.model, sc.keepout_radius)
+                    sc.keepout_radius,
+                    intersample_tightening(self.model, sc.keepout_radius)
+                    if sc.keepout_between_nodes
+                    else None,
                 )
             ],
             settings,
@@ -370,6 +388,8 @@ class Rendezvous:
             ),
             D_lower_surrogate=self.D_lower_surrogate(X),
             task_cost=self.task_cost(X, result.U),
+            margin_tolerance=1e-7 * self.scenario.keepout_radius,
+            between_nodes=self.scenario.keepout_between_nodes,
         )
 
     def evaluate(self, plan: RendezvousPlan, rollouts: int, seed: int, run_index: int) -> None:

@@ -49,6 +49,9 @@ class RendezvousScenario:
         first iteration), ``"drift"`` is the unforced rollout from ``x0``. Neither assumes
         anything about the answer; ``"hold"`` converged in fewer iterations (10 vs 15 for
         ``lambda_obs = 1``).
+    keepout_between_nodes : keep the continuous-time ZOH trajectory outside the sphere, not
+        only the nodes (a conservative node margin, :mod:`planner.keepout`); ``False`` imposes
+        the keep-out at the nodes only.
     """
 
     nodes: int = 150
@@ -70,6 +73,7 @@ class RendezvousScenario:
     velocity_scale: float | None = None
     input_scale: float | None = None
     initial_reference: Literal["hold", "drift"] = "hold"
+    keepout_between_nodes: bool = True
 
     def __post_init__(self) -> None:
         if self.nodes < 3:

@@ -204,7 +204,9 @@ class SCvx:
     cost_value : ``J0`` on arrays (used in the merit; must agree with ``cost``).
     constraints : nonconvex node constraints ``g(x_t) <= 0``.
     settings : :class:`SCvxSettings`.
-    E : ``[n, n_v]`` virtual-control matrix of full row rank (default identity).
+    E : ``[n, n_v]`` virtual-control matrix of full row rank (default identity; for a
+        :class:`~planner.model.LinearModel` the default is no virtual control at all: its
+        subproblem dynamics are exact, so any inputs give consistent states).
     x_scale : ``[n]`` positive state scaling of the subproblem variables (default ones).
     u_scale : ``[m]`` positive input scaling (default ones).
 
@@ -234,6 +236,9 @@ class SCvx:
         self.cost_value = cost_value
         self.constraints = tuple(constraints)
         n, m = model.n, model.m
+        # A linear model's subproblem dynamics are exact and always satisfiable (X follows
+        # from U), so it needs no virtual control unless the caller asks for one with E.
+        self._virtual = E is not None or not isinstance(model, LinearModel)
         self.E = np.eye(n) if E is None else np.asarray(E, dtype=float)
         if self.E.ndim != 2 or self.E.shape[0] != n or np.linalg.matrix_rank(self.E) < n:
             raise ValueError(f"E must be [n={n}, n_v] with full row rank, got shape {self.E.shape}")
@@ -259,7 +264,7 @@ class SCvx:
         q = sum(c.q for c in self.constraints)
         self.Xh = cp.Variable((T + 1, n), name="X_scaled")
         self.Uh = cp.Variable((T, m), name="U_scaled")
-        self.V = cp.Variable((T, nv), name="V")
+        self.V = cp.Variable((T, nv), name="V") if self._virtual else None
         self.X = cp.multiply(self.Xh, np.broadcast_to(self.x_scale, (T + 1, n)))
         self.U = cp.multiply(self.Uh, np.broadcast_to(self.u_scale, (T, m)))
         self.x_init = cp.Parameter(n, name="x_init_scaled")
@@ -285,14 +290,14 @@ class SCvx:
                 cp.multiply(Bj, self.Uh[:, j : j + 1] @ ones) for j, Bj in enumerate(self.B_cols)
             )
             dynamics = Ax + Bu + self.c
-        Ev = self.V @ self.E.T  # [T, n], scaled state units
+        Ev = self.V @ self.E.T if self._virtual else np.zeros((T, n))  # scaled state units
         cons = [
             self.Xh[0] == self.x_init,
             self.Xh[1:] == dynamics + Ev,
             self.Uh - self.Ubar <= self.Delta,
             self.Ubar - self.Uh <= self.Delta,
         ]
-        penalty = cp.sum(cp.abs(Ev))  # 1-norm of the scaled defect (defect / x_scale)
+        penalty = cp.sum(cp.abs(Ev)) if self._virtual else 0.0  # 1-norm of defect / x_scale
         if q:
             self.S = cp.Variable((T + 1, q), nonneg=True, name="S")
             self.G_cols = {j: cp.Parameter((T + 1, q), name=f"G{j}") for j in self._g_columns()}
@@ -384,7 +389,7 @@ class SCvx:
         """``lambda3`` times the solver's own residual in the subproblem's dynamics and
         constraint rows (scaled units): the round-off of the solution, which the ratio test
         allows for (on 150 nodes it is ~1e-9 per row, and ~1e-4 of merit after ``lambda3``)."""
-        Xh, Uh, Ev = self.Xh.value, self.Uh.value, self.V.value @ self.E.T
+        Xh, Uh, Ev = self.Xh.value, self.Uh.value, self._Vvalue() @ self.E.T
         A, B, c = self._linear
         pred = np.einsum("tij,tj->ti", A, Xh[:-1]) + np.einsum("tij,tj->ti", B, Uh) + c + Ev
         total = float(np.abs(Xh[1:] - pred).sum() + np.abs(Xh[0] - self.x_init.value).sum())
@@ -496,7 +501,7 @@ class SCvx:
             self._set_reference(Xbar, Ubar, x_init, Delta, margin, X_lin)
             report = self._solve_subproblem(k)
             Xn, Un = self.Xh.value * self.x_scale, self.Uh.value * self.u_scale
-            Vn = self.V.value.copy()
+            Vn = self._Vvalue()
             Sn = np.maximum(self.S.value, 0.0) if self.S is not None else S0
             phi_new = self.merit(Xn, Un, margin)
             predicted = float(report.problem.value)
@@ -598,6 +603,12 @@ class SCvx:
             return None
         omega = min(theta / (1.0 - theta), self.settings.extrapolate_max)
         return Xbar + omega * (Xbar - X_prev)
+
+    def _Vvalue(self) -> np.ndarray:
+        """The subproblem's virtual control ``[T, n_v]`` (zeros without one)."""
+        if self.V is None:
+            return np.zeros((self.T, self.E.shape[1]))
+        return np.array(self.V.value, dtype=float)
 
     def _step(self, dX: np.ndarray, dU: np.ndarray) -> float:
         """Largest change of a scaled variable: ``max(|dX| / x_scale, |dU| / u_scale)``."""

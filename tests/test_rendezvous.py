@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,8 @@ from planner.rendezvous import (
     keepout_constraint,
     sun_angle,
 )
+from planner.rendezvous_scenario import scales
+from planner.scvx_rules import StopReason
 
 ROOT = Path(__file__).resolve().parents[1]
 LAMBDAS = (0.0, 1.0, 2.0, 3.0)
@@ -119,7 +122,9 @@ def check_random_starts(scenario: RendezvousScenario) -> None:
             failed.append((x0.tolist(), plan.scvx.reason))
         else:
             assert plan.min_keepout_margin >= -1e-9 and plan.scvx.max_virtual_control < 1e-6
-    assert len(failed) <= 2, failed
+        # none inside the sphere anywhere on a 100-point-per-step propagation
+        assert plan.min_intersample_margin >= -1e-6, (x0.tolist(), plan.min_intersample_margin)
+    assert len(failed) <= 1, failed
 
 
 def test_fifty_random_starts_converge() -> None:
@@ -214,3 +219,136 @@ def test_max_range_keeps_every_node_where_the_envelope_was_measured() -> None:
         rz.plan(1.0)
     with pytest.raises(ValueError, match="must exceed keepout_radius"):
         RendezvousScenario(max_range=5.0)
+
+
+# ------------------------------------------------------------------ scale, keep-out between nodes
+def lengths_scaled(k: float, q_position: tuple[float, ...]) -> RendezvousScenario:
+    """The default task with every length times ``k`` (weights rescaled: same optimum x k)."""
+    base = RendezvousScenario(q_position=q_position)
+    return replace(
+        base,
+        x0=tuple(np.asarray(base.x0) * k),
+        keepout_radius=base.keepout_radius * k,
+        q_position=tuple(np.asarray(q_position) / k**2),
+        q_velocity=base.q_velocity / k**2,
+        r_input=base.r_input / k**2,
+        keepout_between_nodes=False,
+    )
+
+
+def times_scaled(s: float, q_position: tuple[float, ...]) -> RendezvousScenario:
+    """The default task run ``s`` times faster: velocities x s, inputs x s^2."""
+    base = RendezvousScenario(q_position=q_position)
+    x0 = np.asarray(base.x0) * np.array([1, 1, 1, s, s, s])
+    return replace(
+        base,
+        x0=tuple(x0),
+        dt=base.dt / s,
+        mean_motion=base.mean_motion * s,
+        q_velocity=base.q_velocity / s**2,
+        r_input=base.r_input / s**4,
+        keepout_between_nodes=False,
+    )
+
+
+def independent_optimum(sc: RendezvousScenario, input_unit: float) -> tuple[float, np.ndarray]:
+    """``lambda1`` times the task cost and the end point of the keep-out task, by SLSQP on the
+    inputs alone (``X = F x0 + G U`` exactly, ``||p_t||^2 >= d^2`` at the nodes), from zero
+    inputs, run until it cannot improve (machine precision): no SCvx, no cvxpy."""
+    from scipy.optimize import minimize
+
+    from planner.cw import ClohessyWiltshire
+
+    model = ClohessyWiltshire(sc.dt, sc.mean_motion)
+    T = sc.nodes - 1
+    F = np.zeros((T + 1, 6, 6))
+    G = np.zeros((T + 1, 6, T, 3))
+    F[0] = np.eye(6)
+    for t in range(T):
+        F[t + 1] = model.A @ F[t]
+        G[t + 1] = np.einsum("ij,jsk->isk", model.A, G[t])
+        G[t + 1][:, t, :] += model.B
+    x0 = np.asarray(sc.x0)
+    c0 = F @ x0
+    Gm = G.reshape(T + 1, 6, T * 3) * input_unit
+    W = np.diag([*sc.q_position, sc.q_velocity, sc.q_velocity, sc.q_velocity])
+    H = 2 * sc.lambda1 * (
+        np.einsum("tia,ij,tjb->ab", Gm, W, Gm) + sc.r_input * input_unit**2 * np.eye(T * 3)
+    )
+    g0 = 2 * sc.lambda1 * np.einsum("ti,ij,tjb->b", c0, W, Gm)
+    f0 = sc.lambda1 * float(np.einsum("ti,ij,tj->", c0, W, c0))
+    d, Gp = sc.keepout_radius, Gm[:, :3, :]
+
+    def con(z):
+        return np.sum((c0[:, :3] + Gp @ z) ** 2, axis=1) / d**2 - 1.0
+
+    def dcon(z):
+        return 2 * np.einsum("ti,tib->tb", c0[:, :3] + Gp @ z, Gp) / d**2
+
+    res = minimize(
+        lambda z: 0.5 * z @ H @ z + g0 @ z + f0,
+        np.zeros(T * 3),
+        jac=lambda z: H @ z + g0,
+        method="SLSQP",
+        constraints=[{"type": "ineq", "fun": con, "jac": dcon}],
+        options={"ftol": 1e-15, "maxiter": 2000},
+    )
+    assert con(res.x).min() > -1e-8
+    U = res.x.reshape(T, 3) * input_unit
+    return float(res.fun), model.rollout(x0, U)[-1, :3]
+
+
+ISOTROPIC = (1e-3, 1e-3, 1e-3)
+
+
+@pytest.mark.parametrize(
+    ("scenario", "input_unit"),
+    [
+        (lengths_scaled(100.0, RendezvousScenario().q_position), 4.0),
+        (lengths_scaled(0.01, ISOTROPIC), 4e-4),
+        (times_scaled(100.0, ISOTROPIC), 400.0),
+    ],
+    ids=["lengths x100", "lengths x0.01 isotropic", "velocities x100 isotropic"],
+)
+def test_default_settings_converge_at_any_scale(scenario, input_unit) -> None:
+    """No hand-set scales: cost within 1e-6 of an independent optimum, end point within 1 cm."""
+    plan = Rendezvous(scenario, default_envelope()).plan(0.0)
+    assert plan.converged, plan.scvx.reason
+    J, end = independent_optimum(scenario, input_unit)
+    assert abs(plan.scvx.cost - J) <= 1e-6 * abs(J), (plan.scvx.cost, J)
+    assert np.linalg.norm(plan.final_position - end) <= 0.01
+    assert plan.scvx.stop is StopReason.CONVERGED and plan.scvx.step_tail <= 1e-5
+
+
+def test_keepout_holds_between_the_nodes() -> None:
+    rz = Rendezvous(RendezvousScenario(), default_envelope())
+    node_only = Rendezvous(RendezvousScenario(keepout_between_nodes=False), default_envelope())
+    for lam in (2.0, 3.0):  # the plans that slide along the sphere
+        plan = rz.plan(lam)
+        fine = rz.model.between(plan.X, plan.U, 100)
+        assert np.linalg.norm(fine[..., :3], axis=-1).min() - 10.0 >= -1e-6
+        assert plan.min_intersample_margin >= -1e-6 and plan.converged
+        assert plan.summary()["min_intersample_margin"] == plan.min_intersample_margin
+        # at the nodes only, the ZOH trajectory dips into the sphere between them
+        loose = node_only.plan(lam)
+        assert loose.min_keepout_margin >= -1e-6 and loose.min_intersample_margin < -1e-5
+        assert abs(plan.final_sun_angle_deg - loose.final_sun_angle_deg) < 0.1
+
+
+def test_fine_propagation_matches_the_nodes() -> None:
+    rz = Rendezvous(RendezvousScenario(nodes=20, dt=15.0), default_envelope())
+    plan = rz.plan(1.0)
+    fine = rz.model.between(plan.X, plan.U, 100)
+    np.testing.assert_allclose(fine[:, 0], plan.X[:-1], atol=1e-12)
+    np.testing.assert_allclose(fine[:, -1], plan.X[1:], atol=1e-9)
+
+
+def test_scales_follow_the_problem_and_can_be_set() -> None:
+    assert scales(RendezvousScenario()) == pytest.approx((23.43, 0.975, 0.0406), rel=1e-3)
+    big = scales(lengths_scaled(100.0, RendezvousScenario().q_position))
+    assert np.allclose(big, 100 * np.array(scales(RendezvousScenario())))
+    assert scales(RendezvousScenario(position_scale=5.0, input_scale=1.0))[::2] == (5.0, 1.0)
+    for key in ("position_scale", "velocity_scale", "input_scale"):
+        for bad in (0.0, -1.0, float("nan")):
+            with pytest.raises(ValueError, match=f"^{key} must be positive"):
+                RendezvousScenario(**{key: bad})

@@ -1,0 +1,143 @@
+"""The identical compiled SCvx subproblem of the rendezvous on every installed conic/QP solver.
+
+Instances: the SCvx references of converged ``lambda_obs`` plans, captured iteration by
+iteration: every iteration of the default scenario's plan, and the first and last iteration
+of each of ``--starts`` seeded random starts (range 12-30 m, velocity components within
+0.1 m/s, as the tests). Each instance sets the same parameters of the one cvxpy subproblem;
+each solver has its own compiled copy (the project's solver path, :mod:`convex.solve`), solved
+with its default options plus the project's option table, optionally with warm starts
+(``--warm``: each solver's data update in place, Clarabel with presolve off so that it can).
+
+Reported per solver: median and 90th-percentile ms of the solver call, interior-point (or
+ADMM) iterations, failures (a status other than ``optimal``, or an error), and accuracy
+against a tight Clarabel reference solve of the same instance: relative objective error and
+the largest input difference in units of the input scale. QP-only solvers (OSQP, PIQP) take
+the ``lambda_obs = 0`` instances only when the subproblem has no cones (see ``--lambda-obs``).
+Prints a markdown table; asserts nothing. Usage::
+
+    python benchmarks/bench_solvers.py [--lambda-obs 1] [--starts 50] [--warm]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import cvxpy as cp
+import numpy as np
+
+from convex.solve import SolvePathError, StatusPolicy, solve_path, solver_options
+from planner.rendezvous import Rendezvous, RendezvousScenario, default_envelope
+
+CANDIDATES = ("CLARABEL", "QOCO", "ECOS", "SCS", "PIQP", "OSQP")
+
+
+def random_starts(count: int, seed: int) -> np.ndarray:
+    """Initial states as in tests/test_rendezvous.py: range 12-30 m, speeds within 0.1 m/s."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0]))
+    direction = rng.standard_normal((count, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    position = direction * rng.uniform(12.0, 30.0, (count, 1))
+    return np.hstack([position, rng.uniform(-0.1, 0.1, (count, 3))])
+
+
+def capture(rz: Rendezvous, lam: float, x0: np.ndarray, which: str) -> list[dict]:
+    """Parameter values of the subproblems of one plan (``which``: ``all`` or ``ends``)."""
+    solver = rz.solver
+    seen: list[dict] = []
+    original = solver._solve_subproblem
+
+    def record(iteration: int):
+        seen.append({p: np.copy(p.value) for p in solver._problem("CLARABEL").parameters()})
+        return original(iteration)
+
+    solver._solve_subproblem = record
+    try:
+        rz.plan(lam, x0)
+    finally:
+        solver._solve_subproblem = original
+    return seen if which == "all" else [seen[0], seen[-1]]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--lambda-obs", type=float, default=1.0)
+    parser.add_argument("--starts", type=int, default=50)
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--warm", action="store_true", help="warm starts / data updates")
+    parser.add_argument("--solvers", nargs="*", default=list(CANDIDATES))
+    args = parser.parse_args()
+
+    rz = Rendezvous(RendezvousScenario(), default_envelope())
+    instances = capture(rz, args.lambda_obs, np.asarray(rz.scenario.x0), "all")
+    n_default = len(instances)
+    for x0 in random_starts(args.starts, args.seed):
+        instances += capture(rz, args.lambda_obs, x0, "ends")
+    installed = set(cp.installed_solvers())
+    solvers = [s for s in args.solvers if s in installed]
+    base = rz.solver
+    U = base.Uh  # scaled inputs: differences are in units of u_scale
+
+    def set_params(problem: cp.Problem, values: dict) -> None:
+        for p in problem.parameters():
+            p.value = values[p]
+
+    # reference: a tight Clarabel solve of each instance
+    ref = base._problem("CLARABEL")
+    tight = solver_options("CLARABEL", tol=1e-10, equilibrate_enable=False)
+    ref_obj, ref_U = [], []
+    for values in instances:
+        set_params(ref, values)
+        solve_path(ref, [("CLARABEL", tight)], StatusPolicy.INACCURATE, "reference")
+        ref_obj.append(float(ref.value))
+        ref_U.append(U.value.copy())
+
+    print(
+        f"## SCvx subproblem of the rendezvous, lambda_obs = {args.lambda_obs:g}, 150 nodes: "
+        f"{len(instances)} instances ({n_default} of the default plan, 2 x {args.starts} "
+        f"random starts), warm starts {'on' if args.warm else 'off'}\n"
+    )
+    print(
+        "| solver | median ms | p90 ms | iterations (median) | failures | "
+        "max rel. objective error | max input error / u_scale |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for name in solvers:
+        problem = cp.Problem(base._objective, base._constraints)
+        opts = solver_options(name)
+        if name == "CLARABEL":
+            opts["equilibrate_enable"] = False
+            if args.warm:
+                opts["presolve_enable"] = False
+        try:
+            problem.get_problem_data(name, solver_opts=opts)
+        except cp.error.SolverError as exc:
+            print(f"| {name} | - | - | - | all ({str(exc).splitlines()[0][:60]}) | - | - |")
+            continue
+        ms, iters, failures, obj_err, u_err = [], [], 0, [], []
+        for i, values in enumerate(instances):
+            set_params(problem, values)
+            try:
+                report = solve_path(
+                    problem, [(name, opts)], StatusPolicy.OPTIMAL, name, warm_start=args.warm
+                )
+            except SolvePathError:
+                failures += 1
+                continue
+            ms.append(report.solve_seconds * 1e3)
+            iters.append(report.iterations)
+            obj_err.append(abs(problem.value - ref_obj[i]) / max(abs(ref_obj[i]), 1e-12))
+            u_err.append(float(np.abs(U.value - ref_U[i]).max()))
+        if not ms:
+            print(f"| {name} | - | - | - | {failures} / {len(instances)} | - | - |")
+            continue
+        print(
+            f"| {name} | {np.median(ms):.1f} | {np.percentile(ms, 90):.1f} | "
+            f"{int(np.median(iters))} | {failures} / {len(instances)} | {max(obj_err):.1e} | "
+            f"{max(u_err):.1e} |"
+        )
+    print(f"\n(measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})")
+
+
+if __name__ == "__main__":
+    main()
