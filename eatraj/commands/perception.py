@@ -103,25 +103,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     evaluate.set_defaults(func=eval_handler)
 
 
-def _training_figure(history: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    epochs = [h["epoch"] for h in history]
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(9, 3.5))
-    ax0.plot(epochs, [h["train_loss"] for h in history], marker="o")
-    ax0.set(xlabel="epoch", ylabel="training loss", yscale="log")
-    ax1.plot(epochs, [h["holdout_median_px"] for h in history], marker="o", label="median")
-    ax1.plot(epochs, [h["holdout_p90_px"] for h in history], marker="s", label="90th pct")
-    ax1.set(xlabel="epoch", ylabel="held-out keypoint error (px)", yscale="log")
-    ax1.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
 def _training_provenance(cfg: TrainConfig, data: Any, history: list[dict]) -> dict[str, Any]:
     """The model file's provenance: dataset, its root seeds (with the init model's), command."""
     from perception.weights import read_info
@@ -150,6 +131,7 @@ def _training_provenance(cfg: TrainConfig, data: Any, history: list[dict]) -> di
 def train_handler(args: argparse.Namespace) -> int:
     """Resolve options, load the dataset, train (or resume), write the model and summary."""
     from perception.dataset import load_render_dataset
+    from perception.figures import training_figure
     from perception.network import ARCHITECTURE
     from perception.train import train
     from perception.weights import ModelInfo, save_weights
@@ -171,7 +153,7 @@ def train_handler(args: argparse.Namespace) -> int:
     info = ModelInfo(ARCHITECTURE, data.keypoint_names, data.image_size, provenance)
     with RunWriter(args.out) as run:
         save_weights(run.path("model.safetensors"), net, info)
-        _training_figure(history, run.path("training.png"))
+        training_figure(history, run.path("training.png"))
         run.write_json(
             "summary.json",
             {
@@ -196,43 +178,6 @@ def train_handler(args: argparse.Namespace) -> int:
         f"{Path(args.out) / 'model.safetensors'}"
     )
     return 0
-
-
-def _errors_figure(rows, cfg: EvalConfig, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    ok = rows["ok"].to_numpy(bool)
-    rel = rows["z_norm"].to_numpy(float) / rows["range_m"].to_numpy(float)
-    sun = np.degrees(rows["sun_angle_rad"].to_numpy(float))
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4))
-    sc = ax0.scatter(
-        rows["range_m"][ok], 100 * rel[ok], c=sun[ok], s=6, cmap="viridis", vmin=0, vmax=180
-    )
-    ax0.set(xlabel="range (m)", ylabel="||z|| / range (%)", yscale="log", title="accepted")
-    fig.colorbar(sc, ax=ax0, label="Sun angle (deg)")
-    bins = np.linspace(0, 180, 10)
-    idx = np.clip(np.digitize(sun, bins) - 1, 0, len(bins) - 2)
-    centres = 0.5 * (bins[1:] + bins[:-1])
-    acc = [ok[idx == i].mean() if (idx == i).any() else np.nan for i in range(len(centres))]
-    med = [
-        np.median(rel[ok & (idx == i)]) if (ok & (idx == i)).any() else np.nan
-        for i in range(len(centres))
-    ]
-    ax1.plot(centres, acc, marker="o", label="acceptance")
-    ax1.set(xlabel="Sun angle (deg)", ylabel="PnP acceptance", ylim=(0, 1.05))
-    ax2 = ax1.twinx()
-    ax2.plot(centres, 100 * np.asarray(med), marker="s", color="C1", label="median ||z||/range")
-    ax2.set(ylabel="median ||z|| / range (%)")
-    for x in (cfg.lit_deg, cfg.dark_deg):
-        ax1.axvline(x, color="gray", lw=0.8, ls="--")
-    fig.legend(loc="upper center", ncol=2)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 EVAL_TARGETS = {"well_lit_acceptance_min": 0.95, "well_lit_rel_median_max": 0.015}
@@ -276,6 +221,7 @@ def _eval_summary(
 def eval_handler(args: argparse.Namespace) -> int:
     """Render the held-out set with the measurement job and summarise the errors."""
     from perception.evaluate import summarize
+    from perception.figures import errors_figure
     from perception.measure import run_measurement
     from perception.weights import load_weights
     from render.grids import states_from_grid
@@ -318,7 +264,7 @@ def eval_handler(args: argparse.Namespace) -> int:
     )
     lit = metrics["well_lit"]
     with RunWriter(args.out) as run:
-        _errors_figure(rows, cfg, run.path("errors.png"))
+        errors_figure(rows, (cfg.lit_deg, cfg.dark_deg), run.path("errors.png"))
         run.write_json("summary.json", _eval_summary(cfg, model, info, data_dir, result, metrics))
     dark_ratio = metrics["state_dependence"]["poorly_vs_well_lit"]["rel_median_ratio"]
     print(
