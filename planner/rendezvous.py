@@ -66,7 +66,12 @@ import numpy as np
 from envelope.envelope_file import QuadraticEnvelope
 from planner.cw import ClohessyWiltshire
 from planner.keepout import intersample_margin, intersample_tightening, keepout_constraint
-from planner.observability import D_lower, observability_factors, surrogate_cvx
+from planner.observability import (
+    D_lower,
+    observability_factors,
+    surrogate_cvx,
+    uncertainty_terms,
+)
 from planner.observer import (
     MonteCarloResult,
     default_poles,
@@ -260,7 +265,7 @@ class Rendezvous:
         self.sensor = QuadraticSensor.from_envelope(envelope)
         self.T = sc.nodes - 1
         self._A = np.broadcast_to(self.model.A, (self.T, 6, 6))
-        factors = observability_factors(self._A, self.model.C, sc.bound_form)
+        self._factors = factors = observability_factors(self._A, self.model.C, sc.bound_form)
         self._s1_eps = factors.s1 * sc.eps
         self._r = factors.s2 * sc.eps  # [T+1] radii of the Lipschitz term
         self._W = np.diag([*sc.q_position, sc.q_velocity, sc.q_velocity, sc.q_velocity])
@@ -290,17 +295,12 @@ class Rendezvous:
         return float(np.sum(X * (X @ self._W)) + self.scenario.r_input * np.sum(U**2))
 
     def D_lower_surrogate(self, X: np.ndarray) -> float:
-        """``Dhat_O^l(X)`` (eq:cost1, no max), the value of the surrogate in the objective."""
-        return D_lower(
-            self.sensor,
-            X,
-            self._A,
-            self.model.C,
-            self.scenario.eps,
-            self.scenario.bound_form,
-            self.scenario.lipschitz,
-            clip=False,
+        """``Dhat_O^l(X)`` (eq:cost1, no max), the value of the surrogate in the objective
+        (equal to ``D_lower(..., clip=False)``, with the constant ``s1``, ``s2`` of CW)."""
+        terms = uncertainty_terms(
+            self.sensor, X, self._factors.s2, self.scenario.eps, self.scenario.lipschitz
         )
+        return float(np.sum(self._s1_eps) - np.sum(terms))
 
     def _cost_cvx(self, X: cp.Expression, U: cp.Expression) -> tuple[cp.Expression, list]:
         sc = self.scenario

@@ -14,10 +14,18 @@ import numpy as np
 from planner.scvx_settings import SCvxSettings
 
 RENDEZVOUS_SCVX = SCvxSettings(
-    penalty=1e3, trust_region=1.0, trust_region_max=1e2, tol_cost=1e-7, max_iterations=100
+    penalty=1e3,
+    trust_region=1.0,
+    trust_region_max=1e2,
+    tol_cost=1e-7,
+    max_iterations=100,
+    solver="QOCO",
+    fallback_solvers=("CLARABEL", "SCS"),
 )
 """SCvx settings of the scenario: ``lambda3 = 1e3``; the trust region is in units of the
-input scale (:func:`scales`)."""
+input scale (:func:`scales`). QOCO first: on the identical compiled subproblem it took 0.44
+of Clarabel's time with no failures in 110 instances (``benchmarks/bench_solvers.py``);
+Clarabel, then SCS, take over when it does not end ``optimal``."""
 
 
 @dataclass(frozen=True)

@@ -591,15 +591,16 @@ class SCvx:
         Nodes resting on a concave constraint (the keep-out sphere) slide along it at a linear
         rate ``theta`` (the ratio of the last two steps); linearizing at
         ``Xbar + theta / (1 - theta) (Xbar - X_prev)``, the estimate of the limit, skips that
-        slide. Only after two plain accepted steps with ``0.2 < theta < 1`` (a slow slide);
-        the factor is capped at ``extrapolate_max``.
+        slide. Only after three plain accepted steps whose two ratios agree to 0.1 (a steady
+        linear rate, not the transient) with ``0.2 < theta < 1`` (a slow slide); the factor
+        is capped at ``extrapolate_max``.
         """
-        if not (self.settings.extrapolate and plain_run >= 2 and X_prev is not None):
+        if not (self.settings.extrapolate and plain_run >= 3 and X_prev is not None):
             return None
-        if not any(con.concave for con in self.constraints) or steps[-2] <= 0:
+        if not any(con.concave for con in self.constraints) or min(steps[-3:-1]) <= 0:
             return None
-        theta = steps[-1] / steps[-2]
-        if not 0.2 < theta < 1.0:
+        theta, before = steps[-1] / steps[-2], steps[-2] / steps[-3]
+        if not (0.2 < theta < 1.0 and abs(theta - before) <= 0.1):
             return None
         omega = min(theta / (1.0 - theta), self.settings.extrapolate_max)
         return Xbar + omega * (Xbar - X_prev)

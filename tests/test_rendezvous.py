@@ -19,7 +19,7 @@ from planner.rendezvous import (
     keepout_constraint,
     sun_angle,
 )
-from planner.rendezvous_scenario import scales
+from planner.rendezvous_scenario import RENDEZVOUS_SCVX, scales
 from planner.scvx_rules import StopReason
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -272,8 +272,10 @@ def independent_optimum(sc: RendezvousScenario, input_unit: float) -> tuple[floa
     c0 = F @ x0
     Gm = G.reshape(T + 1, 6, T * 3) * input_unit
     W = np.diag([*sc.q_position, sc.q_velocity, sc.q_velocity, sc.q_velocity])
-    H = 2 * sc.lambda1 * (
-        np.einsum("tia,ij,tjb->ab", Gm, W, Gm) + sc.r_input * input_unit**2 * np.eye(T * 3)
+    H = (
+        2
+        * sc.lambda1
+        * (np.einsum("tia,ij,tjb->ab", Gm, W, Gm) + sc.r_input * input_unit**2 * np.eye(T * 3))
     )
     g0 = 2 * sc.lambda1 * np.einsum("ti,ij,tjb->b", c0, W, Gm)
     f0 = sc.lambda1 * float(np.einsum("ti,ij,tj->", c0, W, c0))
@@ -352,3 +354,16 @@ def test_scales_follow_the_problem_and_can_be_set() -> None:
         for bad in (0.0, -1.0, float("nan")):
             with pytest.raises(ValueError, match=f"^{key} must be positive"):
                 RendezvousScenario(**{key: bad})
+
+
+def test_extrapolated_linearization_ends_the_slide_along_the_sphere() -> None:
+    """Isotropic weights: the optimum slides slowly along the sphere (every point of it costs
+    about the same); the extrapolated keep-out linearization converges, the plain one does not
+    within the cap, and both head for the same answer."""
+    sc = RendezvousScenario(nodes=50, dt=6.0, q_position=ISOTROPIC)
+    fast = Rendezvous(sc, default_envelope()).plan(0.0)
+    slow = Rendezvous(sc, default_envelope(), replace(RENDEZVOUS_SCVX, extrapolate=False)).plan(0.0)
+    assert fast.converged and any(h["extrapolated"] for h in fast.scvx.history)
+    assert not slow.converged and slow.scvx.stop is StopReason.ITERATION_CAP
+    assert fast.scvx.cost <= slow.scvx.cost
+    assert fast.scvx.cost == pytest.approx(slow.scvx.cost, rel=1e-5)

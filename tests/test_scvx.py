@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import cvxpy as cp
@@ -10,6 +11,7 @@ import pytest
 
 from planner.model import LinearModel, Model
 from planner.scvx import NodeConstraint, SCvx, SCvxSettings
+from planner.scvx_rules import StopReason, accept_step, certified, geometric_tail
 
 GOAL = np.array([2.0, 0.0])
 RADIUS = 0.5
@@ -53,7 +55,7 @@ def disc(centre: np.ndarray, radius: float) -> NodeConstraint:
         J[..., 0, :2] = -2.0 * (X[..., :2] - centre)
         return J
 
-    return NodeConstraint(g=g, jac=jac, q=1, name="disc", columns=(0, 1))
+    return NodeConstraint(g=g, jac=jac, q=1, name="disc", columns=(0, 1), concave=True)
 
 
 def cost(X: cp.Expression, U: cp.Expression) -> tuple[cp.Expression, list]:
@@ -130,11 +132,11 @@ def test_inexact_penalty_is_not_reported_as_converged() -> None:
     _, res = run(DragPointMass(), replace(SETTINGS, penalty=10.0, max_iterations=15))
     assert not res.converged
     assert res.max_virtual_control > 1e-3
-    assert res.reason == "iteration cap (15) reached"
+    assert res.reason == "iteration cap (15) reached" and res.stop is StopReason.ITERATION_CAP
 
 
 def test_ratio_test_rejects_steps_and_shrinks_the_trust_region() -> None:
-    settings = replace(SETTINGS, penalty=1e3, max_iterations=12)
+    settings = replace(SETTINGS, penalty=1e3, max_iterations=12, extrapolate=False)
     _, res = run(DragPointMass(), settings)
     h = res.history
     rejected = [k for k, e in enumerate(h[:-1]) if not e["accepted"]]
@@ -166,7 +168,9 @@ def test_fallback_solver_takes_over() -> None:
 
 
 def test_every_solver_failing_raises_with_statuses() -> None:
-    with pytest.raises(RuntimeError, match=r"SCvx iteration 0: subproblem: not solved by any solver .*CLARABEL"):
+    with pytest.raises(
+        RuntimeError, match=r"SCvx iteration 0: subproblem: not solved by any solver .*CLARABEL"
+    ):
         run(double_integrator(), replace(SETTINGS, solver_max_iterations=1))
 
 
@@ -192,3 +196,37 @@ def test_bad_settings_and_arguments() -> None:
         SCvx(model, T, cost, cost_value, [], SETTINGS, E=np.zeros((4, 4)))
     with pytest.raises(ValueError, match="x_scale"):
         SCvx(model, T, cost, cost_value, [], SETTINGS, x_scale=np.array([1.0, -1.0, 1.0, 1.0]))
+
+
+def test_step_acceptance_rule() -> None:
+    st = SETTINGS  # rho0, rho1, rho2 = 0, 0.25, 0.7; shrink 2, grow 3.2; max 10
+    assert accept_step(-0.1, 1.0, st) == (False, 0.5)
+    assert accept_step(0.1, 1.0, st) == (True, 0.5)
+    assert accept_step(0.5, 1.0, st) == (True, 1.0)
+    assert accept_step(0.9, 1.0, st) == (True, pytest.approx(3.2))
+    assert accept_step(0.9, 5.0, st) == (True, 10.0)  # clipped at trust_region_max
+
+
+def test_geometric_tail_and_certificate() -> None:
+    steps = [0.5**k for k in range(6)]
+    assert geometric_tail(steps) == pytest.approx(sum(0.5**k for k in range(6, 200)))
+    assert geometric_tail([1.0, 0.5]) == math.inf  # too few steps to estimate a rate
+    assert geometric_tail([1.0, 0.9, 0.95]) == math.inf  # not contracting
+    st = replace(SETTINGS, tol_step=1e-3, tol_cost=1e-6)
+    done, step_tail, _ = certified([1e-2, 5e-3, 2.5e-3], [1e-3, 1e-4, 1e-5], 1.0, True, st)
+    assert not done and step_tail == pytest.approx(2.5e-3)
+    done, _, _ = certified([1e-2, 5e-3, 2.5e-3, 1e-9], [1e-3, 1e-4, 1e-5, 1e-14], 1.0, True, st)
+    assert done  # a step at round-off level
+    assert not certified([1e-2, 1e-3, 1e-9], [1e-3, 1e-4, 1e-14], 1.0, False, st)[0]
+
+
+def test_stopping_rule_certifies_its_tolerance() -> None:
+    """The returned cost and states are within the tolerances of a much longer run's."""
+    solver, res = run(double_integrator())
+    assert res.converged and res.stop is StopReason.CONVERGED
+    assert res.step_tail <= SETTINGS.tol_step and res.cost_tail <= SETTINGS.tol_cost * res.cost
+    tight = replace(SETTINGS, tol_step=1e-10, tol_cost=1e-13, max_iterations=300)
+    _, ref = run(double_integrator(), tight)
+    assert ref.converged and ref.iterations > res.iterations
+    assert abs(res.cost - ref.cost) <= SETTINGS.tol_cost * abs(ref.cost)
+    assert np.abs(res.X - ref.X).max() <= SETTINGS.tol_step  # x_scale = 1 here
