@@ -5,9 +5,11 @@ each), so ``rollouts`` is bounded by :data:`MAX_ROLLOUTS` (10^6 roll-outs of the
 are about 5 GB). ``gamma`` (the total deviation of BTR, state units) and ``lambda_obs`` (the
 SCvx observability weight) enter the conic subproblems as parameters: far beyond any value that
 changes the plan they only ruin the solver's scaling (``gamma = 1e300`` keeps SCS busy for
-minutes), so they are bounded by :data:`MAX_GAMMA` and :data:`MAX_LAMBDA_OBS`. A ``gamma`` of
-1e4 (the bound) already exceeds the largest deviation the Dubins car can reach and plans in the
-time of the default.
+minutes), so they are bounded by :data:`MAX_GAMMA` and :data:`MAX_LAMBDA_OBS`. At the bounds
+both still solve in the time of the defaults (measured on a loaded machine: ``eatraj plan dubins
+--gamma 10000 --rollouts 100`` 7.8 s in all; ``eatraj plan rendezvous --lambda-obs 10000
+--rollouts 10`` converged in 11 SCvx iterations, 1.6 s); a ``gamma`` of 1e4 already exceeds the
+largest total deviation the Dubins car can reach.
 
 Like the job limits of :mod:`render.limits`, they are lifted by ``EATRAJ_ALLOW_LARGE=1`` or
 ``eatraj --allow-large ...``.
