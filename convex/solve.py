@@ -162,7 +162,9 @@ def solve_path(
     policy : :class:`StatusPolicy`.
     what : names the solve in the error message, e.g. ``"SCvx iteration 3"``.
     warm_start : let solvers that can reuse their previous factorization or iterate do so
-        (cvxpy's ``warm_start``; Clarabel and QOCO update their data in place).
+        (cvxpy's ``warm_start``; Clarabel and QOCO update their data in place). A solver that
+        fails has its cached state dropped, so the next warm start begins afresh (a QOCO
+        object updated in place after a failure failed every later solve of a sweep).
 
     Raises
     ------
@@ -180,6 +182,9 @@ def solve_path(
         name, options = (entry, {}) if isinstance(entry, str) else (entry[0], dict(entry[1]))
         solved, status, t_cvxpy, t_call = _solve_once(problem_for, name, options, warm_start)
         cvxpy_seconds += t_cvxpy
+        if solved is not None and not policy.accepts(status):
+            # A warm start must not build on a failed solve: the next one starts afresh.
+            solved._solver_cache.pop(name, None)
         if solved is not None and policy.accepts(status):
             stats = solved.solver_stats
             iterations = int(stats.num_iters) if stats is not None and stats.num_iters else 0
