@@ -40,7 +40,7 @@ of the other half (scores, weighted quantile).
     python benchmarks/bench_envelope.py --statistics TRAIN --test DIR [DIR ...]
 
 ``--choices DATA`` compares the calibrated envelope's options (upper or central fit, scale or
-offset, symmetry, targets, weights) on random 50/30/20 fit / calibration / test splits of DATA,
+offset, symmetry, targets, weights, ridge) on random 50/30/20 fit / calibration / test splits of DATA,
 the data the choices are made on. ``--statistics TRAIN --test ...`` measures the calibrated
 envelope of each per-state statistic (quantile, max, psi2, subgaussian) on fresh data.
 """
@@ -247,6 +247,13 @@ def choices_study(path: str, splits: int = 20) -> None:
         ),
         "lsq central fit of q95, weights = accepted count, scale": (q95, central, n_acc, "scale"),
     }
+    for ridge in (1e-3, 1e-2, 1e-1):
+        candidates[f"lsq central fit of q95, ridge {ridge:g}, scale"] = (
+            q95,
+            FitOptions(form="lsq", upper=False, ridge=ridge),
+            None,
+            "scale",
+        )
     print(f"calibration choices on {path}: {splits} splits 50/30/20 by state, alpha = 0.05")
     print("| Lambda_0, calibration | test coverage (mean, sd) | mean Lam/q95 | min Lambda (m) |")
     print("| --- | ---: | ---: | ---: |")

@@ -81,6 +81,8 @@ class FitOptions:
         least-squares fit with ``Lambda(x_i) >= 0`` (``form="lsq"`` only, ``margin`` and
         ``max_gap`` unused), to be calibrated by :mod:`envelope.conformal`.
     symmetry : declared mirror axes (``"x"``, ``"y"``, ``"z"``) the fit is made invariant under.
+    ridge : ``lsq`` only: adds ``ridge * sum(w) * ||q_quad||^2`` to the objective, ``q_quad``
+        the standardized quadratic coefficients (a pull towards an affine envelope).
     """
 
     form: str = "lp"
@@ -92,6 +94,7 @@ class FitOptions:
     box: float = 1e4
     upper: bool = True
     symmetry: tuple[str, ...] = ()
+    ridge: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "symmetry", parse_symmetry(self.symmetry))
@@ -103,6 +106,10 @@ class FitOptions:
             raise ValueError(f"method must be 'auto', 'direct' or 'cg', got {self.method!r}")
         if not (np.isfinite(self.margin) and self.margin >= 0):
             raise ValueError(f"margin must be a finite number >= 0, got {self.margin}")
+        if not (np.isfinite(self.ridge) and self.ridge >= 0):
+            raise ValueError(f"ridge must be a finite number >= 0, got {self.ridge}")
+        if self.ridge > 0 and self.form != "lsq":
+            raise ValueError("ridge needs form='lsq'")
         if self.max_gap is not None and not self.max_gap > self.margin:
             raise ValueError(
                 f"infeasible options: max_gap={self.max_gap} must exceed margin={self.margin}"
@@ -227,6 +234,10 @@ def fit_envelope(
         model = LpEnvelopeModel(d, F.T @ w, box=options.box, zero=zero)
     else:
         R, r = gram_factor(F, Ls, w)
+        if options.ridge > 0:
+            n_quad = d * (d + 1) // 2
+            penalty = np.sqrt(options.ridge * w.sum()) * np.eye(p)[:n_quad]
+            R, r = np.vstack([R, penalty]), np.concatenate([r, np.zeros(n_quad)])
         model = LsqEnvelopeModel(
             d,
             R,

@@ -174,3 +174,15 @@ def test_clopper_pearson() -> None:
     lo, hi = clopper_pearson(95, 100)
     assert lo < 0.95 < hi and hi - lo < 0.12
     assert clopper_pearson(0, 10)[0] == 0.0 and clopper_pearson(10, 10)[1] == 1.0
+
+
+def test_ridge_pulls_the_central_fit_towards_affine() -> None:
+    X = grid_states(np.array([10.0, 17.5, 25.0]), 60, seed=5)
+    L = SunRangeSize()(X)
+    plain = fit_envelope(X, L, [0, 1, 2], options=FitOptions(form="lsq", upper=False))
+    strong = fit_envelope(X, L, [0, 1, 2], options=FitOptions(form="lsq", upper=False, ridge=10.0))
+    assert np.linalg.norm(strong.Q) < 0.2 * np.linalg.norm(plain.Q)
+    with pytest.raises(ValueError, match="ridge needs form='lsq'"):
+        FitOptions(ridge=0.1)
+    with pytest.raises(ValueError, match="ridge must be a finite number >= 0"):
+        FitOptions(form="lsq", ridge=-1.0)
