@@ -52,7 +52,7 @@ the paper's formula is not a length):
     state exceeds ``t`` with probability at most ``alpha``. Two facts bound what it costs in
     tightness: ``K_N >= max_i r_i / sqrt(log(2 N))``, so ``t >= max_i r_i`` whenever
     ``N <= 1 / alpha``; and for Gaussian errors (``z ~ N(0, sigma^2 I_3)``) ``||r||_psi2 =
-    2.31 sigma`` and ``t = 4.45 sigma`` at ``alpha = 0.05``, 1.59 times the true 95 % quantile
+    2.32 sigma`` and ``t = 4.47 sigma`` at ``alpha = 0.05``, 1.60 times the true 95 % quantile
     ``2.80 sigma``. It needs ``N >= 5`` accepted samples per state (fewer samples have fewer
     than 100 distinct bootstrap resamples).
 """
