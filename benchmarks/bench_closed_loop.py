@@ -50,21 +50,26 @@ def _flights(ctx: Context, runs: list, sensor: QuadraticSensor, rollouts: int) -
     ]
 
 
-def replay(ctx: Context, runs: list, rollouts: int, tmp: Path) -> tuple[float, int]:
-    """Wall seconds and measurements of the replay's measurement job."""
+def replay(ctx: Context, runs: list, rollouts: int, tmp: Path) -> tuple[float, float, int]:
+    """Wall seconds, CPU seconds (workers + this process) and measurements of the replay's
+    measurement job."""
     ev = ctx.cfg.evaluate
     states = closed_loop.node_states([r.X for r in runs])
     start = time.perf_counter()
     job = ctx.measurement_job(states, rollouts, ev.seed, ev.shard_size, tmp / f"job-{start}")
-    return time.perf_counter() - start, job.n_rows
+    return time.perf_counter() - start, job.worker_cpu_seconds + job.cpu_seconds, job.n_rows
 
 
-def loop(ctx: Context, runs: list, sensor: QuadraticSensor, rollouts: int) -> tuple[float, int]:
-    """Wall seconds and measurements of the closed loop with the rendered sensor."""
+def loop(
+    ctx: Context, runs: list, sensor: QuadraticSensor, rollouts: int
+) -> tuple[float, float, int]:
+    """Wall seconds, CPU seconds (workers + this process) and measurements of the closed loop
+    with the rendered sensor."""
     flights = _flights(ctx, runs, sensor, rollouts)
     start = time.perf_counter()
     _, timing = fly_rendered(ctx, flights, len(runs[0].X))
-    return time.perf_counter() - start, timing["rendered"]
+    cpu = timing["worker_cpu_seconds"] + timing["cpu_seconds"]
+    return time.perf_counter() - start, cpu, timing["rendered"]
 
 
 def free(ctx: Context, runs: list, sensor: QuadraticSensor, rollouts: int) -> float:
@@ -98,20 +103,26 @@ def main() -> None:
         f"engine {args.engine}, chunk_size {cfg.evaluate.chunk_size}, "
         f"shard_size {cfg.evaluate.shard_size}"
     )
-    ratios = []
+    wall, cpu = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for rep in range(args.repeats):
-            t_r, n_r = replay(ctx, runs, R, Path(tmp))
-            t_c, n_c = loop(ctx, runs, sensor, R)
-            ratios.append((t_c / n_c) / (t_r / n_r))
+            t_r, c_r, n_r = replay(ctx, runs, R, Path(tmp))
+            t_c, c_c, n_c = loop(ctx, runs, sensor, R)
+            wall.append((t_c / n_c) / (t_r / n_r))
+            cpu.append((c_c / n_c) / (c_r / n_r))
             print(
-                f"repeat {rep}: replay {t_r:.1f} s / {n_r} = {1e3 * t_r / n_r:.2f} ms; "
-                f"closed loop {t_c:.1f} s / {n_c} = {1e3 * t_c / n_c:.2f} ms; "
-                f"ratio {ratios[-1]:.3f}"
+                f"repeat {rep}: replay {t_r:.1f} s wall, {c_r:.1f} s CPU / {n_r} = "
+                f"{1e3 * t_r / n_r:.2f} ms wall, {1e3 * c_r / n_r:.2f} ms CPU; closed loop "
+                f"{t_c:.1f} s wall, {c_c:.1f} s CPU / {n_c} = {1e3 * t_c / n_c:.2f} ms wall, "
+                f"{1e3 * c_c / n_c:.2f} ms CPU; ratio wall {wall[-1]:.3f}, CPU {cpu[-1]:.3f}"
             )
     t_f = free(ctx, runs, sensor, R)
     print(f"closed loop with a free sensor (simulator only): {t_f:.2f} s")
-    print(f"ratio closed loop / replay per rendered measurement: {np.mean(ratios):.3f}")
+    print(
+        "ratio closed loop / replay per rendered measurement: wall "
+        f"{np.mean(wall):.3f} (geometric mean {np.exp(np.mean(np.log(wall))):.3f}), CPU "
+        f"{np.mean(cpu):.3f} (geometric mean {np.exp(np.mean(np.log(cpu))):.3f})"
+    )
 
 
 if __name__ == "__main__":

@@ -42,15 +42,16 @@ def _ready(task: Task) -> Task:
 
 def process_chunk(
     task: Task, index: int, items: Sequence[WorkItem], columns: Sequence[str] | None
-) -> tuple[int, pd.DataFrame, float]:
-    """Rows of ``items`` (only ``columns`` if given) and the worker's seconds; runs in a worker."""
-    start = time.perf_counter()
+) -> tuple[int, pd.DataFrame, float, float]:
+    """Rows of ``items`` (only ``columns`` if given), the worker's wall and CPU seconds; runs in
+    a worker."""
+    start, cpu_start = time.perf_counter(), time.process_time()
     rows = _ready(task).process(items).rows.reset_index(drop=True)
     if len(rows) != len(items):
         raise RuntimeError(f"task {task.name!r} returned {len(rows)} rows for {len(items)} items")
     if columns is not None:
         rows = rows[list(columns)]
-    return index, rows, time.perf_counter() - start
+    return index, rows, time.perf_counter() - start, time.process_time() - cpu_start
 
 
 class BatchRunner:
@@ -65,7 +66,8 @@ class BatchRunner:
 
     Attributes
     ----------
-    worker_seconds : sum of the chunks' wall seconds inside the workers.
+    worker_seconds, worker_cpu_seconds : sums of the chunks' wall and CPU seconds inside the
+        workers.
     items : number of items processed.
     """
 
@@ -84,7 +86,7 @@ class BatchRunner:
         self.columns = None if columns is None else tuple(columns)
         self._engine: Engine = make_engine(engine, workers, scheduler)
         self._open = False
-        self.worker_seconds = 0.0
+        self.worker_seconds = self.worker_cpu_seconds = 0.0
         self.items = 0
 
     def __enter__(self) -> BatchRunner:
@@ -111,9 +113,10 @@ class BatchRunner:
             for k, s in enumerate(cuts)
         ]
         parts: dict[int, pd.DataFrame] = {}
-        for index, rows, seconds in self._engine.map_unordered(process_chunk, args):
+        for index, rows, seconds, cpu in self._engine.map_unordered(process_chunk, args):
             parts[index] = rows
             self.worker_seconds += seconds
+            self.worker_cpu_seconds += cpu
         self.items += len(items)
         if not parts:
             return pd.DataFrame(columns=list(self.columns or ()))

@@ -219,7 +219,7 @@ def fly_rendered(ctx: Context, flights: list, nodes: int) -> tuple[pd.DataFrame,
     cfg, ev = ctx.cfg, ctx.cfg.evaluate
     task = MeasureTask(str(cfg.model_path), cfg.scene, cfg.pnp, cfg.detector)
     task.check_states(np.concatenate([f.Xbar for f in flights]))
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     runner = BatchRunner(
         task, cfg.engine, cfg.workers, cfg.scheduler, ev.chunk_size, closed_loop.RENDERED_COLUMNS
     )
@@ -234,6 +234,8 @@ def fly_rendered(ctx: Context, flights: list, nodes: int) -> tuple[pd.DataFrame,
         "job_seconds": seconds,
         "pool_start_seconds": opened - start,
         "worker_seconds": runner.worker_seconds,
+        "worker_cpu_seconds": runner.worker_cpu_seconds,
+        "cpu_seconds": time.process_time() - cpu_start,
         "rendered": runner.items,
         "seconds_per_measurement": seconds / max(runner.items, 1),
     }
