@@ -166,11 +166,19 @@ def resolve(
 
 
 def to_dict(config: Any) -> dict[str, Any]:
-    """JSON-ready dictionary of a (possibly nested) config dataclass."""
+    """JSON-ready dictionary of a (possibly nested) config dataclass.
+
+    A field with ``metadata={"omit_if_default": True}`` is left out while it has its default
+    (an option added later then leaves the hashes of existing configurations unchanged).
+    """
 
     def convert(value: Any) -> Any:
         if dataclasses.is_dataclass(value):
-            return {f.name: convert(getattr(value, f.name)) for f in dataclasses.fields(value)}
+            return {
+                f.name: convert(getattr(value, f.name))
+                for f in dataclasses.fields(value)
+                if not (f.metadata.get("omit_if_default") and getattr(value, f.name) == f.default)
+            }
         if isinstance(value, list | tuple):
             return [convert(v) for v in value]
         if isinstance(value, Path):

@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -33,12 +34,21 @@ from render.limits import check_camera
 from render.randomization import CameraNoise, EarthBackground, random_attitude, sample_streams
 from render.renderer import TinyRenderer
 from render.rotations import quaternion_matrix
-from render.target import Target, load_target
+from render.target import DEFAULT_KEYPOINT_COUNT, Target, load_target
+
+TARGET_FIELDS = ("target", "target_keypoints", "target_units", "target_keypoint_count")
+"""The scene fields that name the target (it enters job keys by content, ``Target.sha256``)."""
+_OMIT = {"omit_if_default": True}  # absent from configs and hashes while at the default
 
 
 @dataclass(frozen=True)
 class SceneConfig:
-    """Everything that defines the rendered images (the ``[scene]`` table of a render config)."""
+    """Everything that defines the rendered images (the ``[scene]`` table of a render config).
+
+    ``target`` (default ``data/target/target.json``): a primitives JSON, OBJ or URDF file;
+    ``target_keypoints``: a keypoints JSON file (body frame, in ``target_units``), or none to
+    use the JSON target's own keypoints or choose ``target_keypoint_count`` on a mesh.
+    """
 
     camera: Intrinsics = field(default_factory=Intrinsics)
     sun: Sun = field(default_factory=Sun)
@@ -46,6 +56,10 @@ class SceneConfig:
     noise: CameraNoise = field(default_factory=CameraNoise)
     keypoint_margin_m: float = 0.03
     supersample: int = 1
+    target: Path | None = field(default=None, metadata=_OMIT)
+    target_keypoints: Path | None = field(default=None, metadata=_OMIT)
+    target_units: str = field(default="m", metadata=_OMIT)
+    target_keypoint_count: int = field(default=DEFAULT_KEYPOINT_COUNT, metadata=_OMIT)
 
     def __post_init__(self) -> None:
         if not self.keypoint_margin_m >= 0:
@@ -53,6 +67,27 @@ class SceneConfig:
         if not 1 <= self.supersample <= 4:
             raise ValueError("supersample must be in 1..4")
         check_camera(self.camera.width, self.camera.height, self.supersample)
+        if self.target is not None or self.target_keypoints is not None:
+            self.load_target()  # validate now: one error line before anything runs
+
+    def load_target(self) -> Target:
+        """The scene's target model (cached; validated, see :func:`render.target.load_target`)."""
+        from render.target import DEFAULT_TARGET
+
+        return load_target(
+            self.target or DEFAULT_TARGET,
+            self.target_keypoints,
+            self.target_units,
+            self.target_keypoint_count,
+        )
+
+    def describe(self) -> dict:
+        """The scene settings without the target's file names (hashed: the target enters by
+        content, :attr:`render.target.Target.sha256`)."""
+        out = dataclasses.asdict(self)
+        for name in TARGET_FIELDS:
+            out.pop(name)
+        return out
 
 
 @dataclass(frozen=True)
@@ -101,7 +136,7 @@ class Scene:
 
     def __init__(self, config: SceneConfig | None = None, target: Target | None = None) -> None:
         self.config = config or SceneConfig()
-        self.target = target or load_target()
+        self.target = target or self.config.load_target()
         self.renderer = TinyRenderer()
         self._bodies = [self._add_part(part) for part in self.target.parts]
         cam = self.config.camera
@@ -114,6 +149,8 @@ class Scene:
 
     def _add_part(self, part) -> int:
         pb, client = self.renderer.pb, self.renderer.client
+        if part.mesh is not None:
+            return self._add_mesh(part)
         if part.shape == "box":
             shape = {"shapeType": pb.GEOM_BOX, "halfExtents": list(part.size)}
             visual = pb.createVisualShape(
@@ -136,6 +173,32 @@ class Scene:
         return pb.createMultiBody(
             0.0, collision, visual, basePosition=part.position, physicsClientId=client
         )
+
+    def _add_mesh(self, part) -> int:
+        """A static body of the part's triangles: flat-shaded visual, exact trimesh collision."""
+        pb, client = self.renderer.pb, self.renderer.client
+        tris = part.mesh.triangles()  # [F, 3, 3]
+        normal = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+        corners = tris.reshape(-1, 3).tolist()
+        indices = list(range(len(corners)))
+        visual = pb.createVisualShape(
+            pb.GEOM_MESH,
+            vertices=corners,
+            indices=indices,
+            normals=np.repeat(normal, 3, axis=0).tolist(),
+            rgbaColor=part.rgba,
+            specularColor=part.specular,
+            physicsClientId=client,
+        )
+        collision = pb.createCollisionShape(
+            pb.GEOM_MESH,
+            vertices=part.mesh.vertices.tolist(),
+            indices=part.mesh.faces.reshape(-1).tolist(),
+            flags=pb.GEOM_FORCE_CONCAVE_TRIMESH,
+            physicsClientId=client,
+        )
+        return pb.createMultiBody(0.0, collision, visual, physicsClientId=client)
 
     @property
     def K(self) -> np.ndarray:

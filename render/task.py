@@ -12,9 +12,8 @@ objects (the measurement task renders, then estimates from the images).
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -23,7 +22,6 @@ import pandas as pd
 from render.job import ShardOutput, Task, WorkItem
 from render.renderer import RENDERER_NAME
 from render.scene import Sample, Scene, SceneConfig
-from render.target import DEFAULT_TARGET, load_target
 
 
 def sample_columns(samples: Sequence[Sample], sun_s: np.ndarray) -> pd.DataFrame:
@@ -68,18 +66,18 @@ class RenderTask(Task):
         self.__init__(**state)
 
     def describe(self) -> dict[str, Any]:
-        target = load_target()
+        target = self.scene_config.load_target()
         return {
-            "scene": asdict(self.scene_config),
+            "scene": self.scene_config.describe(),
             "keep_images": self.keep_images,
             "target": target.name,
-            "target_sha256": hashlib.sha256(DEFAULT_TARGET.read_bytes()).hexdigest(),
+            "target_sha256": target.sha256,
             "keypoints": target.keypoints.tolist(),
         }
 
     def manifest_info(self) -> dict[str, Any]:
         cam = self.scene_config.camera
-        target = load_target()
+        target = self.scene_config.load_target()
         return {
             "renderer": RENDERER_NAME,
             "camera": {
@@ -97,7 +95,7 @@ class RenderTask(Task):
 
     def check_states(self, states: np.ndarray) -> None:
         """Refuse camera positions inside the target's bounding sphere (or at its centre)."""
-        radius = load_target().bounding_radius
+        radius = self.scene_config.load_target().bounding_radius
         ranges = np.linalg.norm(np.asarray(states)[:, :3], axis=1)
         inside = np.flatnonzero(~(ranges > radius))
         if inside.size:
