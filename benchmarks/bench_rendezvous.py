@@ -8,13 +8,14 @@ Measures, on the default scenario (150 nodes):
   the rest of the Python work (linearization, merit, bookkeeping); "overhead" is everything
   but the solver call;
 * the other weights of the sweep (one run each, on one compiled problem);
+* the default solver path (QOCO first) against Clarabel first, alternating in one process;
 * for scale, in the same process: a straightforward implementation that rebuilds the convex
   subproblem every iteration from per-node Python loops (the style of the research script in
   baselines.md: 47 s for 21 iterations there), timed over a few iterations.
 
 Prints a markdown table; asserts nothing. Usage::
 
-    python benchmarks/bench_rendezvous.py [--repeats 5] [--naive-iterations 3]
+    python benchmarks/bench_rendezvous.py [--repeats 5] [--naive-iterations 3] [--compare 5]
 """
 
 from __future__ import annotations
@@ -22,19 +23,63 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from dataclasses import replace
 
 import cvxpy as cp
 import numpy as np
 
 from planner.rendezvous import Rendezvous, RendezvousScenario, default_envelope
+from planner.rendezvous_scenario import RENDEZVOUS_SCVX
+from planner.scvx_settings import SCvxSettings
 
 
-def whole_run(lambda_obs: float) -> tuple[float, float, object, float]:
+def whole_run(
+    lambda_obs: float, settings: SCvxSettings = RENDEZVOUS_SCVX
+) -> tuple[float, float, object, float]:
     """Build, compile and plan once; return wall seconds, CPU seconds, the plan, compile s."""
     wall, cpu = time.perf_counter(), time.process_time()
-    rz = Rendezvous(RendezvousScenario(), default_envelope())
+    rz = Rendezvous(RendezvousScenario(), default_envelope(), settings)
     plan = rz.plan(lambda_obs)
     return time.perf_counter() - wall, time.process_time() - cpu, plan, rz.solver.compile_seconds
+
+
+def compare_solvers(repeats: int, lambda_obs: float = 1.0) -> None:
+    """The default solver path against Clarabel first (the earlier default): one compiled
+    problem each, one warm-up plan each, then ``repeats`` timed plans alternating between them
+    so that both see the same load."""
+    paths = {
+        "QOCO, then Clarabel, SCS (default)": RENDEZVOUS_SCVX,
+        "Clarabel, then SCS": replace(
+            RENDEZVOUS_SCVX, solver="CLARABEL", fallback_solvers=("SCS",)
+        ),
+    }
+    planners = {
+        name: Rendezvous(RendezvousScenario(), default_envelope(), st) for name, st in paths.items()
+    }
+    for rz in planners.values():
+        rz.plan(lambda_obs)
+    results: dict[str, list] = {name: [] for name in paths}
+    for _ in range(repeats):
+        for name, rz in planners.items():
+            start = time.perf_counter()
+            plan = rz.plan(lambda_obs)
+            results[name].append((time.perf_counter() - start, plan))
+    print(
+        f"\n| solver path (lambda_obs = {lambda_obs:g}, compiled problem reused, {repeats} "
+        "alternating repeats) | plan wall s (median, min) | iterations | ms per subproblem "
+        "(solver call, median) | solvers used | final Sun angle |"
+    )
+    print("| --- | --- | --- | --- | --- | --- |")
+    for name, runs in results.items():
+        walls = [w for w, _ in runs]
+        plan = runs[0][1]
+        h = plan.scvx.history
+        used = sorted({e["solver"] for _, p in runs for e in p.scvx.history})
+        print(
+            f"| {name} | {statistics.median(walls):.3f}, {min(walls):.3f} | "
+            f"{plan.scvx.iterations} | {np.median([e['solve_seconds'] for e in h]) * 1e3:.1f} | "
+            f"{', '.join(used)} | {plan.final_sun_angle_deg:.3f} deg |"
+        )
 
 
 def naive_iterations(rz: Rendezvous, lambda_obs: float, iterations: int) -> list[float]:
@@ -76,6 +121,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5, help="whole lambda_obs=1 runs")
     parser.add_argument("--naive-iterations", type=int, default=3, help="0 to skip")
+    parser.add_argument("--compare", type=int, default=5, help="alternating repeats; 0 skips")
     args = parser.parse_args()
 
     runs = [whole_run(1.0) for _ in range(args.repeats)]
@@ -102,7 +148,8 @@ def main() -> None:
     )
     print(f"| compile (once) | {r.compile_seconds * 1e3:.0f} ms |")
     print(
-        f"| per iteration: solver call (Clarabel) | {solve.mean() * 1e3:.1f} ms "
+        f"| per iteration: solver call ({', '.join(sorted({e['solver'] for e in h}))}) | "
+        f"{solve.mean() * 1e3:.1f} ms "
         f"({int(np.mean([e['solver_iterations'] for e in h]))} interior-point iterations) |"
     )
     print(f"| per iteration: cvxpy (parameters in, solution out) | {cvx.mean() * 1e3:.1f} ms |")
@@ -121,6 +168,9 @@ def main() -> None:
             f"iterations, {time.perf_counter() - start:.2f} s, converged {p.converged}, "
             f"Sun angle {p.final_sun_angle_deg:.1f} deg |"
         )
+    if args.compare:
+        for lam in (0.0, 1.0):
+            compare_solvers(args.compare, lam)
     if args.naive_iterations:
         naive = naive_iterations(rz, 1.0, args.naive_iterations)
         print(

@@ -43,7 +43,7 @@ def random_starts(count: int, seed: int) -> np.ndarray:
 
 def capture(rz: Rendezvous, lam: float, x0: np.ndarray, which: str) -> list[dict]:
     """Parameter values of the subproblems of one plan (``which``: ``all`` or ``ends``)."""
-    solver = rz.solver
+    solver = rz.solver_for(lam)
     seen: list[dict] = []
     original = solver._solve_subproblem
 
@@ -75,7 +75,7 @@ def main() -> None:
         instances += capture(rz, args.lambda_obs, x0, "ends")
     installed = set(cp.installed_solvers())
     solvers = [s for s in args.solvers if s in installed]
-    base = rz.solver
+    base = rz.solver_for(args.lambda_obs)
     U = base.Uh  # scaled inputs: differences are in units of u_scale
 
     def set_params(problem: cp.Problem, values: dict) -> None:

@@ -243,7 +243,8 @@ class Rendezvous:
     """The rendezvous problem with its SCvx subproblem compiled once for every ``lambda_obs``.
 
     ``lambda_obs`` is a nonnegative ``cp.Parameter`` of the subproblem, so a sweep and repeated
-    plans from other initial states re-solve the same compiled problem.
+    plans from other initial states re-solve the same compiled problem; ``lambda_obs = 0`` uses
+    a leaner task-only subproblem, compiled on first use (:meth:`solver_for`).
 
     Parameters
     ----------
@@ -270,24 +271,37 @@ class Rendezvous:
         self._r = factors.s2 * sc.eps  # [T+1] radii of the Lipschitz term
         self._W = np.diag([*sc.q_position, sc.q_velocity, sc.q_velocity, sc.q_velocity])
         self.lambda_obs = cp.Parameter(nonneg=True, value=0.0, name="lambda_obs")
+        self.settings = settings
+        self.solver = self._make_solver(self._cost_cvx)
+        self._task_solver: SCvx | None = None
+
+    def _make_solver(self, cost) -> SCvx:
+        """SCvx on this scenario with the convex cost ``cost`` (compiled here)."""
+        sc = self.scenario
         L_p, L_v, L_u = scales(sc)
-        self.solver = SCvx(
+        tighten = intersample_tightening(self.model, sc.keepout_radius)
+        return SCvx(
             self.model,
             self.T,
-            self._cost_cvx,
+            cost,
             self._cost_value,
-            [
-                keepout_constraint(
-                    sc.keepout_radius,
-                    intersample_tightening(self.model, sc.keepout_radius)
-                    if sc.keepout_between_nodes
-                    else None,
-                )
-            ],
-            settings,
+            [keepout_constraint(sc.keepout_radius, tighten if sc.keepout_between_nodes else None)],
+            self.settings,
             x_scale=np.array([L_p] * 3 + [L_v] * 3),
             u_scale=np.full(3, L_u),
         )
+
+    def solver_for(self, lambda_obs: float) -> SCvx:
+        """The compiled SCvx for a weight: :attr:`solver` (with the observability term, the
+        weight a parameter), or for ``lambda_obs = 0`` a leaner one without it, compiled on
+        first use: at weight 0 the full subproblem keeps 150 observability cones whose
+        epigraph variables are free, on which QOCO failed (and the task-only subproblem is a
+        QP)."""
+        if lambda_obs > 0:
+            return self.solver
+        if self._task_solver is None:
+            self._task_solver = self._make_solver(self._task_cvx)
+        return self._task_solver
 
     # -------------------------------------------------------------- costs
     def task_cost(self, X: np.ndarray, U: np.ndarray) -> float:
@@ -302,17 +316,22 @@ class Rendezvous:
         )
         return float(np.sum(self._s1_eps) - np.sum(terms))
 
-    def _cost_cvx(self, X: cp.Expression, U: cp.Expression) -> tuple[cp.Expression, list]:
+    def _task_cvx(self, X: cp.Expression, U: cp.Expression) -> tuple[cp.Expression, list]:
+        """``lambda1`` times the task cost, and the ``max_range`` constraints if any."""
         sc = self.scenario
         task = (
             cp.sum(cp.square(X[:, :3]) @ np.asarray(sc.q_position))
             + sc.q_velocity * cp.sum_squares(X[:, 3:])
             + sc.r_input * cp.sum_squares(U)
         )
-        D_hat, aux = surrogate_cvx(self.sensor, X, self._s1_eps, self._r, sc.lipschitz)
-        if sc.max_range is not None:
-            aux = [*aux, cp.norm(X[:, :3], 2, axis=1) <= sc.max_range]
-        return sc.lambda1 * task - sc.lambda2 * self.lambda_obs * D_hat, aux
+        aux = [] if sc.max_range is None else [cp.norm(X[:, :3], 2, axis=1) <= sc.max_range]
+        return sc.lambda1 * task, aux
+
+    def _cost_cvx(self, X: cp.Expression, U: cp.Expression) -> tuple[cp.Expression, list]:
+        sc = self.scenario
+        task, aux = self._task_cvx(X, U)
+        D_hat, obs_aux = surrogate_cvx(self.sensor, X, self._s1_eps, self._r, sc.lipschitz)
+        return task - sc.lambda2 * self.lambda_obs * D_hat, [*obs_aux, *aux]
 
     def _cost_value(self, X: np.ndarray, U: np.ndarray) -> float:
         sc = self.scenario
@@ -360,7 +379,7 @@ class Rendezvous:
             X_ref = np.tile(x0, (self.T + 1, 1))
         else:
             X_ref = self.model.rollout(x0, U0)
-        result = self.solver.solve(x0, X_ref, U0)
+        result = self.solver_for(float(lambda_obs)).solve(x0, X_ref, U0)
         X = self.model.rollout(x0, result.U)
         P = X[:, :3]
         return RendezvousPlan(

@@ -18,12 +18,15 @@ RENDEZVOUS_SCVX = SCvxSettings(
     trust_region=1.0,
     trust_region_max=1e2,
     tol_cost=1e-7,
+    tol_step=1e-6,
     max_iterations=100,
     solver="QOCO",
     fallback_solvers=("CLARABEL", "SCS"),
 )
 """SCvx settings of the scenario: ``lambda3 = 1e3``; the trust region is in units of the
-input scale (:func:`scales`). QOCO first: on the identical compiled subproblem it took 0.44
+input scale (:func:`scales`); ``tol_step = 1e-6`` puts the end point within 1e-6 scales of the
+limit (23 um here; 2.3 mm on a task 100 times larger, where 1e-5 left it 8 mm from an
+independent optimum). QOCO first: on the identical compiled subproblem it took 0.44
 of Clarabel's time with no failures in 110 instances (``benchmarks/bench_solvers.py``);
 Clarabel, then SCS, take over when it does not end ``optimal``."""
 

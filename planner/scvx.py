@@ -30,32 +30,48 @@ time grows with (variables) x (parameter entries), and the rendezvous compiled i
 ``A_t``, ``B_t`` as parameters against 0.3 s without.
 
 Scaling: the subproblem's variables are ``x / x_scale`` and ``u / u_scale`` (diagonal scalings
-given by the caller), which keeps the interior-point solver well conditioned; the trust
-region ``Delta`` is in scaled input units, the penalties and tolerances in physical ones.
+given by the caller, e.g. derived from the problem as :func:`planner.rendezvous_scenario.scales`
+does), which keeps the interior-point solver well conditioned. Everything else is in scaled
+units too, so that it means the same at any problem scale: the trust region ``Delta`` (scaled
+inputs), the virtual-control penalty and ``tol_feasibility`` (the defect over ``x_scale``);
+constraints should be dimensionless (the keep-out is ``1 - ||p|| / d``). A linear model gets no
+virtual control by default (its subproblem dynamics are exact).
+
+A node constraint may carry a margin ``tighten(X, U) >= 0`` (``g + tighten <= 0`` is imposed),
+evaluated at the reference, never shrinking during a solve, and held fixed in the ratio test.
 
 Step acceptance (Mao, Szmuk & Acikmese, "Successive convexification of non-convex optimal
-control problems", the SCvx of the paper's reference): the nonlinear merit
+control problems", the SCvx of the paper's reference; :func:`planner.scvx_rules.accept_step`):
+the nonlinear merit
 
-    phi(x, u) = J0(x, u) + penalty * ( sum_t ||x_{t+1} - f(x_t, u_t)||_1 + sum_t 1' max(g(x_t), 0) )
+    phi(x, u) = J0 + penalty * ( sum_t ||(x_{t+1} - f(x_t, u_t)) / x_scale||_1
+                                 + sum_t 1' max(g(x_t) + tighten_t, 0) )
 
-is compared with the subproblem's optimal value ``L`` (its linear prediction) through
-``rho = (phi(ref) - phi(new)) / (phi(ref) - L(new))``:
+is compared with the subproblem's optimal value ``L`` (its prediction) through
+``rho = (phi(ref) - phi(new) + eta) / (phi(ref) - L(new) + eta)``, ``eta`` the round-off of the
+subproblem solution (``penalty`` times its own residual in the dynamics and constraint rows):
 
 - ``rho < rho0``: reject the step, ``Delta /= shrink``;
 - ``rho0 <= rho < rho1``: accept, ``Delta /= shrink``;
 - ``rho1 <= rho < rho2``: accept, keep ``Delta``;
 - ``rho >= rho2``: accept, ``Delta *= grow``;
 
-with ``Delta`` clipped to ``[trust_region_min, trust_region_max]``. The iteration stops
-(converged) after an accepted step whose virtual control ``max |E v|`` and slack ``max s`` are
-below ``tol_feasibility`` AND whose relative merit change
-``|phi(ref) - phi(new)| / max(1, |phi(ref)|)`` is below ``tol_cost``. It stops unconverged, with
-the reason, when ``max_iterations`` is reached or the trust region falls below its minimum.
+with ``Delta`` clipped to ``[trust_region_min, trust_region_max]``. Stopping
+(:func:`planner.scvx_rules.certified`): converged after an accepted step whose virtual control
+and slack are below ``tol_feasibility`` and whose geometric-tail estimates of the remaining
+change (``tol_step``, scaled variables) and merit decrease (``tol_cost``, relative) are within
+their tolerances; otherwise :class:`~planner.scvx_rules.StopReason` says why (iteration cap,
+trust region below its minimum).
 
-Solver: Clarabel by default; when a solve does not end ``optimal`` the ``fallback_solvers`` are
-tried in order (each has its own compiled copy of the subproblem), and the solver used and its
-status are logged and kept in the history. When every solver fails, ``RuntimeError`` names the
-iteration and each solver's status.
+Concave constraints (``NodeConstraint.concave``, e.g. a keep-out sphere) are conservative
+wherever they are linearized; when the iterates slide along them at a steady linear rate they
+are linearized at the Aitken extrapolation of the last steps (:meth:`SCvx._extrapolated`).
+
+Solver: the one solver path (:func:`convex.solve.solve_path`): ``solver``, then the
+``fallback_solvers`` in order, each on its own compiled copy of the subproblem, status
+``optimal`` only (``accept_inaccurate`` also takes ``optimal_inaccurate``); the solver used and
+the failures before it are logged and kept in the history. When every solver fails,
+``RuntimeError`` names the iteration and each solver's status.
 """
 
 from __future__ import annotations

@@ -319,7 +319,7 @@ def test_default_settings_converge_at_any_scale(scenario, input_unit) -> None:
     J, end = independent_optimum(scenario, input_unit)
     assert abs(plan.scvx.cost - J) <= 1e-6 * abs(J), (plan.scvx.cost, J)
     assert np.linalg.norm(plan.final_position - end) <= 0.01
-    assert plan.scvx.stop is StopReason.CONVERGED and plan.scvx.step_tail <= 1e-5
+    assert plan.scvx.stop is StopReason.CONVERGED and plan.scvx.step_tail <= 1e-6
 
 
 def test_keepout_holds_between_the_nodes() -> None:
