@@ -38,6 +38,7 @@ class KeypointData:
     manifest_hash: str = ""
     uv_alt: np.ndarray | None = None
     visible_alt: np.ndarray | None = None
+    target_sha256: str = ""
 
     def __post_init__(self) -> None:
         n = len(self.images)
@@ -102,6 +103,22 @@ def _camera_matrix(path: Path, manifest: dict) -> np.ndarray:
     return K
 
 
+def _dataset_target(path: Path, manifest: dict, names: tuple[str, ...]) -> tuple[np.ndarray, str]:
+    """Body keypoints ``[K, 3]`` and target hash the dataset was rendered with (its manifest's
+    render task settings; the default target for a manifest without them)."""
+    task = manifest.get("task_config") or {}
+    task = task.get("render", task)  # a measurement dataset nests the render task's settings
+    if "keypoints" not in task:
+        target = load_target()
+        if tuple(target.keypoint_names) != names:
+            raise ValueError(f"dataset {path} keypoints {names} are not the target model's")
+        return target.keypoints, target.sha256
+    body = np.asarray(task["keypoints"], dtype=float)
+    if body.shape != (len(names), 3):
+        raise ValueError(f"dataset {path}: manifest keypoints do not match keypoint_names")
+    return body, str(task.get("target_sha256", ""))
+
+
 def load_render_dataset(path: Path) -> KeypointData:
     """Read a complete render dataset directory (``eatraj render``) with its images.
 
@@ -122,9 +139,7 @@ def load_render_dataset(path: Path) -> KeypointData:
     uv, visible = keypoint_columns(rows, len(names))
     if "image_file" not in rows.columns:
         raise ValueError(f"dataset {path} kept no images (render it with keep_images = true)")
-    target = load_target()
-    if tuple(target.keypoint_names) != names:
-        raise ValueError(f"dataset {path} keypoints {names} are not the target model's")
+    body, target_sha256 = _dataset_target(path, manifest, names)
     missing = [c for c in (*POSE_COLUMNS, "image_index") if c not in rows.columns]
     if missing:
         raise ValueError(
@@ -133,7 +148,7 @@ def load_render_dataset(path: Path) -> KeypointData:
     camera_matrix = _camera_matrix(path, manifest)
     images = load_images(path, rows)
     uv_alt, visible_alt = alternative_labels(
-        target.keypoints,
+        body,
         rows[list(POSE_COLUMNS[:4])].to_numpy(float),
         rows[list(POSE_COLUMNS[4:])].to_numpy(float),
         camera_matrix,
@@ -150,4 +165,5 @@ def load_render_dataset(path: Path) -> KeypointData:
         manifest_hash=str(manifest.get("job_hash", "")),
         uv_alt=uv_alt,
         visible_alt=visible_alt,
+        target_sha256=target_sha256,
     )

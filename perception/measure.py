@@ -34,7 +34,6 @@ from perception.options import DetectorConfig, PnPConfig
 from perception.shipped import DEFAULT_MODEL
 from render.job import JobResult, JobSpec, ShardOutput, Task, WorkItem, run_job
 from render.scene import SceneConfig
-from render.target import load_target
 from render.task import RenderTask, sample_columns
 
 
@@ -87,11 +86,13 @@ class MeasureTask(Task):
 
     def check_states(self, states: np.ndarray) -> None:
         """Refuse bad states, and a model that does not fit the camera, before any writing."""
-        from perception.weights import load_weights
+        from perception.model_target import check_model_target
+        from perception.weights import load_weights, read_info
 
         RenderTask(self.scene_config).check_states(states)
-        names = load_target().keypoint_names
-        _, info = load_weights(Path(self.model_path), expect_keypoints=names)
+        target = self.scene_config.load_target()
+        check_model_target(Path(self.model_path), read_info(Path(self.model_path)), target)
+        _, info = load_weights(Path(self.model_path), expect_keypoints=target.keypoint_names)
         self._check_image_size(tuple(info.image_size))
 
     def _check_image_size(self, image_size: tuple[int, int]) -> None:
@@ -121,7 +122,7 @@ class MeasureTask(Task):
         samples = self._render.render_items(items)
         images = np.stack([s.image for s in samples])
         uv, conf = self._detector.detect(images)
-        body = load_target().keypoints
+        body = self.scene_config.load_target().keypoints
         estimates = [
             estimate_pose(uv[i], conf[i], body, s.K, s.R_CH, self.pnp)
             for i, s in enumerate(samples)

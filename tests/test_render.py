@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -93,6 +94,38 @@ def test_visible_keypoints_land_on_the_target_mask(scene: Scene) -> None:
             hits += bool(in_view and on_target)
     assert n_in_view > 40
     assert hits >= 0.9 * n_in_view, (hits, n_in_view)  # misses: sub-pixel slivers at 35 m
+
+
+SINGLE_WING = dict(
+    target=Path("data/target/single_wing/single_wing.obj"),
+    target_keypoints=Path("data/target/single_wing/keypoints.json"),
+)
+
+
+def test_mesh_target_keypoints_land_on_its_mask() -> None:
+    """The OBJ example target renders, and its keypoints that pass the ray test fall on its
+    rendered pixels (within 1 px); a top view shows the top hexagon corners, not the bottom."""
+    sc = Scene(SceneConfig(**SINGLE_WING))
+    assert sc.target.keypoint_names[0] == "bus_top_0" and len(sc.target.parts) == 4
+    states = spherical_grid([10.0, 20.0, 35.0], np.radians([30.0, 160.0, 250.0]), [0.4])
+    hits, n_in_view = 0, 0
+    for i, x in enumerate(states):
+        s = sc.render(x, seed=i)
+        assert s.mask.sum() > 50
+        padded = np.pad(s.mask, 1)
+        for (u, v), in_view, vis in zip(s.keypoints_px, s.in_view, s.visible, strict=True):
+            r, c = int(round(v)) + 1, int(round(u)) + 1
+            on_target = bool(padded[r - 1 : r + 2, c - 1 : c + 2].any())
+            assert on_target or not vis
+            n_in_view += bool(in_view)
+            hits += bool(in_view and on_target)
+    top = sc.render(np.array([0.1, 0.1, 15.0]), seed=0, attitude=np.array([0, 0, 0, 1.0]))
+    sc.close()
+    assert n_in_view > 40
+    assert hits >= 0.9 * n_in_view, (hits, n_in_view)
+    vis = dict(zip(sc.target.keypoint_names, top.visible, strict=True))
+    assert all(vis[f"bus_top_{a}"] for a in range(0, 360, 60))
+    assert not any(vis[f"bus_bottom_{a}"] for a in (0, 120, 240))
 
 
 @pytest.mark.parametrize("supersample", [1, 2])
