@@ -20,7 +20,6 @@ from eatraj.pipeline_config import PipelineConfig
 from perception.options import DetectorConfig, PnPConfig
 from planner.rendezvous_scenario import RendezvousScenario
 from render.scene import SceneConfig
-from render.target import DEFAULT_TARGET
 
 
 @dataclass(frozen=True)
@@ -68,10 +67,11 @@ class Context:
         Raises
         ------
         OSError
-            If the target model or the keypoint model file is missing.
+            If the keypoint model file is missing (a bad target is refused when the config is
+            resolved; ``ValueError``).
         """
         sensor = Sensor(
-            _sha256(DEFAULT_TARGET, "target model"),
+            cfg.scene.load_target().sha256,
             _sha256(cfg.model_path, "keypoint model"),
             cfg.scene,
             cfg.pnp,
