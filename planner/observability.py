@@ -8,8 +8,10 @@ Problem and notation. Along a trajectory ``X: [T+1, n]``, ``U: [T, m]`` of a mod
 * Degree of observability (Eq:obs_metric): ``D_O = inf_{||x0 - xbar0|| = eps} sum_t
   d_s(Y_xbar_t, Y_x_t)``, the worst tube distance over initial states on the ``eps``-sphere,
   propagated with the *nonlinear* model and the same inputs. :func:`sampled_D_O` estimates it
-  by sampling that sphere (an upper estimate of the infimum, the ground truth any lower bound
-  must stay below). Output sets are balls of radius ``Lambda``, so ``d_s`` is exact.
+  by sampling that sphere and :func:`optimized_D_O` adds multi-start local minimization over it
+  (both are upper estimates of the infimum, the ground truth any lower bound must stay below).
+  Output sets are balls of radius ``Lambda``, so ``d_s`` is exact. The certified bound that is
+  positive for the rendezvous plans is in :mod:`planner.certificate`.
 * Lower bound (Eq:Obs_lb2), with ``r_t = s2(t) eps`` and ``s2(t) = sigma_max(Phi_t)``::
 
       D_O^l = sum_t max{ s1(t) eps - r_t L(xbar_t, r_t) - 2 Lambda(xbar_t), 0 }   (form "paper")
@@ -42,8 +44,9 @@ from typing import Literal
 
 import cvxpy as cp
 import numpy as np
+from scipy.optimize import minimize
 
-from planner.model import Model
+from planner.model import LinearModel, Model
 from planner.sensors import LipschitzMethod, Sensor
 
 BoundForm = Literal["stacked", "paper"]
@@ -254,3 +257,71 @@ def sampled_D_O(
     D = np.concatenate([D / np.linalg.norm(D, axis=1, keepdims=True), V, -V])
     Xs = model.rollout(X[0] + eps * D, U)  # [T+1, S, n]
     return float(np.min(tube_distance(sensor, model, X, Xs)))
+
+
+def _tube_of_directions(model: Model, sensor: Sensor, X: np.ndarray, U: np.ndarray):
+    """``D: [k, n]`` directions (any length) -> tube distances ``[k]`` at ``X[0] + D``."""
+    if isinstance(model, LinearModel):
+        Phi = transition_products(np.broadcast_to(model.A, (U.shape[0],) + model.A.shape))
+
+        def tube(D: np.ndarray) -> np.ndarray:
+            return tube_distance(sensor, model, X, X[:, None] + np.einsum("tij,kj->tki", Phi, D))
+
+        return tube
+    return lambda D: tube_distance(sensor, model, X, model.rollout(X[0] + D, U))
+
+
+def optimized_D_O(
+    model: Model,
+    sensor: Sensor,
+    X: np.ndarray,
+    U: np.ndarray,
+    eps: float,
+    n_samples: int = 2000,
+    starts: int = 20,
+    seed: int = 0,
+    extra: np.ndarray | None = None,
+    max_evaluations: int = 2000,
+) -> tuple[float, np.ndarray]:
+    """Degree of observability ``D_O`` (Eq:obs_metric) by sampling plus local minimization.
+
+    The directions of :func:`sampled_D_O` (``n_samples`` seeded uniform ones and the ``+-`` right
+    singular vectors of ``O_T``) and ``extra`` are evaluated; from the ``starts`` best, Powell's
+    method minimizes the tube distance at ``X[0] + eps z / ||z||`` over ``z``. The result is the
+    smallest tube distance found, an upper estimate of the infimum (exact up to the optimizer
+    when the best basin was sampled).
+
+    Parameters
+    ----------
+    X : ``[T+1, n]`` reference (``model.rollout(X[0], U)``); ``U: [T, m]``.
+    eps : sphere radius (``> 0``).
+    extra : ``[k, n]`` further start directions (e.g. a bound's worst direction), or ``None``.
+    max_evaluations : cap on tube evaluations per local minimization.
+
+    Returns
+    -------
+    ``(D_O, d)``: the value and the initial deviation ``d: [n]`` (``||d|| = eps``) that gives it.
+    """
+    if not (np.isfinite(eps) and eps > 0):
+        raise ValueError(f"epsilon must be positive and finite, got {eps}")
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0]))
+    A, C = linearize(model, X, U)
+    V = np.linalg.svd((C @ transition_products(A)).reshape(-1, X.shape[1]))[2]
+    Z = rng.standard_normal((n_samples, X.shape[1]))
+    parts = [Z, V, -V] + ([np.asarray(extra, dtype=float)] if extra is not None else [])
+    Z = np.concatenate(parts)
+    Z /= np.linalg.norm(Z, axis=1, keepdims=True)
+    tube = _tube_of_directions(model, sensor, X, U)
+    values = tube(eps * Z)
+    best = int(np.argmin(values))
+    value, z_best = float(values[best]), Z[best]
+
+    def objective(z: np.ndarray) -> float:
+        return float(tube(eps * (z / np.linalg.norm(z))[None])[0])
+
+    for i in np.argsort(values)[:starts]:
+        options = {"xtol": 1e-7, "ftol": 1e-10, "maxfev": max_evaluations}
+        res = minimize(objective, Z[i], method="Powell", options=options)
+        if res.fun < value:
+            value, z_best = float(res.fun), res.x / np.linalg.norm(res.x)
+    return value, eps * z_best
