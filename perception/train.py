@@ -18,6 +18,9 @@ Determinism: the held-out split, the batch order and the augmentations of epoch 
 generators seeded by ``SeedSequence([seed, e])``; with ``torch.use_deterministic_algorithms`` and
 a fixed thread count, a run (and a resumed run) gives the same weights for the same seed.
 
+Device: the CPU, or the GPU when torch finds one (:func:`training_device`); checkpoints and the
+returned network are on the CPU either way.
+
 Checkpoints: after every epoch ``checkpoint.safetensors`` (network, Adam moments, epoch, history,
 config hash) is written atomically in the output directory; running again with the same
 configuration resumes after the last complete epoch, a different configuration is refused.
@@ -28,6 +31,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -151,13 +155,12 @@ def predict(
         ``[N, K]`` in 0..1.
     """
     uvs, confs = [], []
+    device = next(net.parameters()).device
     for start in range(0, len(images), batch_size):
-        x = to_input(images[start : start + batch_size]).contiguous(
-            memory_format=torch.channels_last
-        )
-        out = net(x)
-        uvs.append(out["uv"].float().numpy())
-        confs.append(torch.sigmoid(out["confidence_logit"]).numpy())
+        x = to_input(images[start : start + batch_size]).to(device)
+        out = net(x.contiguous(memory_format=torch.channels_last))
+        uvs.append(out["uv"].float().cpu().numpy())
+        confs.append(torch.sigmoid(out["confidence_logit"]).cpu().numpy())
     k = getattr(net, "n_keypoints", 0)
     if not uvs:
         return np.zeros((0, k, 2)), np.zeros((0, k))
@@ -197,13 +200,13 @@ def _save_checkpoint(
     history: list[dict[str, Any]],
     config_digest: str,
 ) -> None:
-    tensors = {f"net.{k}": v.detach().contiguous() for k, v in net.state_dict().items()}
+    tensors = {f"net.{k}": v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
     steps = {}
     for i, p in enumerate(p for g in opt.param_groups for p in g["params"]):
         state = opt.state.get(p)
         if state:
-            tensors[f"opt.{i}.exp_avg"] = state["exp_avg"].contiguous()
-            tensors[f"opt.{i}.exp_avg_sq"] = state["exp_avg_sq"].contiguous()
+            tensors[f"opt.{i}.exp_avg"] = state["exp_avg"].cpu().contiguous()
+            tensors[f"opt.{i}.exp_avg_sq"] = state["exp_avg_sq"].cpu().contiguous()
             steps[i] = float(state["step"])
     meta = {
         "epoch": str(epoch),
@@ -255,8 +258,8 @@ def _load_checkpoint(
                     raise damaged
                 state[p] = {
                     "step": torch.tensor(steps[i]),
-                    "exp_avg": exp_avg,
-                    "exp_avg_sq": exp_avg_sq,
+                    "exp_avg": exp_avg.to(p.device),
+                    "exp_avg_sq": exp_avg_sq.to(p.device),
                 }
         epoch, history = int(meta["epoch"]), json.loads(meta["history"])
     except (KeyError, RuntimeError, TypeError, ValueError) as exc:
@@ -265,6 +268,18 @@ def _load_checkpoint(
         raise damaged
     opt.state.update(state)
     return epoch, history
+
+
+def training_device() -> torch.device:
+    """The GPU when torch finds one (CUDA), else the CPU (the default on this project's machines).
+
+    On a GPU cuBLAS is made deterministic (``CUBLAS_WORKSPACE_CONFIG``) and the few kernels
+    without a deterministic version warn instead of failing; results then differ from the CPU's
+    in the last bits (a seed reproduces on the same device)."""
+    if not torch.cuda.is_available():
+        return torch.device("cpu")
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    return torch.device("cuda")
 
 
 def _lr_at(config: TrainConfig, epoch: int) -> float:
@@ -304,8 +319,9 @@ def train(
     net, history
         The trained network (eval mode) and one record per epoch (losses, held-out errors).
     """
+    device = training_device()
     torch.set_num_threads(config.threads)
-    torch.use_deterministic_algorithms(True)
+    torch.use_deterministic_algorithms(True, warn_only=device.type != "cpu")
     torch.manual_seed(config.seed)
     train_rows, hold_rows = split_indices(data, config.holdout_fraction, config.seed)
     if train_rows.size < config.batch_size:
@@ -314,7 +330,7 @@ def train(
             f"than batch_size {config.batch_size}: no training step would run; lower batch_size "
             "or render more samples"
         )
-    net = KeypointNet(len(data.keypoint_names)).to(memory_format=torch.channels_last)
+    net = KeypointNet(len(data.keypoint_names)).to(device, memory_format=torch.channels_last)
     opt = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     out = Path(out)
     ckpt = out / CHECKPOINT
@@ -354,6 +370,7 @@ def train(
             x, uv, vis = augment_batch(
                 to_input(data.images[rows]), uv_all[rows], vis_all[rows], config.augment, gen
             )
+            x, uv, vis = x.to(device), uv.to(device), vis.to(device)
             out_b = net(x.contiguous(memory_format=torch.channels_last))
             loss, parts = keypoint_loss(out_b, uv[:, :k], vis[:, :k], config, uv[:, k:], vis[:, k:])
             opt.zero_grad(set_to_none=True)
@@ -380,4 +397,4 @@ def train(
         )
         _save_checkpoint(ckpt, net, opt, epoch + 1, history, config_digest)
     net.eval()
-    return net, history
+    return net.cpu(), history

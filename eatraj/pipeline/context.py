@@ -67,12 +67,20 @@ class Context:
         Raises
         ------
         OSError
-            If the keypoint model file is missing (a bad target is refused when the config is
-            resolved; ``ValueError``).
+            If the keypoint model file is missing.
+        ValueError
+            If the model was trained on another target than the scene's (a bad target is
+            refused when the config is resolved).
         """
+        from perception.model_target import check_model_target
+        from perception.weights import read_info
+
+        target = cfg.scene.load_target()
+        model_sha256 = _sha256(cfg.model_path, "keypoint model")
+        check_model_target(cfg.model_path, read_info(cfg.model_path), target)
         sensor = Sensor(
-            cfg.scene.load_target().sha256,
-            _sha256(cfg.model_path, "keypoint model"),
+            target.sha256,
+            model_sha256,
             cfg.scene,
             cfg.pnp,
             cfg.detector,
