@@ -98,16 +98,21 @@ def _plan(cfg: BuildConfig, out: Path) -> dict[str, Any]:
     phases, prev, targets, seeds = [], None, set(), []
     for phase in cfg.phases:
         base = out / "phases" / phase.name
-        r_values = read_toml(phase.render) if phase.render is not None else {}
-        r_values = with_scene(merge(r_values, phase.render_options), cfg.scene)
-        r_values["workers"] = cfg.workers
-        rcfg = build(RenderConfig, r_values)
-        t_values = merge(
-            read_toml(phase.train) if phase.train is not None else {}, phase.train_options
-        )
-        init = phase.init if prev is None else prev / "train" / "model.safetensors"
-        t_values |= {"data": str(base / "data"), "init": None if init is None else str(init)}
-        tcfg = build(TrainConfig, t_values)
+        try:
+            r_values = read_toml(phase.render) if phase.render is not None else {}
+            r_values = with_scene(merge(r_values, phase.render_options), cfg.scene)
+            rcfg = build(RenderConfig, r_values | {"workers": cfg.workers})
+        except ValueError as exc:
+            raise ValueError(f"phase {phase.name} render: {exc}") from exc
+        try:
+            t_values = merge(
+                read_toml(phase.train) if phase.train is not None else {}, phase.train_options
+            )
+            init = phase.init if prev is None else prev / "train" / "model.safetensors"
+            t_values |= {"data": str(base / "data"), "init": None if init is None else str(init)}
+            tcfg = build(TrainConfig, t_values)
+        except ValueError as exc:
+            raise ValueError(f"phase {phase.name} train: {exc}") from exc
         if phase.init is not None:
             seeds += read_info(phase.init).training_seeds
         seeds.append(rcfg.root_seed)
