@@ -67,8 +67,8 @@ Concave constraints (``NodeConstraint.concave``, e.g. a keep-out sphere) are con
 wherever they are linearized; when the iterates slide along them at a steady linear rate they
 are linearized at the Aitken extrapolation of the last steps (:meth:`SCvx._extrapolated`).
 
-Solver: the one solver path (:func:`convex.solve.solve_path`): ``solver``, then the
-``fallback_solvers`` in order, each on its own compiled copy of the subproblem, status
+Solver: the one solver path (:func:`convex.solve.solve_path`): ``qp_solver`` when the
+subproblem is a QP (no cones), ``solver``, then the ``fallback_solvers`` in order, each on its own compiled copy of the subproblem, status
 ``optimal`` only (``accept_inaccurate`` also takes ``optimal_inaccurate``); the solver used and
 the failures before it are logged and kept in the history. When every solver fails,
 ``RuntimeError`` names the iteration and each solver's status.
@@ -183,8 +183,14 @@ class SCvxResult:
 
 def solver_options_for(settings: SCvxSettings, solver: str) -> dict[str, Any]:
     """The options of ``solver`` on the SCvx path: the settings' iteration cap, and Clarabel's
-    equilibration switch (:func:`convex.solve.solver_options` holds the one option table)."""
-    extra = {"equilibrate_enable": settings.equilibrate} if solver == "CLARABEL" else {}
+    equilibration switch, its presolve off with warm starts (Clarabel updates its data in place
+    only without presolve: 122 vs 164 ms per rendezvous subproblem in the same run)
+    (:func:`convex.solve.solver_options` holds the one option table)."""
+    extra: dict[str, Any] = {}
+    if solver == "CLARABEL":
+        extra = {"equilibrate_enable": settings.equilibrate}
+        if settings.warm_start:
+            extra["presolve_enable"] = False
     return solver_options(solver, max_iter=settings.solver_max_iterations, **extra)
 
 
@@ -228,7 +234,8 @@ class SCvx:
 
     Attributes
     ----------
-    compile_seconds : time to build and compile the primary solver's subproblem.
+    compile_seconds : time to build and compile the first solver's subproblem.
+    is_qp : the subproblem is a QP (quadratic objective, linear constraints).
     """
 
     def __init__(
@@ -247,8 +254,10 @@ class SCvx:
         self.T = int(T)
         self.settings = settings or SCvxSettings()
         check_solvers((self.settings.solver,), "solver")
-        check_solvers(self.settings.fallback_solvers or ("CLARABEL",), "fallback_solvers")
-        self._path = [(name, solver_options_for(self.settings, name)) for name in self._names()]
+        if self.settings.fallback_solvers:
+            check_solvers(self.settings.fallback_solvers, "fallback_solvers")
+        if self.settings.qp_solver is not None:
+            check_solvers((self.settings.qp_solver,), "qp_solver")
         self.cost_value = cost_value
         self.constraints = tuple(constraints)
         n, m = model.n, model.m
@@ -265,12 +274,15 @@ class SCvx:
                 raise ValueError(f"{name} must be {size} positive finite numbers")
         start = time.perf_counter()
         self._build(cost)
+        self.is_qp = cp.Problem(self._objective, self._constraints).is_qp()
+        self._path = [(name, solver_options_for(self.settings, name)) for name in self._names()]
         self._problems: dict[str, cp.Problem] = {}
         self._set_reference(np.zeros((self.T + 1, n)), np.zeros((self.T, m)), np.zeros(n), 1.0)
+        first = self._path[0][0]
         try:
-            self._problem(self.settings.solver)
+            self._problem(first)
         except cp.error.SolverError as exc:  # the fallbacks get their turn in each iteration
-            log.warning("SCvx: %s cannot take the subproblem (%s)", self.settings.solver, exc)
+            log.warning("SCvx: %s cannot take the subproblem (%s)", first, exc)
         self.compile_seconds = time.perf_counter() - start
 
     # ------------------------------------------------------------------ subproblem
@@ -438,8 +450,11 @@ class SCvx:
         return value + self.settings.penalty * float(violation.sum())
 
     def _names(self) -> tuple[str, ...]:
-        """The solver path: the primary solver, then the fallbacks (each once)."""
-        return tuple(dict.fromkeys((self.settings.solver, *self.settings.fallback_solvers)))
+        """The solver path: ``qp_solver`` when the subproblem is a QP, the primary solver, then
+        the fallbacks (each once)."""
+        st = self.settings
+        first = (st.qp_solver,) if (self.is_qp and st.qp_solver is not None) else ()
+        return tuple(dict.fromkeys((*first, st.solver, *st.fallback_solvers)))
 
     def _solve_subproblem(self, iteration: int) -> SolveReport:
         """Solve on the one solver path (:func:`convex.solve.solve_path`), each solver on its own

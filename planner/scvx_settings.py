@@ -34,6 +34,8 @@ class SCvxSettings:
     max_iterations : iteration cap (accepted and rejected steps together).
     solver : primary cvxpy solver name.
     fallback_solvers : tried in order when the primary does not return ``optimal``.
+    qp_solver : tried before ``solver`` when the subproblem is a QP (no cones), e.g. a QP
+        solver such as PIQP (``None``: none).
     solver_max_iterations : interior-point/ADMM iteration cap passed to every solver
         (``None``: each solver's default).
     equilibrate : Clarabel's own data equilibration. Off by default: the subproblem is
@@ -64,6 +66,7 @@ class SCvxSettings:
     max_iterations: int = 100
     solver: str = "CLARABEL"
     fallback_solvers: tuple[str, ...] = ("SCS",)
+    qp_solver: str | None = None
     solver_max_iterations: int | None = None
     equilibrate: bool = False
     accept_inaccurate: bool = False
