@@ -1,0 +1,93 @@
+"""`eatraj perception build`: a tiny two-phase curriculum on the example mesh target, end to end
+(render, train from the previous phase, final model with target hash and seeds, eval), and its
+phase-level resume."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from eatraj.cli import main
+from perception.build import eta_seconds, merge, stage_weights
+from perception.model_target import TARGET_FIELD
+from perception.weights import read_info
+from render.target import load_target
+
+REPO = Path(__file__).resolve().parents[1]
+WING = REPO / "data" / "target" / "single_wing"
+PHASE = """
+[[phases]]
+name = "{name}"
+render = "{repo}/data/configs/render_smoke.toml"
+train = "{repo}/data/configs/train_keypoints.toml"
+[phases.render_options]
+root_seed = {seed}
+samples_per_state = 6
+[phases.train_options]
+epochs = 1
+batch_size = 8
+holdout_fraction = 0.2
+"""
+TINY = (
+    f'workers = 0\n[scene]\ntarget = "{WING}/single_wing.obj"\n'
+    f'target_keypoints = "{WING}/keypoints.json"\n'
+    + PHASE.format(name="a", repo=REPO, seed=301)
+    + PHASE.format(name="b", repo=REPO, seed=302)
+    + """
+[eval_options]
+samples_per_state = 1
+min_well_lit = 0
+n_boot = 200
+[eval_options.grid]
+kind = "spherical"
+range_m = [12.0]
+azimuth_deg = [0.0, 180.0]
+elevation_deg = [0.0]
+"""
+)
+
+
+def test_merge_and_progress_weights() -> None:
+    base = {"scene": {"sun": {"ambient": 0.08, "specular": 0.25}}, "root_seed": 1}
+    merged = merge(base, {"scene": {"sun": {"ambient": 0.05}}, "root_seed": 2})
+    assert merged == {"scene": {"sun": {"ambient": 0.05, "specular": 0.25}}, "root_seed": 2}
+    assert base["scene"]["sun"]["ambient"] == 0.08
+    stages = stage_weights([100, 200], [100, 200], [3, 1], 50)
+    assert [s[0] for s in stages] == ["render", "train", "render", "train", "eval"]
+    assert stages[1][2] == 4.0 * 300 and stages[-1][2] == 150.0
+    assert eta_seconds(10.0, 25.0, 100.0) == pytest.approx(30.0)
+
+
+@pytest.mark.slow
+def test_build_end_to_end_and_resume(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    config = tmp_path / "build.toml"
+    config.write_text(TINY)
+    out = tmp_path / "run"
+    assert main(["perception", "build", "--config", str(config), "--out", str(out)]) == 0
+    target = load_target(WING / "single_wing.obj", WING / "keypoints.json")
+    info = read_info(out / "model.safetensors")
+    assert info.keypoints == target.keypoint_names
+    assert info.provenance[TARGET_FIELD] == target.sha256
+    assert sorted(info.training_seeds) == [301, 302]
+    build = info.provenance["build"]
+    assert [p["render_root_seed"] for p in build["phases"]] == [301, 302]
+    assert build["eval_root_seeds"] and not set(build["eval_root_seeds"]) & {301, 302}
+    phase_b = read_info(out / "phases" / "b" / "train" / "model.safetensors").provenance
+    assert phase_b["init"] == str(out / "phases" / "a" / "train" / "model.safetensors")
+    chosen = json.loads((out / "keypoints.json").read_text())
+    assert [k["name"] for k in chosen["keypoints"]] == list(target.keypoint_names)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["target"]["sha256"] == target.sha256 and summary["eval"]["eval_set"]
+    assert (out / "eval" / "summary.json").is_file()
+    # Resume: both phases are done, so nothing is trained again and the model is kept.
+    models = [out / "model.safetensors", *sorted((out / "phases").glob("*/train/model.*"))]
+    stamps = [m.stat().st_mtime_ns for m in models]
+    assert main(["perception", "build", "--config", str(config), "--out", str(out)]) == 0
+    assert [m.stat().st_mtime_ns for m in models] == stamps
+    capsys.readouterr()
+    # Another build into the same directory is refused.
+    config.write_text(TINY.replace("root_seed = 302", "root_seed = 303"))
+    assert main(["perception", "build", "--config", str(config), "--out", str(out)]) == 1
+    assert "holds another build" in capsys.readouterr().err
