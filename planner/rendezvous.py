@@ -18,7 +18,10 @@ target's Hill frame, state ``x = [p, v]: [6]``, input ``u: [3]`` (m/s^2), output
   makes the task optimum isolated on the sphere; with an isotropic weight every point of the
   sphere costs the same and SCvx creeps along it for a hundred iterations.
 * Observability: the sensor-size envelope ``Lambda(x) = x' Q x + b' x + c`` from an envelope
-  file (:class:`planner.sensors.QuadraticSensor`), the stacked bound ``D_O^l`` and its concave
+  file (:class:`planner.sensors.QuadraticSensor`). Default (``bound_form = "certificate"``):
+  the certified lower bound of :mod:`planner.certificate` is reported as ``D_lower`` and the
+  planner maximizes its concave surrogate (form (b) over every node, itself a valid bound).
+  ``"stacked"`` / ``"paper"``: the bound ``D_O^l`` of Eq:Obs_lb2 and its concave
   surrogate ``Dhat_O^l`` (eq:cost1, and eq:cost2 with the affine part, exact Lipschitz
   constant; :mod:`planner.observability`). For CW the linearization is the model, so
   ``Phi_t = A^t`` and ``s1 = sigma_min(O_T)``, ``s2(t) = sigma_max(A^t)`` are constants computed
@@ -43,8 +46,8 @@ Defaults (documented choices where the paper gives none): 150 nodes at ``dt = 2 
 approach); ``x_0 = [7, 20, 10] m`` (the paper's) with velocity ``[0.1, -0.05, -0.05] m/s``: the
 paper prints ``[10, -5, -5] m/s``, which would carry the Ego kilometres away within the horizon,
 so its direction is kept at 1/100 of the magnitude (read as cm/s); ``d = 10 m`` (paper-notes
-erratum: the text says 5 m, the figures a 10 m sphere); ``eps = 0.01`` for the
-initial-state sphere of ``D_O^l``. The initial SCvx reference holds ``x_0`` at every node with
+erratum: the text says 5 m, the figures a 10 m sphere); ``eps = 1`` for the
+initial-state sphere of ``D_O`` (see :class:`RendezvousScenario`). The initial SCvx reference holds ``x_0`` at every node with
 zero inputs (``initial_reference = "hold"``; ``"drift"``, the unforced rollout, is the other
 choice), which assumes nothing about the answer.
 
@@ -64,6 +67,7 @@ import cvxpy as cp
 import numpy as np
 
 from envelope.envelope_file import QuadraticEnvelope
+from planner.certificate import CertificateSurrogate, certified_D_lower
 from planner.cw import ClohessyWiltshire
 from planner.keepout import intersample_margin, intersample_tightening, keepout_constraint
 from planner.observability import (
@@ -266,9 +270,15 @@ class Rendezvous:
         self.sensor = QuadraticSensor.from_envelope(envelope)
         self.T = sc.nodes - 1
         self._A = np.broadcast_to(self.model.A, (self.T, 6, 6))
-        self._factors = factors = observability_factors(self._A, self.model.C, sc.bound_form)
-        self._s1_eps = factors.s1 * sc.eps
-        self._r = factors.s2 * sc.eps  # [T+1] radii of the Lipschitz term
+        # bound_form "certificate" (planner.certificate): the surrogate is the certified bound's
+        # form (b) over every node; "stacked" / "paper": Eq:Obs_lb2 with CW's constant s1, s2.
+        self._certificate = None
+        if sc.bound_form == "certificate":
+            self._certificate = CertificateSurrogate(self.model, self.sensor, self.T, sc.eps)
+        else:
+            self._factors = factors = observability_factors(self._A, self.model.C, sc.bound_form)
+            self._s1_eps = factors.s1 * sc.eps
+            self._r = factors.s2 * sc.eps  # [T+1] radii of the Lipschitz term
         self._W = np.diag([*sc.q_position, sc.q_velocity, sc.q_velocity, sc.q_velocity])
         self.lambda_obs = cp.Parameter(nonneg=True, value=0.0, name="lambda_obs")
         self.settings = settings
@@ -310,11 +320,22 @@ class Rendezvous:
 
     def D_lower_surrogate(self, X: np.ndarray) -> float:
         """``Dhat_O^l(X)`` (eq:cost1, no max), the value of the surrogate in the objective
-        (equal to ``D_lower(..., clip=False)``, with the constant ``s1``, ``s2`` of CW)."""
+        (equal to ``D_lower(..., clip=False)``, with the constant ``s1``, ``s2`` of CW; for
+        ``bound_form = "certificate"``, :class:`planner.certificate.CertificateSurrogate`)."""
+        if self._certificate is not None:
+            return self._certificate.value(X)
         terms = uncertainty_terms(
             self.sensor, X, self._factors.s2, self.scenario.eps, self.scenario.lipschitz
         )
         return float(np.sum(self._s1_eps) - np.sum(terms))
+
+    def D_lower(self, X: np.ndarray, U: np.ndarray) -> float:
+        """The valid bound reported for a plan: :func:`planner.certificate.certified_D_lower`
+        (every node, forms (a) and (b)) for ``bound_form = "certificate"``, else Eq:Obs_lb2."""
+        sc = self.scenario
+        if self._certificate is not None:
+            return certified_D_lower(self.model, self.sensor, X, U, sc.eps, refine=0).value
+        return D_lower(self.sensor, X, self._A, self.model.C, sc.eps, sc.bound_form, sc.lipschitz)
 
     def _task_cvx(self, X: cp.Expression, U: cp.Expression) -> tuple[cp.Expression, list]:
         """``lambda1`` times the task cost, and the ``max_range`` constraints if any."""
@@ -330,7 +351,10 @@ class Rendezvous:
     def _cost_cvx(self, X: cp.Expression, U: cp.Expression) -> tuple[cp.Expression, list]:
         sc = self.scenario
         task, aux = self._task_cvx(X, U)
-        D_hat, obs_aux = surrogate_cvx(self.sensor, X, self._s1_eps, self._r, sc.lipschitz)
+        if self._certificate is not None:
+            D_hat, obs_aux = self._certificate.cvx(X), []
+        else:
+            D_hat, obs_aux = surrogate_cvx(self.sensor, X, self._s1_eps, self._r, sc.lipschitz)
         return task - sc.lambda2 * self.lambda_obs * D_hat, [*obs_aux, *aux]
 
     def _cost_value(self, X: np.ndarray, U: np.ndarray) -> float:
@@ -396,15 +420,7 @@ class Rendezvous:
             ),
             final_position=P[-1].copy(),
             final_sun_angle_deg=float(np.degrees(sun_angle(P[-1], self.scenario.sun_unit))),
-            D_lower=D_lower(
-                self.sensor,
-                X,
-                self._A,
-                self.model.C,
-                self.scenario.eps,
-                self.scenario.bound_form,
-                self.scenario.lipschitz,
-            ),
+            D_lower=self.D_lower(X, result.U),
             D_lower_surrogate=self.D_lower_surrogate(X),
             task_cost=self.task_cost(X, result.U),
             margin_tolerance=1e-7 * self.scenario.keepout_radius,

@@ -50,9 +50,15 @@ class RendezvousScenario:
     q_velocity : task weight on velocity, s^2/m^2.
     r_input : task weight on the input, s^4/m^2.
     lambda1, lambda2 : weights of the task cost and of the observability term.
-    eps : radius of the initial-state sphere of ``D_O^l`` (state units).
+    eps : radius of the initial-state sphere of ``D_O`` and its bound (state units; m and m/s).
+        Default 1: a hand-over uncertainty of 1 m (five times the 0.2 m per axis of
+        :data:`planner.disturbances.DEFAULT_P0_DIAG`), at which the certified bound is positive
+        on every default plan; the true ``D_O`` is 0 below about 0.3-0.5 (docs/rendezvous.md,
+        Certificate).
     lipschitz : ``"exact"`` (closed form of the quadratic envelope) or ``"ball"`` (``2M/r``).
-    bound_form : ``"stacked"`` (valid lower bound) or ``"paper"`` (as printed).
+    bound_form : ``"certificate"`` (:mod:`planner.certificate`, the certified bound and its
+        concave surrogate), ``"stacked"`` (Eq:Obs_lb2 with ``sigma_min(O_T)``, valid, 0 on the
+        plans) or ``"paper"`` (as printed).
     position_scale, velocity_scale, input_scale : variable scaling of the subproblem (m, m/s,
         m/s^2); ``None`` (default) derives each from the problem (:func:`scales`).
     initial_reference : the first SCvx reference, with zero inputs: ``"hold"`` repeats ``x0``
@@ -77,9 +83,9 @@ class RendezvousScenario:
     r_input: float = 1e3
     lambda1: float = 0.1
     lambda2: float = 0.1
-    eps: float = 0.01
+    eps: float = 1.0
     lipschitz: Literal["exact", "ball"] = "exact"
-    bound_form: Literal["stacked", "paper"] = "stacked"
+    bound_form: Literal["certificate", "stacked", "paper"] = "certificate"
     position_scale: float | None = None
     velocity_scale: float | None = None
     input_scale: float | None = None
