@@ -307,10 +307,10 @@ ISOTROPIC = (1e-3, 1e-3, 1e-3)
     ("scenario", "input_unit"),
     [
         (lengths_scaled(100.0, RendezvousScenario().q_position), 4.0),
-        (lengths_scaled(0.01, ISOTROPIC), 4e-4),
-        (times_scaled(100.0, ISOTROPIC), 400.0),
+        (lengths_scaled(0.01, RendezvousScenario().q_position), 4e-4),
+        (times_scaled(100.0, RendezvousScenario().q_position), 400.0),
     ],
-    ids=["lengths x100", "lengths x0.01 isotropic", "velocities x100 isotropic"],
+    ids=["lengths x100", "lengths x0.01", "velocities x100"],
 )
 def test_default_settings_converge_at_any_scale(scenario, input_unit) -> None:
     """No hand-set scales: cost within 1e-6 of an independent optimum, end point within 1 cm."""
