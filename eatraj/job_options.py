@@ -96,7 +96,7 @@ def check_job_fields(config: Any) -> None:
         raise ValueError("image_compression must be in 0..9")
     if getattr(config, "workers", 0) < 0:
         raise ValueError("workers must be non-negative")
-    if config.root_seed < 0:
+    if getattr(config, "root_seed", 0) < 0:
         raise ValueError("root_seed must be non-negative")
     edges = getattr(config, "range_edges_m", None)
     if edges is not None and (

@@ -22,7 +22,9 @@ Uncertainty: with ``n_boot > 0`` each group also gets ``rel_median_ci`` and ``ac
 percentile intervals of a cluster bootstrap over *states* (:func:`bootstrap_median`): samples
 of one state share its range and lighting, so they are not independent, and resampling states
 (with all their samples) is what a fresh grid of the same kind would vary. Pooled root seeds
-render the same states again; their samples join the state's cluster.
+render the same states again; their samples join the state's cluster. The two contrasts of
+:func:`state_dependence` get ``rel_median_ratio_ci`` and ``acceptance_drop_ci`` from the same
+bootstrap, both groups resampled together in each replicate (:func:`bootstrap_contrast`).
 """
 
 from __future__ import annotations
@@ -55,14 +57,18 @@ def n_keypoints_of(rows: pd.DataFrame) -> int:
 
 
 def keypoint_errors_of(
-    rows: pd.DataFrame, camera_matrix: np.ndarray, image_size: tuple[int, int]
+    rows: pd.DataFrame,
+    camera_matrix: np.ndarray,
+    image_size: tuple[int, int],
+    body_points: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-keypoint pixel errors ``[N, K]`` and the visibility ``[N, K]`` they are taken over,
-    each row scored against the better of the two labelings (module docstring)."""
+    each row scored against the better of the two labelings (module docstring); ``body_points:
+    [K, 3]`` are the target's keypoints (default: the shipped target's)."""
     k = n_keypoints_of(rows)
     uv, visible = keypoint_columns(rows, k)
     uv_alt, visible_alt = alternative_labels(
-        load_target().keypoints,
+        load_target().keypoints if body_points is None else body_points,
         rows[["target_qx", "target_qy", "target_qz", "target_qw"]].to_numpy(float),
         rows[["x0", "x1", "x2"]].to_numpy(float),
         camera_matrix,
@@ -99,8 +105,41 @@ def _cluster_draws(
 
 
 def _interval(replicates: np.ndarray, level: float) -> tuple[float, float]:
-    lo, hi = np.quantile(replicates, [(1 - level) / 2, (1 + level) / 2])
+    """Percentile interval of the finite replicates (a replicate that drew no value of a group
+    is NaN and left out)."""
+    finite = replicates[np.isfinite(replicates)]
+    if finite.size == 0:
+        raise ValueError("bootstrap: no replicate drew a value of the group")
+    lo, hi = np.quantile(finite, [(1 - level) / 2, (1 + level) / 2])
     return float(lo), float(hi)
+
+
+def _replicate_medians(values: np.ndarray, idx: np.ndarray, draws: np.ndarray) -> np.ndarray:
+    """Weighted median of ``values: [N]`` in each replicate, ``[n_boot]``: value ``i`` weighs
+    ``draws[:, idx[i]]`` (``draws: [n_boot, C]``); NaN where a replicate gives no value weight.
+
+    The mean of the lower and upper weighted medians (the first sorted value whose cumulative
+    weight reaches half the total, and the first that passes it), so that with every cluster
+    drawn once it is ``np.median(values)``, also for an even count."""
+    if values.size == 0:
+        return np.full(draws.shape[0], np.nan)
+    order = np.argsort(values, kind="stable")
+    cum = np.cumsum(draws[:, idx[order]].astype(float), axis=1)  # [n_boot, N]
+    total = cum[:, -1]
+    half = total[:, None] / 2.0
+    v = values[order]
+    medians = 0.5 * (v[np.argmax(cum >= half, axis=1)] + v[np.argmax(cum > half, axis=1)])
+    return np.where(total > 0, medians, np.nan)
+
+
+def _replicate_means(values: np.ndarray, idx: np.ndarray, draws: np.ndarray) -> np.ndarray:
+    """Weighted mean of ``values: [N]`` in each replicate, ``[n_boot]`` (weights as in
+    :func:`_replicate_medians`; NaN where a replicate gives no value weight)."""
+    c = draws.shape[1]
+    sums = draws @ np.bincount(idx, weights=values.astype(float), minlength=c)
+    counts = draws @ np.bincount(idx, minlength=c).astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(counts > 0, sums / np.maximum(counts, 1e-300), np.nan)
 
 
 def bootstrap_median(
@@ -114,7 +153,8 @@ def bootstrap_median(
 
     Each replicate draws the clusters (states) with replacement, each drawn cluster bringing
     all its values; the replicate's statistic is the weighted median of the values, weighted by
-    how often their cluster was drawn. Vectorized: ``weights: [n_boot, N]``.
+    how often their cluster was drawn (the midpoint convention of ``np.median``). Vectorized:
+    ``weights: [n_boot, N]``.
 
     Parameters
     ----------
@@ -128,11 +168,8 @@ def bootstrap_median(
     -------
     (lo, hi) : the ``(1 - level) / 2`` and ``(1 + level) / 2`` quantiles of the replicates.
     """
-    order = np.argsort(values, kind="stable")
-    idx, draws = _cluster_draws(clusters[order], n_boot, level, seed)
-    cum = np.cumsum(draws[:, idx].astype(float), axis=1)  # [n_boot, N]
-    medians = values[order][np.argmax(cum >= cum[:, -1:] / 2.0, axis=1)]
-    return _interval(medians, level)
+    idx, draws = _cluster_draws(clusters, n_boot, level, seed)
+    return _interval(_replicate_medians(values, idx, draws), level)
 
 
 def bootstrap_mean(
@@ -145,9 +182,48 @@ def bootstrap_mean(
     """Percentile interval of the mean of ``values: [N]`` under the cluster bootstrap of
     :func:`bootstrap_median` (e.g. the acceptance, with ``values`` the 0/1 ``ok`` flags)."""
     idx, draws = _cluster_draws(clusters, n_boot, level, seed)
-    sums = np.bincount(idx, weights=values.astype(float), minlength=draws.shape[1])
-    counts = np.bincount(idx, minlength=draws.shape[1]).astype(float)
-    return _interval((draws @ sums) / (draws @ counts), level)
+    return _interval(_replicate_means(values, idx, draws), level)
+
+
+def bootstrap_contrast(
+    rel: np.ndarray,
+    ok: np.ndarray,
+    clusters: np.ndarray,
+    worse: np.ndarray,
+    better: np.ndarray,
+    n_boot: int = 2000,
+    level: float = 0.95,
+    seed: int = 0,
+) -> dict[str, list[float]]:
+    """Intervals of the contrast of two groups under the cluster bootstrap of
+    :func:`bootstrap_median`: the clusters of both groups are drawn together in each replicate,
+    which then gives the ratio ``median(worse) / median(better)`` of ``rel`` over accepted
+    samples and the acceptance drop ``mean(ok | better) - mean(ok | worse)``.
+
+    Parameters
+    ----------
+    rel : ``[N]`` relative errors (``||z|| / range``; only the accepted ones are used).
+    ok : ``[N]`` accepted flags.
+    clusters : ``[N]`` cluster (state) of each sample.
+    worse, better : ``[N]`` bool masks of the two groups (e.g. poorly lit, well lit).
+    n_boot, level, seed : as in :func:`bootstrap_median`.
+
+    Returns
+    -------
+    ``{"rel_median_ratio_ci": [lo, hi], "acceptance_drop_ci": [lo, hi]}``.
+    """
+    sel = worse | better
+    idx, draws = _cluster_draws(clusters[sel], n_boot, level, seed)
+    ok, rel, worse, better = ok[sel], rel[sel], worse[sel], better[sel]
+    w, b = worse & ok, better & ok
+    ratio = _replicate_medians(rel[w], idx[w], draws) / _replicate_medians(rel[b], idx[b], draws)
+    drop = _replicate_means(ok[better], idx[better], draws) - _replicate_means(
+        ok[worse], idx[worse], draws
+    )
+    return {
+        "rel_median_ratio_ci": list(_interval(ratio, level)),
+        "acceptance_drop_ci": list(_interval(drop, level)),
+    }
 
 
 def group_metrics(
@@ -193,6 +269,7 @@ def summarize(
     dark_deg: float = 120.0,
     n_boot: int = 0,
     level: float = 0.95,
+    body_points: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Metrics for the lighting groups and range bins (module docstring).
 
@@ -208,8 +285,10 @@ def summarize(
         Sun-angle thresholds of the well-lit and poorly lit groups.
     n_boot, level
         State-bootstrap replicates and interval coverage (``n_boot = 0``: no intervals).
+    body_points
+        The target's keypoints ``[K, 3]`` (default: the shipped target's).
     """
-    err, visible = keypoint_errors_of(rows, camera_matrix, image_size)
+    err, visible = keypoint_errors_of(rows, camera_matrix, image_size, body_points)
     sun = np.degrees(rows["sun_angle_rad"].to_numpy(float))
     lit, dark = sun < lit_deg, sun > dark_deg
     rng = rows["range_m"].to_numpy(float)
@@ -237,6 +316,24 @@ def summarize(
     reasons = rows.loc[~rows["ok"].to_numpy(bool), "reason"].value_counts()
     out["rejections"] = {str(r): int(c) for r, c in reasons.items()}
     out["state_dependence"] = state_dependence(out)
+    if n_boot > 0:
+        ok = rows["ok"].to_numpy(bool)
+        rel = rows["z_norm"].to_numpy(float) / rng
+        states = rows["state_index"].to_numpy(int)
+        dep = out["state_dependence"]
+
+        def contrast(worse: np.ndarray, better: np.ndarray) -> dict[str, list[float]]:
+            if not (worse & ok).any() or not (better & ok).any():
+                return {}
+            return bootstrap_contrast(rel, ok, states, worse, better, n_boot, level)
+
+        dep["poorly_vs_well_lit"].update(contrast(dark, lit))
+        if "far_vs_near" in dep:
+            far_lo, far_hi = range_edges[-2], range_edges[-1]
+            near_lo, near_hi = range_edges[0], range_edges[1]
+            dep["far_vs_near"].update(
+                contrast((rng >= far_lo) & (rng < far_hi), (rng >= near_lo) & (rng < near_hi))
+            )
     return out
 
 

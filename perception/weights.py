@@ -7,6 +7,11 @@ File layout: the network's ``state_dict`` tensors, plus string metadata
 - ``keypoints``: JSON list of keypoint names, in heatmap order,
 - ``image_size``: JSON ``[height, width]`` the network was trained on,
 - ``provenance``: JSON object (dataset path and manifest hash, seed, epochs, command, metrics).
+  Two of its fields keep evaluations honest: ``dataset_root_seeds``, the root seeds of every
+  render set the weights were trained on (the init model's included), and
+  ``selection_root_seeds``, the root seeds of every set used to choose anything about the model
+  or its sensor (settings, architecture, epochs); ``perception eval`` refuses both as test seeds.
+  :func:`rewrite_provenance` records new ones without touching the tensors.
 
 Loading checks the format tag and the types and bounds of the metadata (at most
 :data:`MAX_KEYPOINTS` keypoints, image sides in :data:`IMAGE_SIDE_RANGE`, so a crafted file
@@ -34,6 +39,10 @@ MAX_KEYPOINTS = 256
 """Most keypoints a weights file may declare (the shipped target has 17)."""
 IMAGE_SIDE_RANGE = (16, 4096)
 """Smallest and largest image side (pixels) a weights file may declare."""
+SELECTION_SEEDS = "selection_root_seeds"
+"""Provenance key: root seeds of the sets used for selection (module docstring)."""
+SEED_KEYS = ("dataset_root_seeds", SELECTION_SEEDS)
+"""Provenance keys that, when present, must be lists of non-negative integer seeds."""
 
 
 @dataclass(frozen=True)
@@ -56,6 +65,21 @@ class ModelInfo:
     keypoints: tuple[str, ...]
     image_size: tuple[int, int]
     provenance: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def training_seeds(self) -> list[int]:
+        """Root seeds of the training render sets (``dataset_root_seeds``, else the single
+        ``dataset_root_seed`` of older files; ``[]`` when neither is recorded)."""
+        seeds = self.provenance.get("dataset_root_seeds")
+        if seeds is None:
+            one = self.provenance.get("dataset_root_seed")
+            seeds = [] if one is None else [one]
+        return [int(s) for s in seeds]
+
+    @property
+    def selection_seeds(self) -> list[int]:
+        """Root seeds of the validation sets the model and its sensor were chosen on."""
+        return [int(s) for s in self.provenance.get(SELECTION_SEEDS, [])]
 
 
 def save_weights(path: Path, net: KeypointNet, info: ModelInfo) -> None:
@@ -136,7 +160,38 @@ def info_from_metadata(meta: dict[str, str]) -> ModelInfo:
     provenance = _json_field(meta, "provenance", "{}")
     if not isinstance(provenance, dict):
         raise ValueError("'provenance' must be a JSON object")
+    for key in SEED_KEYS:
+        seeds = provenance.get(key, [])
+        if not isinstance(seeds, list) or not all(type(v) is int and v >= 0 for v in seeds):
+            raise ValueError(f"'provenance.{key}' must be a list of non-negative integers")
     return ModelInfo(architecture, tuple(keypoints), (size[0], size[1]), provenance)
+
+
+def rewrite_provenance(path: Path, provenance: dict[str, Any]) -> None:
+    """Replace the provenance of the weights file ``path``, keeping its tensors and other
+    metadata byte for byte (written to a temporary file, then renamed over ``path``).
+
+    Raises
+    ------
+    ValueError
+        If ``path`` is a symbolic link, is not a keypoint weights file, or the new provenance is
+        malformed (checked as :func:`info_from_metadata` does before anything is written).
+    """
+    path = Path(path)
+    if path.is_symlink():
+        raise ValueError(f"{path} is a symbolic link; give the weights file itself")
+    read_info(path)
+    try:
+        with safe_open(str(path), framework="pt") as fh:
+            meta = dict(fh.metadata())
+            tensors = {name: fh.get_tensor(name) for name in fh.keys()}
+    except SafetensorError as exc:
+        raise ValueError(f"{path} is corrupted ({exc})") from exc
+    meta["provenance"] = json.dumps(provenance, sort_keys=True)
+    info_from_metadata(meta)
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(tensors, str(tmp), metadata=meta)
+    tmp.replace(path)
 
 
 def load_weights(

@@ -45,11 +45,13 @@ COMMANDS = (
     "measure",
     "perception train",
     "perception eval",
+    "perception record-selection",
     "envelope fit",
     "envelope show",
     "plan dubins",
     "plan rendezvous",
     "pipeline",
+    "perception build",
 )
 
 TINY_MEASURE = """samples_per_state = 3
@@ -826,6 +828,68 @@ CASES: list[Case] = [
     ),
     Case("perception eval", "unknown key", E + " --config {d}/c.toml", cfg("epochs = 3\n")),
     Case("perception eval", "--out is a file", "perception eval --out {d}/c.toml", cfg("")),
+    Case("perception eval", "--seed of the model's selection (validation)", E + " --seed 7002"),
+    Case("perception eval", "test set too small (one seed)", E + " --seed 9101"),
+    Case(
+        "perception eval",
+        "test set below min_well_lit",
+        E + " --config {d}/c.toml",
+        cfg("min_well_lit = 5000\n"),
+    ),
+    Case(
+        "perception eval",
+        "root_seeds repeated",
+        E + " --config {d}/c.toml",
+        cfg("root_seeds = [9101, 9101]\n"),
+    ),
+    Case(
+        "perception eval", "root_seeds empty", E + " --config {d}/c.toml", cfg("root_seeds = []\n")
+    ),
+    Case("perception eval", "n_boot 10", E + " --config {d}/c.toml", cfg("n_boot = 10\n")),
+    Case("perception eval", "level 1", E + " --config {d}/c.toml", cfg("level = 1.0\n")),
+    Case(
+        "perception eval",
+        "--model selection seeds malformed",
+        E + " --model {d}/m.safetensors",
+        {},
+        weights(meta={"provenance": json.dumps({"selection_root_seeds": "7001"})}),
+    ),
+    # ------------------------------------------------------------- perception record-selection
+    Case(
+        "perception record-selection",
+        "no --seed",
+        "perception record-selection --model {d}/m.safetensors",
+        {},
+        weights(),
+    ),
+    Case(
+        "perception record-selection",
+        "--model missing",
+        "perception record-selection --model {d}/none.safetensors --seed 7",
+    ),
+    Case(
+        "perception record-selection",
+        "--model not a weights file",
+        "perception record-selection --model {d}/m.safetensors --seed 7",
+        {"m.safetensors": "{}"},
+    ),
+    Case(
+        "perception record-selection",
+        "--seed negative",
+        "perception record-selection --model {d}/m.safetensors --seed -3",
+        {},
+        weights(),
+    ),
+    Case(
+        "perception record-selection",
+        "--model a symbolic link",
+        "perception record-selection --model {d}/link.safetensors --seed 7",
+        {},
+        lambda c: (
+            _weights(c.d / "m.safetensors"),
+            (c.d / "link.safetensors").symlink_to(c.d / "m.safetensors"),
+        ),
+    ),
     # ------------------------------------------------------------------------- envelope fit
     Case("envelope fit", "--form not a choice", F + " --form cubic"),
     Case("envelope fit", "--holdout not a number", F + " --holdout half"),
@@ -1171,6 +1235,144 @@ CASES: list[Case] = [
         symlinked_report,
     ),
 ]
+
+
+# ----------------------------------------------------------------------------- target cases
+WING = REPO / "data" / "target" / "single_wing"
+WING_SCENE = (
+    f'[scene]\ntarget = "{WING}/single_wing.obj"\ntarget_keypoints = "{WING}/keypoints.json"\n'
+)
+MEASURE_SMOKE = (REPO / "data" / "configs" / "measure_smoke.toml").read_text()
+B = "perception build --config {d}/c.toml --out {d}/out"
+
+
+def target_config(scene: str, files: dict[str, str] | None = None) -> Callable[[Ctx], None]:
+    """Write ``c.toml`` (the smoke render config plus ``[scene]`` lines, ``{d}`` replaced by the
+    case folder) and ``files`` into the case folder."""
+
+    def setup(c: Ctx) -> None:
+        for name, text in (files or {}).items():
+            (c.d / name).write_text(text)
+        (c.d / "c.toml").write_text(SMOKE + "\n[scene]\n" + scene.replace("{d}", str(c.d)))
+
+    return setup
+
+
+def far_keypoints() -> str:
+    data = json.loads((WING / "keypoints.json").read_text())
+    data["keypoints"][3]["position"] = [0.0, 0.0, 3.0]
+    return json.dumps(data)
+
+
+TARGET_CASES: list[Case] = [
+    Case(
+        "render",
+        "target of an unknown format",
+        R,
+        setup=target_config('target = "{d}/t.stl"\n', {"t.stl": "solid x\n"}),
+    ),
+    Case("render", "target file missing", R, setup=target_config('target = "{d}/none.obj"\n')),
+    Case(
+        "render",
+        "target mesh without faces",
+        R,
+        setup=target_config('target = "{d}/t.obj"\n', {"t.obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\n"}),
+    ),
+    Case(
+        "render",
+        "target keypoints file missing",
+        R,
+        setup=target_config(
+            f'target = "{WING}/single_wing.obj"\ntarget_keypoints = "{{d}}/none.json"\n'
+        ),
+    ),
+    Case(
+        "render",
+        "target primitives without keypoints",
+        R,
+        setup=target_config(
+            'target = "{d}/t.json"\n', {"t.json": '{"name": "x", "parts": [], "keypoints": []}'}
+        ),
+    ),
+    Case(
+        "render",
+        "target keypoint far from the surface",
+        R,
+        setup=target_config(
+            f'target = "{WING}/single_wing.obj"\ntarget_keypoints = "{{d}}/kp.json"\n',
+            {"kp.json": far_keypoints()},
+        ),
+    ),
+    Case(
+        "render",
+        "target scale degenerate (mm on a metre mesh)",
+        R,
+        setup=target_config(f'target = "{WING}/single_wing.obj"\ntarget_units = "mm"\n'),
+    ),
+    Case(
+        "render",
+        "target units unknown",
+        R,
+        setup=target_config(f'target = "{WING}/single_wing.obj"\ntarget_units = "inch"\n'),
+    ),
+    Case("measure", "model trained on another target", M, cfg(MEASURE_SMOKE + WING_SCENE)),
+    Case(
+        "perception eval",
+        "model trained on another target",
+        E + " --config {d}/c.toml",
+        cfg(WING_SCENE),
+    ),
+    Case(
+        "pipeline", "model trained on another target", P + " --config {d}/c.toml", cfg(WING_SCENE)
+    ),
+    Case("perception build", "no --out", "perception build --config {d}/c.toml"),
+    Case(
+        "perception build",
+        "config missing",
+        "perception build --config {d}/none.toml --out {d}/out",
+    ),
+    Case("perception build", "no phases", B, cfg("workers = 0\n")),
+    Case("perception build", "unknown phase key", B, cfg('[[phases]]\nname = "a"\nepochs = 3\n')),
+    Case("perception build", "phase name with a slash", B, cfg('[[phases]]\nname = "a/b"\n')),
+    Case(
+        "perception build",
+        "two phases of one name",
+        B,
+        cfg('[[phases]]\nname = "a"\n[[phases]]\nname = "a"\n'),
+    ),
+    Case(
+        "perception build",
+        "phase render config missing",
+        B,
+        cfg('[[phases]]\nname = "a"\nrender = "none.toml"\n'),
+    ),
+    Case(
+        "perception build",
+        "unknown render option in a phase",
+        B,
+        cfg('[[phases]]\nname = "a"\n[phases.render_options]\ncolour = 1\n'),
+    ),
+    Case(
+        "perception build",
+        "training seed is an eval seed",
+        B,
+        cfg('[[phases]]\nname = "a"\n[phases.render_options]\nroot_seed = 9101\n'),
+    ),
+    Case(
+        "perception build",
+        "target of an unknown format",
+        B,
+        cfg('[scene]\ntarget = "t.stl"\n[[phases]]\nname = "a"\n'),
+    ),
+    Case(
+        "perception build",
+        "--out holds other files",
+        B,
+        cfg('[[phases]]\nname = "a"\n'),
+        mkdirs("out", files={"out/notes.md": "mine"}),
+    ),
+]
+CASES += TARGET_CASES
 
 
 # ------------------------------------------------------------------------------------ running

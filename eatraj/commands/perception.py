@@ -2,11 +2,15 @@
 
 ``train`` fits the keypoint CNN on a render dataset (``eatraj render``) and writes
 ``model.safetensors``, ``summary.json`` and ``training.png`` (checkpoints every epoch; running
-the same command again resumes). ``eval`` renders a fresh held-out set (a root seed never used
-for the model's training data), runs the detector and PnP on it with the measurement job, and
-writes ``summary.json`` (keypoint errors, acceptance and relative position errors for well-lit
-and poorly lit states and by range), ``errors.png`` and the measurement rows in
-``measurements/``. See docs/perception.md.
+the same command again resumes). ``eval`` renders a fresh test set (root seeds never used for
+the model's training data nor for choosing the model or its settings: the model file records
+both, ``dataset_root_seeds`` and ``selection_root_seeds``), pools the seeds, runs the detector and
+PnP on it with the measurement job, and writes ``summary.json`` (keypoint errors, acceptance and
+relative position errors for well-lit and poorly lit states and by range, with state-bootstrap
+95 % intervals), ``record.json`` (the same numbers in the layout of ``data/models/*.eval.json``),
+``errors.png`` and the measurement rows in ``measurements/seed-S/``. ``--validation`` measures on
+selection seeds instead and labels the result so. ``record-selection`` adds selection seeds to a
+model file. See docs/perception.md.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from typing import Any, Literal
 from eatraj.config import config_hash, resolve, to_dict
 from eatraj.job_options import add_job_arguments, check_job_fields, job_config, job_overrides
 from eatraj.outputs import RunWriter, package_version
+from eatraj.perception_build import register_build
 from perception.options import DetectorConfig, PnPConfig, TrainConfig
 from perception.shipped import DEFAULT_MODEL
 from render.grids import GridConfig
@@ -40,15 +45,29 @@ def _eval_grid() -> GridConfig:
     )
 
 
+TEST_ROOT_SEEDS = (9101, 9102, 9103)
+"""The default test set's root seeds (fresh: used for neither training nor selection)."""
+
+
 @dataclass(frozen=True)
 class EvalConfig:
-    """Options of ``eatraj perception eval`` (TOML keys; see docs/perception.md)."""
+    """Options of ``eatraj perception eval`` (TOML keys; see docs/perception.md).
+
+    ``root_seeds`` are pooled (each renders the grid once; the samples of a state join its
+    cluster in the bootstrap); ``min_well_lit`` is the fewest well-lit samples a test set may
+    have (the issue's 1300; on the default grid 220 well-lit states x 2 samples x 3 seeds =
+    1320 give a 95 % interval of the well-lit median of about +-0.12 point of range);
+    ``n_boot`` and ``level`` set the bootstrap intervals.
+    """
 
     model: Path | None = None
     grid: GridConfig = field(default_factory=_eval_grid)
     scene: SceneConfig = field(default_factory=SceneConfig)
     samples_per_state: int = 2
-    root_seed: int = 7001
+    root_seeds: list[int] = field(default_factory=lambda: list(TEST_ROOT_SEEDS))
+    min_well_lit: int = 1300
+    n_boot: int = 2000
+    level: float = 0.95
     shard_size: int = 64
     range_edges_m: list[float] = field(default_factory=lambda: [8.0, 16.0, 24.0, 32.0, 40.0])
     lit_deg: float = 60.0
@@ -63,6 +82,19 @@ class EvalConfig:
         check_job_fields(self)
         if not 0 < self.lit_deg <= self.dark_deg < 180:
             raise ValueError("need 0 < lit_deg <= dark_deg < 180")
+        if not self.root_seeds:
+            raise ValueError("root_seeds: give at least one seed")
+        if any(s < 0 for s in self.root_seeds):
+            raise ValueError("root_seeds must be non-negative")
+        repeated = sorted({s for s in self.root_seeds if self.root_seeds.count(s) > 1})
+        if repeated:
+            raise ValueError(f"root_seeds: seed {repeated[0]} is given twice")
+        if self.min_well_lit < 0:
+            raise ValueError("min_well_lit must be non-negative")
+        if self.n_boot < 100:
+            raise ValueError("n_boot must be at least 100")
+        if not 0 < self.level < 1:
+            raise ValueError("level must be in (0, 1)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -87,39 +119,79 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--epochs", type=int, default=None, help="training epochs")
     train.add_argument("--seed", type=int, default=None, help="training seed")
     train.add_argument("--init", type=Path, default=None, help="start from this model's weights")
+    train.add_argument(
+        "--selection-seed",
+        type=int,
+        action="append",
+        default=None,
+        help="root seed of a validation set this run's settings were chosen on (repeatable; "
+        "recorded in the model with the init model's)",
+    )
     train.set_defaults(func=train_handler)
     evaluate = sub.add_parser(
         "eval",
-        help="evaluate a model on a fresh held-out render set",
-        description="Render a held-out set (a seed never used in the model's training), run "
-        "keypoints + PnP and write summary.json with keypoint errors, PnP acceptance and "
-        "relative position errors for well-lit and poorly lit states and by range.",
+        help="evaluate a model on a fresh test render set",
+        description="Render a test set (root seeds used neither in the model's training nor "
+        "in its selection, pooled), run keypoints + PnP and write summary.json with keypoint "
+        "errors, PnP acceptance and relative position errors for well-lit and poorly lit "
+        "states and by range, with state-bootstrap intervals.",
     )
     evaluate.add_argument("--model", type=Path, default=None, help="weights file")
     evaluate.add_argument("--out", type=Path, required=True, help="run directory")
     evaluate.add_argument("--config", type=Path, default=None, help="TOML file (eval options)")
-    evaluate.add_argument("--seed", type=int, default=None, help="root seed of the eval set")
+    evaluate.add_argument(
+        "--seed",
+        type=int,
+        action="append",
+        default=None,
+        help="root seed of the eval set (repeatable: the seeds are pooled; replaces root_seeds)",
+    )
+    evaluate.add_argument(
+        "--validation",
+        action="store_true",
+        help="measure on validation (selection) seeds: no test-set size check, no target verdict",
+    )
     add_job_arguments(evaluate)
     evaluate.set_defaults(func=eval_handler)
+    record = sub.add_parser(
+        "record-selection",
+        help="record validation seeds in a model file",
+        description="Add root seeds of validation sets that were used to choose the model or "
+        "its sensor settings to the model file's selection_root_seeds (the tensors are kept; "
+        "`perception eval` then refuses them as test seeds).",
+    )
+    record.add_argument("--model", type=Path, required=True, help="weights file (rewritten)")
+    record.add_argument(
+        "--seed", type=int, action="append", required=True, help="validation root seed"
+    )
+    record.set_defaults(func=record_selection_handler)
+    register_build(sub)
 
 
-def _training_provenance(cfg: TrainConfig, data: Any, history: list[dict]) -> dict[str, Any]:
-    """The model file's provenance: dataset, its root seeds (with the init model's), command."""
-    from perception.weights import read_info
+def _training_provenance(
+    cfg: TrainConfig, data: Any, history: list[dict], selection_seeds: list[int] | None = None
+) -> dict[str, Any]:
+    """The model file's provenance: dataset, its root seeds and the selection seeds (each with
+    the init model's), command."""
+    from perception.weights import SELECTION_SEEDS, read_info
     from render.manifest import Dataset
 
     manifest = Dataset.read_manifest(Path(cfg.data))
     seeds = [int(manifest["job"]["root_seed"])]
+    selection = set(selection_seeds or [])
     if cfg.init is not None:
-        init_prov = read_info(cfg.init).provenance
-        seeds += init_prov.get("dataset_root_seeds") or [init_prov.get("dataset_root_seed")]
+        init_info = read_info(cfg.init)
+        seeds += init_info.training_seeds
+        selection |= set(init_info.selection_seeds)
     return {
         "dataset": str(cfg.data),
         "dataset_manifest_hash": data.manifest_hash,
         "dataset_root_seed": manifest["job"]["root_seed"],
         "dataset_root_seeds": seeds,
+        SELECTION_SEEDS: sorted(selection),
         "init": None if cfg.init is None else str(cfg.init),
         "dataset_rows": len(data.images),
+        "target_sha256": data.target_sha256 or None,
         "config": to_dict(cfg),
         "command": shlex.join(["eatraj", *sys.argv[1:]]),
         "history": history,
@@ -149,7 +221,7 @@ def train_handler(args: argparse.Namespace) -> int:
     ).hexdigest()
     start = time.perf_counter()
     net, history = train(data, args.out, cfg, digest)
-    provenance = _training_provenance(cfg, data, history)
+    provenance = _training_provenance(cfg, data, history, getattr(args, "selection_seed", None))
     info = ModelInfo(ARCHITECTURE, data.keypoint_names, data.image_size, provenance)
     with RunWriter(args.out) as run:
         save_weights(run.path("model.safetensors"), net, info)
@@ -180,46 +252,181 @@ def train_handler(args: argparse.Namespace) -> int:
     return 0
 
 
-EVAL_TARGETS = {"well_lit_acceptance_min": 0.95, "well_lit_rel_median_max": 0.015}
-"""The shipped model's targets on well-lit held-out states (docs/perception.md)."""
+EVAL_TARGETS = {
+    "well_lit_acceptance_min": 0.95,
+    "well_lit_rel_median_max": 0.015,
+    "well_lit_rel_median_ci_high_max": 0.016,
+}
+"""The shipped model's targets on the well-lit test states (docs/perception.md): acceptance,
+median ``||z|| / range`` and the upper end of its bootstrap interval."""
 
 MODEL_PROVENANCE_KEYS = (
     "dataset",
     "dataset_root_seeds",
+    "selection_root_seeds",
     "dataset_manifest_hash",
     "command",
     "init",
 )
 
 
+def check_eval_seeds(seeds: list[int], info: Any, validation: bool = False) -> None:
+    """Refuse eval seeds the model was trained on, and (unless ``validation``) seeds it was
+    selected on (``info``: the model's :class:`~perception.weights.ModelInfo`).
+
+    Raises
+    ------
+    ValueError
+        Naming the first such seed and the recorded seeds.
+    """
+    train = info.training_seeds
+    for s in seeds:
+        if s in train:
+            raise ValueError(
+                f"root seed {s} is a seed of the model's training data ({sorted(train)}); "
+                "evaluate on fresh seeds"
+            )
+    if not validation:
+        for s in seeds:
+            if s in info.selection_seeds:
+                raise ValueError(
+                    f"root seed {s} was used to select the model or its settings (selection "
+                    f"seeds {sorted(info.selection_seeds)}); a test seed must be fresh "
+                    "(--validation measures on it as a validation set)"
+                )
+
+
+def expected_well_lit(cfg: EvalConfig) -> tuple[int, int]:
+    """Well-lit samples ``n`` the test set will have and its well-lit states ``k``, from the
+    grid's Sun angles before anything is rendered: ``n = k * samples_per_state * seeds``."""
+    import numpy as np
+
+    from render.grids import states_from_grid
+
+    p = states_from_grid(cfg.grid)[:, :3]
+    k = int((np.degrees(cfg.scene.sun.sun_angle(p)) < cfg.lit_deg).sum())
+    return k * cfg.samples_per_state * len(cfg.root_seeds), k
+
+
+def check_test_size(cfg: EvalConfig) -> None:
+    """Refuse a test set with fewer expected well-lit samples than ``cfg.min_well_lit``."""
+    n, k = expected_well_lit(cfg)
+    if n < cfg.min_well_lit:
+        raise ValueError(
+            f"test set too small: {n} well-lit samples ({k} well-lit states x "
+            f"{cfg.samples_per_state} samples x {len(cfg.root_seeds)} "
+            f"seed{'s' if len(cfg.root_seeds) != 1 else ''}), fewer than min_well_lit = "
+            f"{cfg.min_well_lit} of the test protocol; add seeds or samples_per_state"
+        )
+
+
+def eval_targets(well_lit: dict[str, Any], validation: bool) -> dict[str, Any]:
+    """:data:`EVAL_TARGETS` and whether the well-lit group meets them (``None`` on a
+    validation set: the verdict belongs to the test protocol)."""
+    acc = well_lit.get("acceptance", 0.0)
+    median = well_lit.get("rel_median")
+    ci = well_lit.get("rel_median_ci")
+    met = (
+        median is not None
+        and ci is not None
+        and acc >= EVAL_TARGETS["well_lit_acceptance_min"]
+        and median <= EVAL_TARGETS["well_lit_rel_median_max"]
+        and ci[1] <= EVAL_TARGETS["well_lit_rel_median_ci_high_max"]
+    )
+    return EVAL_TARGETS | {"met": None if validation else bool(met)}
+
+
+def _eval_command(args: argparse.Namespace) -> str:
+    """The command that reproduces an eval record (its ``--out`` left as ``DIR``)."""
+    argv = ["eatraj", "perception", "eval"]
+    if args.config is not None:
+        argv += ["--config", str(args.config)]
+    if args.model is not None:
+        argv += ["--model", str(args.model)]
+    for s in args.seed or []:
+        argv += ["--seed", str(s)]
+    if args.validation:
+        argv.append("--validation")
+    return shlex.join([*argv, "--out", "DIR"])
+
+
+def _eval_record(
+    args: argparse.Namespace, cfg: EvalConfig, model: Path, n_rows: int, metrics: dict
+) -> dict[str, Any]:
+    """``record.json``: the metrics and targets with what produced them, without paths or
+    timings (the layout of ``data/models/*.eval.json``; same command, same bytes)."""
+    from perception.measure import file_sha256
+
+    return {
+        "protocol": "validation" if args.validation else "test",
+        **metrics,
+        "targets": eval_targets(metrics["well_lit"], args.validation),
+        "source": {
+            "command": _eval_command(args),
+            "eval_root_seeds": list(cfg.root_seeds),
+            "rows": n_rows,
+            "n_boot": cfg.n_boot,
+            "level": cfg.level,
+            "model_sha256": file_sha256(model),
+            "scene_sun": to_dict(cfg.scene.sun),
+            "pnp": to_dict(cfg.pnp),
+            "detector": to_dict(cfg.detector),
+        },
+    }
+
+
 def _eval_summary(
-    cfg: EvalConfig, model: Path, info: Any, data_dir: Path, result: Any, metrics: dict
+    args: argparse.Namespace,
+    cfg: EvalConfig,
+    model: Path,
+    info: Any,
+    results: dict[int, Any],
+    metrics: dict,
 ) -> dict[str, Any]:
     """``summary.json`` of ``perception eval``: model, eval set, metrics and targets."""
-    lit = metrics["well_lit"]
-    met = (
-        lit.get("acceptance", 0) >= EVAL_TARGETS["well_lit_acceptance_min"]
-        and (lit.get("rel_median") or 1.0) <= EVAL_TARGETS["well_lit_rel_median_max"]
-    )
     return {
         "version": package_version(),
+        "protocol": "validation" if args.validation else "test",
         "config": to_dict(cfg),
         "model": str(model),
         "model_provenance": {k: info.provenance.get(k) for k in MODEL_PROVENANCE_KEYS},
         "eval_set": {
-            "dir": str(data_dir),
-            "rows": result.n_rows,
-            "root_seed": cfg.root_seed,
-            "manifest_hash": result.manifest.get("job_hash"),
-            "seconds": result.seconds,
+            "root_seeds": list(cfg.root_seeds),
+            "rows": sum(r.n_rows for r in results.values()),
+            "expected_well_lit": expected_well_lit(cfg)[0],
+            "seeds": {
+                str(s): {
+                    "dir": str(_seed_dir(args.out, s)),
+                    "rows": r.n_rows,
+                    "manifest_hash": r.manifest.get("job_hash"),
+                    "seconds": r.seconds,
+                }
+                for s, r in results.items()
+            },
         },
         **metrics,
-        "targets": EVAL_TARGETS | {"met": bool(met)},
+        "targets": eval_targets(metrics["well_lit"], args.validation),
     }
 
 
+def _seed_dir(out: Path, seed: int) -> Path:
+    return Path(out) / "measurements" / f"seed-{seed}"
+
+
+def _pct(group: dict[str, Any], key: str = "rel_median") -> str:
+    """``1.66% [1.58, 1.75]``: a group's median (or acceptance) with its interval, in %."""
+    value, ci = group.get(key), group.get(f"{key}_ci")
+    if value is None:
+        return "n/a"
+    text = f"{100 * value:.2f}%"
+    return text + (f" [{100 * ci[0]:.2f}, {100 * ci[1]:.2f}]" if ci else "")
+
+
 def eval_handler(args: argparse.Namespace) -> int:
-    """Render the held-out set with the measurement job and summarise the errors."""
+    """Check the seeds and the test set's size, render the set of each root seed with the
+    measurement job, pool them and summarise the errors with their intervals."""
+    import pandas as pd
+
     from perception.evaluate import summarize
     from perception.figures import errors_figure
     from perception.measure import run_measurement
@@ -229,49 +436,76 @@ def eval_handler(args: argparse.Namespace) -> int:
 
     overrides = {
         "model": args.model,
-        "root_seed": args.seed,
+        "root_seeds": args.seed,
         **job_overrides(args),
     }
     cfg = resolve(EvalConfig, args.config, overrides)
     model = cfg.model or DEFAULT_MODEL
     _, info = load_weights(model)
-    train_seeds = info.provenance.get("dataset_root_seeds") or [
-        info.provenance.get("dataset_root_seed")
-    ]
-    if cfg.root_seed in train_seeds:
-        raise ValueError(
-            f"root_seed {cfg.root_seed} is a seed of the model's training data "
-            f"({train_seeds}); evaluate on a fresh seed"
-        )
+    check_eval_seeds(cfg.root_seeds, info, args.validation)
+    if not args.validation:
+        check_test_size(cfg)
     cam = cfg.scene.camera
-    spec = JobSpec(states_from_grid(cfg.grid), cfg.samples_per_state, cfg.root_seed, cfg.shard_size)
-    data_dir = Path(args.out) / "measurements"
-    result = run_measurement(
-        spec,
-        data_dir,
-        model,
-        cfg.scene,
-        cfg.pnp,
-        cfg.detector,
-        engine=cfg.engine,
-        workers=cfg.workers,
-        scheduler=cfg.scheduler,
-        config=job_config(to_dict(cfg)),
-    )
-    rows = read_rows(data_dir)
+    states = states_from_grid(cfg.grid)
+    base = {k: v for k, v in job_config(to_dict(cfg)).items() if k != "root_seeds"}
+    results, frames = {}, []
+    for seed in cfg.root_seeds:
+        spec = JobSpec(states, cfg.samples_per_state, seed, cfg.shard_size)
+        results[seed] = run_measurement(
+            spec,
+            _seed_dir(args.out, seed),
+            model,
+            cfg.scene,
+            cfg.pnp,
+            cfg.detector,
+            engine=cfg.engine,
+            workers=cfg.workers,
+            scheduler=cfg.scheduler,
+            config=base | {"root_seed": seed},
+        )
+        frames.append(read_rows(_seed_dir(args.out, seed)).assign(root_seed=seed))
+    rows = pd.concat(frames, ignore_index=True)
     metrics = summarize(
-        rows, cfg.range_edges_m, cam.K, (cam.height, cam.width), cfg.lit_deg, cfg.dark_deg
+        rows,
+        cfg.range_edges_m,
+        cam.K,
+        (cam.height, cam.width),
+        cfg.lit_deg,
+        cfg.dark_deg,
+        n_boot=cfg.n_boot,
+        level=cfg.level,
+        body_points=cfg.scene.load_target().keypoints,
     )
-    lit = metrics["well_lit"]
+    summary = _eval_summary(args, cfg, model, info, results, metrics)
     with RunWriter(args.out) as run:
         errors_figure(rows, (cfg.lit_deg, cfg.dark_deg), run.path("errors.png"))
-        run.write_json("summary.json", _eval_summary(cfg, model, info, data_dir, result, metrics))
-    dark_ratio = metrics["state_dependence"]["poorly_vs_well_lit"]["rel_median_ratio"]
+        run.write_json("summary.json", summary)
+        run.write_json("record.json", _eval_record(args, cfg, model, len(rows), metrics))
+    lit, dark = metrics["well_lit"], metrics["poorly_lit"]
+    dep = metrics["state_dependence"]["poorly_vs_well_lit"]
+    ratio, ratio_ci = dep.get("rel_median_ratio"), dep.get("rel_median_ratio_ci")
+    ratio_text = "n/a" if ratio is None else f"{ratio:.2f}x"
+    if ratio is not None and ratio_ci:
+        ratio_text += f" [{ratio_ci[0]:.2f}, {ratio_ci[1]:.2f}]"
+    met = summary["targets"]["met"]
     print(
-        f"well-lit: acceptance {lit.get('acceptance', float('nan')):.3f}, median ||z||/range "
-        f"{100 * (lit.get('rel_median') or float('nan')):.2f}%; poorly lit: acceptance "
-        f"{metrics['poorly_lit'].get('acceptance', float('nan')):.3f}, median ||z||/range "
-        f"{100 * (metrics['poorly_lit'].get('rel_median') or float('nan')):.2f}% "
-        f"({dark_ratio or float('nan'):.2f}x) -> {Path(args.out) / 'summary.json'}"
+        f"{summary['protocol']} set ({len(rows)} samples, seeds {cfg.root_seeds}): well lit "
+        f"median ||z||/range {_pct(lit)}, acceptance {_pct(lit, 'acceptance')}; poorly lit "
+        f"{_pct(dark)} ({ratio_text}); targets "
+        f"{'n/a (validation)' if met is None else 'met' if met else 'not met'} "
+        f"-> {Path(args.out) / 'summary.json'}"
     )
+    return 0
+
+
+def record_selection_handler(args: argparse.Namespace) -> int:
+    """Add ``--seed`` values to the model file's ``selection_root_seeds`` (tensors kept)."""
+    from perception.weights import SELECTION_SEEDS, read_info, rewrite_provenance
+
+    if any(s < 0 for s in args.seed):
+        raise ValueError("--seed must be non-negative")
+    info = read_info(args.model)
+    seeds = sorted(set(info.selection_seeds) | set(args.seed))
+    rewrite_provenance(args.model, info.provenance | {SELECTION_SEEDS: seeds})
+    print(f"{args.model}: selection_root_seeds {seeds}")
     return 0
