@@ -161,6 +161,7 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
         frame = _node_frame(rows, lambdas, nodes, scenario.dt, Lambda_rows)
         frame.to_parquet(writer.path("measurements.parquet"), index=False)
     return {
+        "mode": "replay",
         "plans": per_plan,
         "comparison": _comparisons(lambdas, by_run),
         "inside": closed_loop.inside_share(rows, Lambda_rows),
