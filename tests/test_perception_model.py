@@ -1,10 +1,12 @@
 """The shipped models: load, and reproduce their recorded well-lit accuracy on a fresh render set.
 
-The recorded numbers are the well-lit group of ``eatraj perception eval`` on the default
-held-out set (``data/models/keypoint_cnn.eval.json``; for the dark-scene sensor of
-``data/configs/perception_dark.toml``, ``keypoint_cnn_dark.eval.json``). Here a small fresh set
-(its own root seed, 96 well-lit samples over the same ranges) must reproduce them within
-sampling tolerance.
+The recorded numbers are the well-lit group of ``eatraj perception eval`` on the default test
+protocol (root seeds 9101-9103 pooled; ``record.json`` of ``eatraj perception eval --out DIR
+--workers 2`` is ``data/models/keypoint_cnn.eval.json``; for the dark-scene sensor of
+``data/configs/perception_dark.toml``, ``keypoint_cnn_dark.eval.json``). The record must be of
+the model file as shipped (its SHA-256) and of seeds the model was neither trained nor selected
+on. Here a small fresh set (its own root seed, 96 well-lit samples over the same ranges) must
+reproduce the well-lit numbers within sampling tolerance.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from eatraj.commands.measure import DEFAULT_MODEL
 from eatraj.commands.perception import EvalConfig
 from eatraj.config import resolve
 from perception.evaluate import summarize
-from perception.measure import MeasureTask
+from perception.measure import MeasureTask, file_sha256
 from perception.weights import read_info
 from render.camera import Intrinsics
 from render.grids import spherical_grid
@@ -46,7 +48,24 @@ def test_shipped_model_metadata(name: str, seeds: set[int]) -> None:
     assert info.keypoints == load_target().keypoint_names
     assert tuple(info.image_size) == (128, 128)
     assert set(info.provenance["dataset_root_seeds"]) == seeds
+    assert info.selection_seeds == [7001, 7002, 7003]
     assert model.stat().st_size < 5_000_000
+
+
+@pytest.mark.parametrize("name", ["default", "dark"])
+def test_recorded_eval_is_of_this_model_on_test_seeds(name: str) -> None:
+    model = _model(SENSORS[name])
+    record = json.loads(model.with_suffix(".eval.json").read_text())
+    info = read_info(model)
+    assert record["protocol"] == "test"
+    assert record["source"]["model_sha256"] == file_sha256(model)
+    seeds = record["source"]["eval_root_seeds"]
+    assert seeds == list(SENSORS[name].root_seeds)
+    assert not set(seeds) & set(info.training_seeds + info.selection_seeds)
+    lit = record["well_lit"]
+    assert lit["n"] >= 1300
+    assert lit["rel_median_ci"][0] <= lit["rel_median"] <= lit["rel_median_ci"][1]
+    assert lit["acceptance_ci"][0] <= lit["acceptance"] <= lit["acceptance_ci"][1]
 
 
 @pytest.fixture(scope="module", params=["default", "dark"])
