@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from _tiny_data import run_cli
+from _tiny_data import render_tiny, run_cli
 from safetensors.torch import load_file
 
 from eatraj.commands.perception import (
@@ -214,3 +214,20 @@ def test_record_selection_keeps_the_tensors(tmp_path: Path, capsys) -> None:
     with pytest.raises(ValueError, match="selection_root_seeds' must be a list"):
         rewrite_provenance(path, {SELECTION_SEEDS: ["a"]})
     assert read_info(path).selection_seeds == [5, 11]
+
+
+def test_training_records_selection_seeds_with_the_init_models(tmp_path: Path, capsys) -> None:
+    data = render_tiny(tmp_path / "ds", capsys)  # root seed 5
+    init = tmp_path / "init.safetensors"
+    info = _info([3], [7001])
+    save_weights(init, KeypointNet(len(info.keypoints)), info)
+    (tmp_path / "t.toml").write_text(
+        "batch_size = 2\nholdout_fraction = 0.34\nmax_steps_per_epoch = 1\n"
+    )
+    argv = ["perception", "train", "--data", data, "--out", tmp_path / "run", "--epochs", "1"]
+    argv += ["--config", tmp_path / "t.toml", "--init", init, "--selection-seed", "7005"]
+    rc, _, err = run_cli(argv, capsys)
+    assert rc == 0, err
+    got = read_info(tmp_path / "run" / "model.safetensors")
+    assert got.training_seeds == [5, 3]
+    assert got.selection_seeds == [7001, 7005]
