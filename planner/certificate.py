@@ -131,7 +131,7 @@ def separation_multipliers(
     solve_path(problem, SDP_SOLVERS, StatusPolicy.INACCURATE, "certificate separation SDP")
     Rv = np.asarray(R.value, dtype=float).reshape(k, p, n)
     norms = np.linalg.norm(Rv, ord=2, axis=(1, 2))
-    return Rv / np.maximum(norms, 1.0)[:, None, None]
+    return Rv / (np.maximum(norms, 1.0) * (1.0 + 1e-12))[:, None, None]  # round-off margin
 
 
 def separation_matrix(B: np.ndarray, R: np.ndarray) -> np.ndarray:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import cvxpy as cp
 import numpy as np
 import pytest
+from scipy.optimize import minimize
 
 from planner.certificate import (
     CertificateSurrogate,
@@ -141,7 +142,6 @@ def test_separation_sdp_is_the_infimum_of_the_sum_of_norms() -> None:
     stacked = np.linalg.svd(B.reshape(-1, 6), compute_uv=False)[-1]
     assert lam <= sampled  # a lower bound of the infimum (step 4)
     assert lam > 3 * stacked  # and much tighter than sigma_min(O_T)
-    from scipy.optimize import minimize
 
     def N(z: np.ndarray) -> float:
         return float(np.linalg.norm(B @ (z / np.linalg.norm(z)), axis=-1).sum())

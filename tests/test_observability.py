@@ -12,9 +12,11 @@ from planner.observability import (
     D_lower,
     linearize,
     observability_factors,
+    optimized_D_O,
     sampled_D_O,
     surrogate_cvx,
     transition_products,
+    tube_distance,
 )
 from planner.sensors import LightSourceSensor, QuadraticSensor
 
@@ -128,3 +130,23 @@ def test_surrogate_is_dpp_in_a_trust_region_problem() -> None:
         assert prob.status == "optimal"
         base = surrogate_cvx(sensor, cp.Constant(X), fac.s1 * 0.1, fac.s2 * 0.1, "ball")[0]
         assert prob.value >= base.value - 1e-7  # the trust region contains dX = 0
+
+
+def test_optimized_D_O_improves_on_sampling_and_stays_on_the_sphere() -> None:
+    light = LightSourceSensor(K=5e-4, y_s=np.array([1.0, 0.0]), r0=1e-4, C=DUBINS.C)
+    model, X, U = _cw_trajectory()
+    quad = QuadraticSensor(np.diag([1.0, 1, 1, 0, 0, 0]) * 1e-4, np.zeros(6), 0.02)
+    improved = 0
+    for m, sensor, (Xc, Uc), eps in (
+        (DUBINS, light, _dubins_trajectory(0, T=30), 0.05),
+        (model, quad, (X, U), 0.5),
+        (model, quad, (X, U), 2.0),
+    ):
+        sampled = sampled_D_O(m, sensor, Xc, Uc, eps, n_samples=300)
+        value, d = optimized_D_O(m, sensor, Xc, Uc, eps, n_samples=300, starts=3)
+        assert np.linalg.norm(d) == pytest.approx(eps)
+        assert value <= sampled + 1e-12
+        Xd = m.rollout(Xc[0] + d, Uc)
+        assert float(tube_distance(sensor, m, Xc, Xd)) == pytest.approx(value, abs=1e-9)
+        improved += value < sampled - 1e-9
+    assert improved >= 1
