@@ -501,7 +501,7 @@ class CertificateSurrogate:
         if parts is None:
             raise ValueError(
                 "certificate surrogate: the envelope depends on states the output does not "
-                "measure (needs Q = C' Q_y C and b = C' b_y)"
+                "measure (needs Q = C' Q_y C and b = C' b_y; use bound_form = \"stacked\")"
             )
         self.sensor, self.eps, self.C = sensor, float(eps), model.C
         self.Q_y, self.b_y = parts
