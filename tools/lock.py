@@ -2,7 +2,8 @@
 
 Usage (from the repository root, with the project's venv)::
 
-    .venv/bin/python tools/lock.py            # resolve pyproject's ranges anew, write the lock
+    .venv/bin/python tools/lock.py            # add what pyproject now needs, keep the rest
+    .venv/bin/python tools/lock.py --upgrade  # resolve pyproject's ranges anew (newest)
     .venv/bin/python tools/lock.py --check    # exit 1 if the venv differs from the lock
 
 The lock is resolved by pip itself (``pip install --dry-run --ignore-installed --report``) for
@@ -35,10 +36,13 @@ def _canonical(name: str) -> str:
     return name.lower().replace("_", "-").replace(".", "-")
 
 
-def resolve() -> list[tuple[str, str, str]]:
-    """``[(name, version, sha256), ...]`` of a fresh install of the project, sorted by name."""
+def resolve(keep: dict[str, str]) -> list[tuple[str, str, str]]:
+    """``[(name, version, sha256), ...]`` of a fresh install of the project, sorted by name;
+    the versions in ``keep`` (name -> version) are held where the ranges still admit them."""
     with tempfile.TemporaryDirectory() as tmp:
         report = Path(tmp) / "report.json"
+        held = Path(tmp) / "held.txt"
+        held.write_text("".join(f"{n}=={v}\n" for n, v in keep.items()))
         cmd = [
             sys.executable,
             "-m",
@@ -53,6 +57,8 @@ def resolve() -> list[tuple[str, str, str]]:
             "-e",
             f"{ROOT}[dev]",
             "pip",
+            "-c",
+            str(held),
         ]
         subprocess.run(cmd, check=True, cwd=ROOT)
         entries = json.loads(report.read_text())["install"]
@@ -112,10 +118,11 @@ def check() -> int:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="compare the venv with the lock")
+    parser.add_argument("--upgrade", action="store_true", help="newest versions, not the lock's")
     args = parser.parse_args()
     if args.check:
         return check()
-    pins = resolve()
+    pins = resolve({} if args.upgrade or not LOCK.exists() else read_lock())
     LOCK.write_text(HEADER + "".join(f"{n}=={v} --hash=sha256:{h}\n" for n, v, h in pins))
     print(f"lock: wrote {LOCK.name} ({len(pins)} distributions)")
     return 0
