@@ -18,6 +18,9 @@ Determinism: the held-out split, the batch order and the augmentations of epoch 
 generators seeded by ``SeedSequence([seed, e])``; with ``torch.use_deterministic_algorithms`` and
 a fixed thread count, a run (and a resumed run) gives the same weights for the same seed.
 
+Init (``config.init``): the weights of a model of the same keypoints, or of a model of another
+target with as many keypoints (its heatmaps then learn the new target's keypoints, in order).
+
 Device: the CPU, or the GPU when torch finds one (:func:`training_device`); checkpoints and the
 returned network are on the CPU either way.
 
@@ -340,7 +343,10 @@ def train(
         log.info("resuming after epoch %d from %s", start, ckpt)
     elif config.init is not None:
         init_net, info = load_weights(config.init)
-        if tuple(info.keypoints) != tuple(data.keypoint_names):
+        other_target = info.provenance.get("target_sha256") != data.target_sha256
+        if tuple(info.keypoints) != tuple(data.keypoint_names) and not (
+            other_target and len(info.keypoints) == len(data.keypoint_names)
+        ):
             raise ValueError(f"init model {config.init} has other keypoints than the dataset")
         net.load_state_dict(init_net.state_dict())
         log.info("starting from the weights of %s", config.init)
