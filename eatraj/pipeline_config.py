@@ -64,8 +64,12 @@ class PipelineGrid(GridConfig):
 @dataclass(frozen=True)
 class PipelineEnvelope(EnvelopeOptions):
     """``[envelope]``: the envelope fit's options (:class:`envelope.options.EnvelopeOptions`,
-    those of ``eatraj envelope fit`` without ``data`` and ``out``) and defaults (``lp``, 20% held
-    out) with these changes: the per-state size is the 95% ``quantile`` of ``||z||`` instead of
+    those of ``eatraj envelope fit`` without ``data`` and ``out``) and defaults (20% held out)
+    with these changes: the envelope is calibrated (``calibrate``: the central ``lsq`` fit scaled
+    by split conformal on calibration states, so that ``P(||z|| <= Lambda(x)) >= 1 - alpha`` for
+    a state drawn like the measured ones; docs/envelope.md), mirror-symmetric in ``z`` (the
+    default Sun lies in the x-y plane; a declared axis along which the Sun has a component is
+    refused), and the per-state size is the 95% ``quantile`` of ``||z||`` instead of
     the ``max`` (the worst of 16 samples is set by rare PnP outliers, which are more frequent on
     the unlit side, so it exaggerates the lighting against the range; docs/pipeline.md has both
     outcomes); the quadratic is in the position only, because the image does not depend on the
@@ -75,10 +79,13 @@ class PipelineEnvelope(EnvelopeOptions):
     e.g. the unlit target far away) are left out of the fit and counted in the envelope stage's
     summary, instead of stopping the pipeline."""
 
+    form: Literal["lp", "lsq"] = "lsq"
     estimators: list[str] = field(default_factory=lambda: ["quantile"])
     coords: list[str] = field(default_factory=lambda: ["x0", "x1", "x2"])
     compare: bool = False
     empty_states: Literal["error", "drop"] = "drop"
+    calibrate: bool = True
+    symmetry: list[str] = field(default_factory=lambda: ["z"])
 
 
 @dataclass(frozen=True)
@@ -186,6 +193,14 @@ class PipelineConfig:
                 "plan.scenario.sun differs from scene.sun.direction; the pipeline plans with the "
                 "Sun it renders: set scene.sun.direction only"
             )
+        axes = {"x": 0, "y": 1, "z": 2}
+        for axis in self.envelope.symmetry:
+            if abs(sun[axes[axis]]) > 1e-9 * np.linalg.norm(sun):
+                raise ValueError(
+                    f"envelope.symmetry: a mirror in {axis} needs the Sun in the plane "
+                    f"{axis} = 0, but scene.sun.direction has {axis} = {sun[axes[axis]]:g}; "
+                    "drop the axis from envelope.symmetry"
+                )
 
     @property
     def model_path(self) -> Path:

@@ -176,7 +176,8 @@ PROSE: list[tuple[str, str, Callable[[], list[Any]]]] = [
     (
         "docs/pipeline.md",
         r"\| `\[envelope\]` \|[^\n]*\| `(\w+)`, `(\w+)`, holdout ([\d.]+), `coords = (\[[^\]]*\])`"
-        r", `compare = (\w+)`, `empty_states = (\"\w+\")` \|",
+        r", `compare = (\w+)`, `empty_states = (\"\w+\")`, `calibrate = (\w+)`, "
+        r"`alpha = ([\d.]+)`, `symmetry = (\[[^\]]*\])` \|",
         lambda: [
             _pipeline().envelope.estimators[0],
             _pipeline().envelope.form,
@@ -184,6 +185,9 @@ PROSE: list[tuple[str, str, Callable[[], list[Any]]]] = [
             _pipeline().envelope.coords,
             _pipeline().envelope.compare,
             _pipeline().envelope.empty_states,
+            _pipeline().envelope.calibrate,
+            _pipeline().envelope.alpha,
+            _pipeline().envelope.symmetry,
         ],
     ),
     (

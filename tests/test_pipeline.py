@@ -183,6 +183,24 @@ def test_bad_config_names_the_key(tmp_path: Path, capsys: pytest.CaptureFixture)
     assert "unknown config key 'envelope.data'" in capsys.readouterr().err
 
 
+def test_declared_mirror_must_hold_for_the_sun(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    # A Sun with a z component breaks the mirror in z that the default envelope imposes.
+    cfg = tmp_path / "sun.toml"
+    cfg.write_text("[scene.sun]\ndirection = [-1.0, 0.0, 0.5]\n")
+    out = tmp_path / "run"
+    assert main(["pipeline", "--config", str(cfg), "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "envelope.symmetry: a mirror in z needs the Sun" in err[0]
+    assert not out.exists()
+    cfg.write_text('[scene.sun]\ndirection = [-1.0, 0.0, 0.5]\n[envelope]\nsymmetry = ["y"]\n')
+    from eatraj.config import resolve
+    from eatraj.pipeline_config import PipelineConfig
+
+    assert resolve(PipelineConfig, cfg).envelope.symmetry == ["y"]
+
+
 @pytest.mark.slow
 def test_dask_engine_gives_the_same_numbers(tiny_run: Path, tmp_path: Path) -> None:
     out = tmp_path / "dask"
