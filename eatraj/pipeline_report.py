@@ -379,6 +379,15 @@ def _result_section(
     report.figure(path, "Planned trajectories with the keep-out sphere and the Sun")
 
 
+_STATISTIC_NOTE = (
+    "The per-state statistic is not the sub-Gaussian bound `psi2` (K sqrt(log(2/alpha)), K the "
+    "psi_2 norm of ||z||): it holds its coverage but, measured on a fresh measurement job, it is "
+    "10.0 times the per-state 95% quantile as the LP's input (quantile: 2.92), because PnP "
+    "outliers dominate E exp(||z||^2/K^2), and 4% looser than quantile after calibration "
+    "(docs/envelope.md, 'The sub-Gaussian statistic psi2')."
+)
+
+
 def _envelope_section(
     report: Report, run: RunWriter, out: Path, results: dict[str, Any], dpi: int
 ) -> None:
@@ -395,6 +404,8 @@ def _envelope_section(
         f"{_fmt(env['sample_coverage_holdout'], 4)}; min eig Q "
         f"{_fmt(env['min_eig_Q'], 3)}."
     )
+    if env["estimator"] != "psi2":
+        report.paragraph(_STATISTIC_NOTE)
     fit_png = out / env["figure"]
     if fit_png.is_file():
         path = run.path("envelope.png")
