@@ -99,7 +99,8 @@ def handler(args: argparse.Namespace) -> int:
         image_compression=cfg.image_compression,
     )
     rows = read_rows(args.out)
-    metrics = summarize(rows, cfg.range_edges_m, cam.K, (cam.height, cam.width))
+    body = cfg.scene.load_target().keypoints
+    metrics = summarize(rows, cfg.range_edges_m, cam.K, (cam.height, cam.width), body_points=body)
     states = per_state(rows)
     with RunWriter(args.out) as run:
         states.reset_index().to_parquet(run.path("per_state.parquet"), index=False)
