@@ -67,7 +67,11 @@ class SceneConfig:
         if not 1 <= self.supersample <= 4:
             raise ValueError("supersample must be in 1..4")
         check_camera(self.camera.width, self.camera.height, self.supersample)
-        if self.target is not None or self.target_keypoints is not None:
+        if any(
+            getattr(self, f.name) != f.default
+            for f in dataclasses.fields(self)
+            if f.name in TARGET_FIELDS
+        ):
             self.load_target()  # validate now: one error line before anything runs
 
     def load_target(self) -> Target:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -333,8 +334,15 @@ def load_target(
 
 
 def _side_files(path: Path) -> list[Path]:
-    """Files a target reads besides itself that can change (an OBJ's material files)."""
+    """Files a target reads besides itself that can change (materials; a URDF's meshes)."""
+    path = Path(path)
     try:
-        return _mtl_files(Path(path)) if Path(path).suffix.lower() == ".obj" else []
-    except OSError:
+        if path.suffix.lower() == ".obj":
+            return _mtl_files(path)
+        if path.suffix.lower() == ".urdf":
+            names = [m.get("filename", "") for m in ET.parse(path).getroot().iter("mesh")]
+            meshes = [path.parent / n.removeprefix("file://") for n in names]
+            return meshes + [m for f in meshes if f.is_file() for m in _mtl_files(f)]
+    except (OSError, ET.ParseError):
         return []
+    return []
