@@ -20,6 +20,12 @@ of the two steps it ends, evaluated on the SCvx reference at :data:`SAMPLES` ins
 the plan, and the factor covers the last step's change). Then ``min r(t) >= d + (SAFETY - 1)
 dip >= d`` on the whole trajectory. :func:`intersample_margin` (100 instants per step) verifies
 it on the returned plan.
+
+Under estimation error (the scenario's ``keepout_delta``) a chance margin from the plan's
+predicted closed-loop dispersion (:mod:`planner.margin`) is added to the node margin; it is
+recomputed at every SCvx reference (not ratcheted: it should follow the plan down as well as
+up) and widened over each node's steps, so together they keep the ZOH trajectory outside the
+tightened sphere between the nodes too.
 """
 
 from __future__ import annotations
@@ -39,10 +45,14 @@ SAFETY = 1.5
 
 
 def keepout_constraint(
-    radius: float, tighten: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+    radius: float,
+    tighten: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    tighten_free: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> NodeConstraint:
-    """``g(x) = 1 - ||C x|| / d <= 0`` with ``C = [I 0]``, its Jacobian ``-C' p / (d ||p||)``
-    and an optional margin ``tighten(X, U) -> [T+1, 1]`` (dimensionless, ``delta / d``)."""
+    """``g(x) = 1 - ||C x|| / d <= 0`` with ``C = [I 0]``, its Jacobian ``-C' p / (d ||p||)``,
+    an optional margin ``tighten(X, U) -> [T+1, 1]`` (dimensionless, ``delta / d``; the SCvx
+    ratchet keeps it from shrinking) and an optional ``tighten_free`` added to it and recomputed
+    at every reference (the chance margin of :mod:`planner.margin`)."""
 
     def g(X: np.ndarray) -> np.ndarray:
         return (1.0 - np.linalg.norm(X[..., :3], axis=-1) / radius)[..., None]
@@ -55,7 +65,14 @@ def keepout_constraint(
         return J
 
     return NodeConstraint(
-        g=g, jac=jac, q=1, name="keep-out", columns=(0, 1, 2), tighten=tighten, concave=True
+        g=g,
+        jac=jac,
+        q=1,
+        name="keep-out",
+        columns=(0, 1, 2),
+        tighten=tighten,
+        tighten_free=tighten_free,
+        concave=True,
     )
 
 

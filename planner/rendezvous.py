@@ -34,7 +34,10 @@ target's Hill frame, state ``x = [p, v]: [6]``, input ``u: [3]`` (m/s^2), output
   outside the sphere). Between the nodes the continuous-time ZOH trajectory is kept out too:
   each node is held outside the sphere by a margin of 1.5 times the inter-sample dip of the
   CW propagation of its steps (``keepout_between_nodes``, on by default), and the plan's
-  ``min_intersample_margin`` is measured on a 100-point-per-step propagation.
+  ``min_intersample_margin`` is measured on a 100-point-per-step propagation. With the
+  scenario's ``keepout_delta`` each node is also held out by the chance margin of
+  :mod:`planner.margin` (the predicted closed-loop dispersion along the plan), recomputed at
+  every SCvx reference.
 * Scaling: the subproblem variables are ``x / x_scale``, ``u / u_scale`` with scales derived
   from the problem (:func:`planner.rendezvous_scenario.scales`: initial state, keep-out radius,
   horizon and the time constants of the task weights), so the trust region (in units of
@@ -68,8 +71,10 @@ import numpy as np
 
 from envelope.envelope_file import QuadraticEnvelope
 from planner.certificate import CertificateSurrogate, certified_D_lower
+from planner.closed_loop import ClosedLoopConfig
 from planner.cw import ClohessyWiltshire
 from planner.keepout import intersample_margin, intersample_tightening, keepout_constraint
+from planner.margin import chance_tightening, keepout_margin
 from planner.observability import (
     D_lower,
     observability_factors,
@@ -189,6 +194,8 @@ class RendezvousPlan:
         default 10 m sphere).
     between_nodes : whether :attr:`converged` asks the ZOH trajectory between the nodes to stay
         out too (the scenario's ``keepout_between_nodes``).
+    chance_margin : ``[T+1]`` the chance margin ``m_t`` (m) of :mod:`planner.margin` on ``X``
+        (the scenario's ``keepout_delta``), or ``None`` without one.
     """
 
     lambda_obs: float
@@ -206,6 +213,7 @@ class RendezvousPlan:
     mc: MonteCarloResult | None = field(default=None)
     margin_tolerance: float = 1e-6
     between_nodes: bool = True
+    chance_margin: np.ndarray | None = field(default=None)
 
     @property
     def converged(self) -> bool:
@@ -238,6 +246,9 @@ class RendezvousPlan:
             "D_lower": self.D_lower,
             "D_lower_surrogate": self.D_lower_surrogate,
             "task_cost": self.task_cost,
+            "chance_margin_final": (
+                None if self.chance_margin is None else float(self.chance_margin[-1])
+            ),
             "history": r.history,
             "mc": None if self.mc is None else self.mc.scalars(),
         }
@@ -255,6 +266,8 @@ class Rendezvous:
     scenario : :class:`RendezvousScenario`.
     envelope : the sensor-size envelope (``state_dim`` 6).
     settings : SCvx settings (default :data:`RENDEZVOUS_SCVX`).
+    loop : the closed loop whose dispersion sizes the chance margin (``keepout_delta``;
+        default :class:`planner.closed_loop.ClosedLoopConfig`).
     """
 
     def __init__(
@@ -262,6 +275,7 @@ class Rendezvous:
         scenario: RendezvousScenario,
         envelope: QuadraticEnvelope,
         settings: SCvxSettings = RENDEZVOUS_SCVX,
+        loop: ClosedLoopConfig | None = None,
     ) -> None:
         if envelope.state_dim != 6:
             raise ValueError(f"envelope: state_dim is {envelope.state_dim}, the rendezvous needs 6")
@@ -282,6 +296,7 @@ class Rendezvous:
         self._W = np.diag([*sc.q_position, sc.q_velocity, sc.q_velocity, sc.q_velocity])
         self.lambda_obs = cp.Parameter(nonneg=True, value=0.0, name="lambda_obs")
         self.settings = settings
+        self.loop = ClosedLoopConfig() if loop is None else loop
         self.solver = self._make_solver(self._cost_cvx)
         self._task_solver: SCvx | None = None
 
@@ -290,12 +305,20 @@ class Rendezvous:
         sc = self.scenario
         L_p, L_v, L_u = scales(sc)
         tighten = intersample_tightening(self.model, sc.keepout_radius)
+        chance = None
+        if sc.keepout_delta is not None:
+            chance = chance_tightening(
+                self.model, self.sensor, sc.keepout_radius, self.loop, sc.keepout_delta
+            )
+        keepout = keepout_constraint(
+            sc.keepout_radius, tighten if sc.keepout_between_nodes else None, chance
+        )
         return SCvx(
             self.model,
             self.T,
             cost,
             self._cost_value,
-            [keepout_constraint(sc.keepout_radius, tighten if sc.keepout_between_nodes else None)],
+            [keepout],
             self.settings,
             x_scale=np.array([L_p] * 3 + [L_v] * 3),
             u_scale=np.full(3, L_u),
@@ -425,7 +448,16 @@ class Rendezvous:
             task_cost=self.task_cost(X, result.U),
             margin_tolerance=1e-7 * self.scenario.keepout_radius,
             between_nodes=self.scenario.keepout_between_nodes,
+            chance_margin=self.chance_margin(X, result.U),
         )
+
+    def chance_margin(self, X: np.ndarray, U: np.ndarray) -> np.ndarray | None:
+        """``m_t: [T+1]`` (m) of :mod:`planner.margin` on ``X: [T+1, 6]``, ``U: [T, 3]`` for the
+        scenario's ``keepout_delta``, or ``None`` when it has none."""
+        delta = self.scenario.keepout_delta
+        if delta is None:
+            return None
+        return keepout_margin(self.model, self.sensor, X, U, self.loop, delta)
 
     def evaluate(self, plan: RendezvousPlan, rollouts: int, seed: int, run_index: int) -> None:
         """Observer Monte Carlo along ``plan`` (stored in ``plan.mc``), as

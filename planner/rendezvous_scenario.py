@@ -69,6 +69,10 @@ class RendezvousScenario:
     keepout_between_nodes : keep the continuous-time ZOH trajectory outside the sphere, not
         only the nodes (a conservative node margin, :mod:`planner.keepout`); ``False`` imposes
         the keep-out at the nodes only.
+    keepout_delta : per-plan probability ``delta`` of entering the sphere in closed loop, or
+        ``None`` (default: no margin, the plans of the keep-out alone). With a value in
+        ``(0, 1)`` every node is held at ``d + m_t``, the chance margin of the predicted
+        closed-loop dispersion (:mod:`planner.margin`, docs/rendezvous.md "Safe keep-out").
     """
 
     nodes: int = 150
@@ -91,8 +95,13 @@ class RendezvousScenario:
     input_scale: float | None = None
     initial_reference: Literal["hold", "drift"] = "hold"
     keepout_between_nodes: bool = True
+    keepout_delta: float | None = None
 
     def __post_init__(self) -> None:
+        if self.keepout_delta is not None:
+            delta = self.keepout_delta
+            if isinstance(delta, bool) or not isinstance(delta, int | float) or not 0 < delta < 1:
+                raise ValueError(f"keepout_delta must lie in (0, 1) (a probability), got {delta!r}")
         if self.nodes < 3:
             raise ValueError(f"nodes must be at least 3, got {self.nodes}")
         if len(self.x0) != 6:

@@ -38,7 +38,8 @@ constraints should be dimensionless (the keep-out is ``1 - ||p|| / d``). A linea
 virtual control by default (its subproblem dynamics are exact).
 
 A node constraint may carry a margin ``tighten(X, U) >= 0`` (``g + tighten <= 0`` is imposed),
-evaluated at the reference, never shrinking during a solve, and held fixed in the ratio test.
+evaluated at the reference, never shrinking during a solve, and held fixed in the ratio test;
+``tighten_free`` adds a margin recomputed at every reference that may shrink.
 
 Step acceptance (Mao, Szmuk & Acikmese, "Successive convexification of non-convex optimal
 control problems", the SCvx of the paper's reference; :func:`planner.scvx_rules.accept_step`):
@@ -122,6 +123,9 @@ class NodeConstraint:
     tighten : optional ``(X: [T+1, n], U: [T, m]) -> [T+1, q]`` non-negative margin added to
         ``g`` (``g + tighten <= 0`` is imposed), evaluated at the reference and held fixed in
         the subproblem, e.g. a conservative inter-sample margin.
+    tighten_free : optional margin of the same form added to ``tighten`` but recomputed at
+        every reference without the ratchet (it may shrink), for a margin that should follow
+        the plan both ways, e.g. the chance margin of :mod:`planner.margin`.
     concave : ``g`` is concave, so its linearization at ANY point over-estimates it and the
         subproblem stays conservative wherever it is linearized; SCvx may then linearize it at
         an extrapolated point (``SCvxSettings.extrapolate``).
@@ -133,6 +137,7 @@ class NodeConstraint:
     name: str
     columns: tuple[int, ...] | None = None
     tighten: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+    tighten_free: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
     concave: bool = False
 
 
@@ -432,11 +437,13 @@ class SCvx:
             return np.zeros((X.shape[0], 0))
         return np.concatenate([con.g(X) for con in self.constraints], axis=1)
 
-    def margins(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """The constraints' ``tighten`` margins at ``(X, U)``, stacked: ``[T+1, q]``."""
+    def margins(self, X: np.ndarray, U: np.ndarray, free: bool = False) -> np.ndarray:
+        """The constraints' ``tighten`` (``free``: ``tighten_free``) margins at ``(X, U)``,
+        stacked: ``[T+1, q]``."""
+        fns = [con.tighten_free if free else con.tighten for con in self.constraints]
         parts = [
-            np.zeros((X.shape[0], con.q)) if con.tighten is None else con.tighten(X, U)
-            for con in self.constraints
+            np.zeros((X.shape[0], con.q)) if fn is None else fn(X, U)
+            for con, fn in zip(self.constraints, fns, strict=True)
         ]
         return np.concatenate(parts, axis=1) if parts else np.zeros((X.shape[0], 0))
 
@@ -510,9 +517,11 @@ class SCvx:
         Xbar[0] = x_init
         # The reference as an iterate: the virtual control and slack that make it consistent.
         V0 = (dynamics_defect(self.model, Xbar, Ubar) / self.x_scale) @ np.linalg.pinv(self.E).T
-        S0 = np.maximum(self._g(Xbar) + self.margins(Xbar, Ubar), 0.0)
+        S0 = np.maximum(
+            self._g(Xbar) + self.margins(Xbar, Ubar) + self.margins(Xbar, Ubar, free=True), 0.0
+        )
         best = (Xbar, Ubar, V0, S0)
-        margin = np.zeros_like(S0)
+        ratchet = np.zeros_like(S0)
         X_prev, plain_run = None, 0
         Delta = st.trust_region
         history: list[dict[str, Any]] = []
@@ -525,8 +534,9 @@ class SCvx:
             t_iter = time.perf_counter()
             # The margins follow the reference but never shrink (a ratchet: the margin is a
             # function of the inputs, and a free one can make the iterates cycle); both merits
-            # of the ratio test use the same margin.
-            margin = np.maximum(margin, self.margins(Xbar, Ubar))
+            # of the ratio test use the same margin. The free margins follow the reference.
+            ratchet = np.maximum(ratchet, self.margins(Xbar, Ubar))
+            margin = ratchet + self.margins(Xbar, Ubar, free=True)
             phi_ref = self.merit(Xbar, Ubar, margin)
             X_lin = self._extrapolated(Xbar, X_prev, steps, plain_run)
             self._set_reference(Xbar, Ubar, x_init, Delta, margin, X_lin)

@@ -1,0 +1,155 @@
+"""Chance-constrained keep-out (planner.margin): the margin, its SCvx integration, the closed loop."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from eatraj.cli import main
+from planner.closed_loop import ClosedLoopConfig, EnvelopeMeasure, Flight, fly
+from planner.disturbances import Disturbances
+from planner.margin import chance_margin, closed_loop_dispersion, keepout_margin
+from planner.rendezvous import Rendezvous, default_envelope
+from planner.rendezvous_scenario import RendezvousScenario
+from planner.sensors import QuadraticSensor
+
+SHORT = {"nodes": 30, "dt": 10.0}
+"""A short-horizon scenario (30 nodes, 290 s) that plans in about a second."""
+
+
+@pytest.fixture(scope="module")
+def short_plan():
+    """The lambda_obs = 1 plan of the short scenario without a margin: ``(rz, plan)``."""
+    rz = Rendezvous(RendezvousScenario(**SHORT), default_envelope())
+    return rz, rz.plan(1.0)
+
+
+def test_zero_uncertainty_gives_zero_margin_and_todays_plan(short_plan) -> None:
+    rz0, today = short_plan
+    quiet = ClosedLoopConfig(disturbances=Disturbances.none())
+    m = keepout_margin(rz0.model, rz0.sensor, today.X, today.U, quiet, 0.01)
+    assert np.array_equal(m, np.zeros_like(m))
+    rz = Rendezvous(RendezvousScenario(**SHORT, keepout_delta=0.01), default_envelope(), loop=quiet)
+    plan = rz.plan(1.0)
+    np.testing.assert_array_equal(plan.chance_margin, 0.0)
+    np.testing.assert_allclose(plan.X, today.X, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(plan.U, today.U, rtol=0, atol=1e-15)
+
+
+def test_margin_is_monotone_in_the_covariance() -> None:
+    rng = np.random.default_rng(0)
+    F = rng.standard_normal((20, 3, 3))
+    G = rng.standard_normal((20, 3, 3))
+    S1 = F @ np.swapaxes(F, -1, -2)
+    S2 = S1 + G @ np.swapaxes(G, -1, -2)  # S2 >= S1 (Loewner)
+    n = rng.standard_normal((20, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    m1, m2 = chance_margin(S1, n, 2.5), chance_margin(S2, n, 2.5)
+    assert np.all(m1 > 0) and np.all(m2 >= m1)
+
+
+def test_dispersion_scales_with_every_noise_source(short_plan) -> None:
+    """Scaling every noise variance by c (P0, drag, thruster errors, Lambda^2) leaves the
+    filter and LQR gains unchanged and scales the dispersion by c, the margin by sqrt(c); a
+    larger drag alone enlarges the margin."""
+    rz, plan = short_plan
+    base = ClosedLoopConfig(min_Lambda=1e-6)
+    c = 4.0
+    d0 = base.disturbances
+    big = dataclasses.replace(
+        base,
+        min_Lambda=1e-6 * np.sqrt(c),
+        disturbances=Disturbances(
+            accel_sigma=d0.accel_sigma * np.sqrt(c),
+            magnitude_sigma=d0.magnitude_sigma * np.sqrt(c),
+            pointing_sigma_rad=d0.pointing_sigma_rad * np.sqrt(c),
+            P0=(c * d0.P0_array).tolist(),
+        ),
+    )
+    env = default_envelope()
+    k = np.sqrt(c)
+    s2 = QuadraticSensor.from_envelope(
+        dataclasses.replace(env, Q=env.Q * k, b=env.b * k, c=env.c * k)
+    )
+    S = closed_loop_dispersion(rz.model, rz.sensor, plan.X, plan.U, base)
+    S_big = closed_loop_dispersion(rz.model, s2, plan.X, plan.U, big)
+    np.testing.assert_allclose(S_big, c * S, rtol=1e-9, atol=1e-15)
+    drag = dataclasses.replace(
+        base, disturbances=dataclasses.replace(d0, accel_sigma=10 * d0.accel_sigma)
+    )
+    m = keepout_margin(rz.model, rz.sensor, plan.X, plan.U, base, 0.01)
+    m_drag = keepout_margin(rz.model, rz.sensor, plan.X, plan.U, drag, 0.01)
+    half = m.size // 2  # early on the margin is set by P0, which drag does not change
+    assert np.all(m_drag >= m) and np.all(m_drag[half:] > m[half:])
+
+
+def test_margin_shrinks_as_delta_grows(short_plan) -> None:
+    rz, plan = short_plan
+    cfg = ClosedLoopConfig()
+    margins = [
+        keepout_margin(rz.model, rz.sensor, plan.X, plan.U, cfg, d) for d in (1e-4, 0.01, 0.2)
+    ]
+    assert np.all(margins[0] > margins[1]) and np.all(margins[1] > margins[2])
+    assert np.all(margins[2] > 0)
+
+
+@pytest.mark.parametrize("delta", [0.0, 1.0, -0.1, 1.5, float("nan"), True, "0.01"])
+def test_bad_delta_is_one_clear_line(delta) -> None:
+    with pytest.raises(ValueError) as info:
+        RendezvousScenario(keepout_delta=delta)
+    message = str(info.value)
+    assert "keepout_delta" in message and "\n" not in message
+
+
+def test_predicted_dispersion_matches_the_closed_loop(short_plan) -> None:
+    """The recursion's along-normal standard deviation matches that of 2,000 roll-outs of the
+    simulator (envelope measurements (a), Kalman filter) within sampling error and the
+    model's second-order terms (10 %)."""
+    rz, plan = short_plan
+    cfg = ClosedLoopConfig()
+    R = 2000
+    f = Flight(rz.model, plan.X, plan.U, rz.sensor, cfg, R, 11, 0, 10.0)
+    fly([f], EnvelopeMeasure(rz.sensor, R, plan.X.shape[0], 11, 0))
+    S = closed_loop_dispersion(rz.model, rz.sensor, plan.X, plan.U, cfg)
+    n = plan.X[:, :3] / np.linalg.norm(plan.X[:, :3], axis=1, keepdims=True)
+    predicted = chance_margin(S, n, 1.0)
+    dev = np.einsum("rti,ti->rt", f.X_true[..., :3] - plan.X[:, :3], n)
+    measured = dev.std(axis=0, ddof=1)
+    np.testing.assert_allclose(measured, predicted, rtol=0.1)
+
+
+def test_closed_loop_violation_share_is_at_most_delta() -> None:
+    """Plans with ``keepout_delta`` flown in closed loop (2,000 roll-outs, envelope measurements
+    (a)): the share that enters the sphere (between nodes too) is at most ``delta`` within its
+    Clopper-Pearson interval, where the unmargined plans enter it in most roll-outs."""
+    delta, R = 0.05, 2000
+    for k, lam in enumerate((0.0, 3.0)):
+        shares = []
+        for d in (None, delta):
+            rz = Rendezvous(RendezvousScenario(**SHORT, keepout_delta=d), default_envelope())
+            plan = rz.plan(lam)
+            assert plan.converged
+            f = Flight(rz.model, plan.X, plan.U, rz.sensor, ClosedLoopConfig(), R, 7, k, 10.0)
+            fly([f], EnvelopeMeasure(rz.sensor, R, plan.X.shape[0], 7, k))
+            v = f.metrics()["keepout_violations"]
+            shares.append((v / R, binomtest(v, R).proportion_ci(0.95, method="exact")))
+        (share0, _), (share, ci) = shares
+        assert share0 > 0.5
+        assert ci.low <= delta, (lam, share, ci)
+
+
+def test_bad_delta_in_a_config_is_one_error_line_and_no_outputs(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    config = tmp_path / "bad.toml"
+    config.write_text("[scenario]\nkeepout_delta = 1.5\n")
+    out = tmp_path / "run"
+    capsys.readouterr()
+    assert main(["plan", "rendezvous", "--config", str(config), "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "keepout_delta must lie in (0, 1)" in err[0], err
+    assert not out.exists() or not any(out.iterdir())
