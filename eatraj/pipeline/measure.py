@@ -40,7 +40,8 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
     rows = read_rows(job.out)
     r = np.linalg.norm(states[:, :3], axis=1)
     per_state(rows).reset_index().to_parquet(stage_dir / "per_state.parquet", index=False)
-    metrics = summarize(rows, m.range_edges_m, cam.K, (cam.height, cam.width))
+    body = ctx.cfg.scene.load_target().keypoints
+    metrics = summarize(rows, m.range_edges_m, cam.K, (cam.height, cam.width), body_points=body)
     return {
         "dataset": f"measure/{name}",
         "manifest_hash": job.manifest.get("job_hash"),
