@@ -12,9 +12,12 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 @dataclass(frozen=True)
@@ -44,6 +47,8 @@ def trajectories_frame(
 
     ``labels`` maps a column name to one value per run (written after ``run``).
     """
+    import pandas as pd  # imported where used: the CLI's start-up stays light
+
     frames = []
     for i, (X, U) in enumerate(runs):
         X, U = np.asarray(X, dtype=float), np.asarray(U, dtype=float)
@@ -81,6 +86,8 @@ def read_trajectories(path: Path) -> list[Trajectory]:
     ValueError
         If the file lacks the ``run`` and ``t`` columns or any state column.
     """
+    import pandas as pd
+
     frame = pd.read_parquet(path)
     xs, us = _columns(frame, "x"), _columns(frame, "u")
     if not {"run", "t"} <= set(frame.columns) or not xs:

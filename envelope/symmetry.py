@@ -27,7 +27,6 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from envelope.features import monomial_pairs
 
@@ -103,6 +102,8 @@ def data_asymmetry(X: np.ndarray, L: np.ndarray, signs: np.ndarray) -> dict[str,
             "wilcoxon_p": None,
         }
     ratio = np.log(L[i]) - np.log(L[j[i]])
+    from scipy import stats  # imported where used: it costs every command 0.5 s to start
+
     p = float(stats.wilcoxon(ratio).pvalue) if np.any(ratio != 0) and i.size >= 6 else None
     return {
         "n_pairs": int(i.size),

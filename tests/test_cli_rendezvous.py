@@ -114,3 +114,15 @@ def test_out_is_checked_before_planning(tmp_path: Path, capsys: pytest.CaptureFi
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "not a directory" in err[0]
     assert target.read_text() == "mine"
+
+
+def test_no_figures_writes_the_data_and_no_png(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    argv = ["plan", "rendezvous", "--lambda-obs", "1", "--rollouts", "2", "--no-figures"]
+    assert main([*argv, "--out", str(out)]) == 0
+    assert {p.name for p in out.iterdir()} == {
+        "summary.json",
+        "trajectories.parquet",
+        "monte_carlo.parquet",
+    }
+    assert json.loads((out / "summary.json").read_text())["config"]["figures"] is False

@@ -17,11 +17,19 @@ def add_plan_arguments(
     parser: argparse.ArgumentParser, sweep: str, sweep_help: str, handler: Callable
 ) -> None:
     """Add the flags every scenario has: ``--<sweep>`` (the swept weights, e.g. ``gamma``),
-    ``--rollouts``, ``--seed``, ``--config`` and ``--out``; ``handler`` runs the command."""
+    ``--rollouts``, ``--seed``, ``--no-figures``, ``--config`` and ``--out``; ``handler`` runs
+    the command."""
     flag = "--" + sweep.replace("_", "-")
     parser.add_argument(flag, dest=sweep, type=float, nargs="+", default=None, help=sweep_help)
     parser.add_argument("--rollouts", type=int, default=None, help="Monte Carlo roll-outs per plan")
     parser.add_argument("--seed", type=int, default=None, help="root seed of the Monte Carlo")
+    parser.add_argument(
+        "--no-figures",
+        dest="figures",
+        action="store_false",
+        default=None,
+        help="write no PNG figures (the TOML key figures = false)",
+    )
     parser.add_argument("--config", type=Path, default=None, help="TOML file with these options")
     parser.add_argument("--out", type=Path, required=True, help="run directory")
     parser.set_defaults(func=handler)
@@ -33,6 +41,7 @@ def resolve_plan(config_cls: type, args: argparse.Namespace, keys: tuple[str, ..
     from eatraj.config import resolve
     from eatraj.outputs import check_out_dir
 
+    keys = (*keys, "figures")
     cfg = resolve(config_cls, args.config, {key: getattr(args, key) for key in keys})
     check_out_dir(args.out)
     return cfg

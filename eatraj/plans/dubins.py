@@ -28,6 +28,7 @@ class DubinsPlanConfig:
     gamma: list[float] = field(default_factory=lambda: [0.0, 5.0, 10.0, 15.0])
     rollouts: int = 10_000
     seed: int = 0
+    figures: bool = True
     T: int = 50
     dt: float = 0.2
     K: float = 5e-4
@@ -151,7 +152,8 @@ def handle(args: argparse.Namespace) -> int:
             sc.dt,
             {"gamma": [r.btr.gamma for r in runs]},
         )
-        _figures(run, sc, runs)
+        if cfg.figures:
+            _figures(run, sc, runs)
     return 0
 
 

@@ -40,6 +40,7 @@ class RendezvousPlanConfig:
     envelope: Path = DEFAULT_ENVELOPE
     rollouts: int = 1000
     seed: int = 0
+    figures: bool = True
     scenario: RendezvousScenario = field(default_factory=RendezvousScenario)
     scvx: SCvxSettings = field(default_factory=lambda: RENDEZVOUS_SCVX)
 
@@ -114,7 +115,8 @@ def handle(args: argparse.Namespace) -> int:
         run.write_json("summary.json", summary)
         write_trajectories(run.path("trajectories.parquet"), [(p.X, p.U) for p in plans], sc.dt)
         _monte_carlo_frame(plans, sc.dt).to_parquet(run.path("monte_carlo.parquet"), index=False)
-        _figures(run, rz, plans)
+        if cfg.figures:
+            _figures(run, rz, plans)
     return 0
 
 
