@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from render.manifest import pid_alive
+
 
 def package_version() -> str:
     """Installed version of the ``eatraj`` distribution."""
@@ -103,16 +105,6 @@ STAGING_PREFIX = ".staging-"
 _STAGING = re.compile(r"^\.staging-(\d+)-[A-Za-z0-9_]+$")
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def remove_dead_staging(out: Path) -> list[Path]:
     """Remove the staging directories in ``out`` left by writers whose process is gone.
 
@@ -123,7 +115,7 @@ def remove_dead_staging(out: Path) -> list[Path]:
         match = _STAGING.match(path.name)
         if match is None or path.is_symlink() or not path.is_dir():
             continue
-        if int(match.group(1)) == os.getpid() or _pid_alive(int(match.group(1))):
+        if int(match.group(1)) == os.getpid() or pid_alive(int(match.group(1))):
             continue
         shutil.rmtree(path, ignore_errors=True)
         removed.append(path)

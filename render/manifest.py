@@ -92,7 +92,7 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
     """Whether a process ``pid`` exists on this machine (``kill(pid, 0)``)."""
     if pid <= 0:
         return False
@@ -187,7 +187,7 @@ def remove_dead_temporaries(out: Path) -> list[Path]:
         match = _TEMPORARY.match(path.name)
         if match is None or path.is_symlink() or not path.is_file():
             continue
-        if _pid_alive(int(match.group(2))):
+        if pid_alive(int(match.group(2))):
             continue
         path.unlink(missing_ok=True)
         removed.append(path)
