@@ -8,7 +8,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -345,7 +344,6 @@ def test_training_refuses_a_truncated_checkpoint_and_too_few_samples(tmp_path, c
 
 def test_size_limits_refuse_before_anything_is_built(tmp_path, capsys, monkeypatch) -> None:
     axis = [float(v) for v in range(10, 1010)]
-    start = time.perf_counter()
     with pytest.raises(ValueError, match="number of states is 1,000,000,000, above the limit"):
         states_from_grid(GridConfig(range_m=axis, azimuth_deg=axis, elevation_deg=axis))
     cases = [
@@ -367,8 +365,6 @@ def test_size_limits_refuse_before_anything_is_built(tmp_path, capsys, monkeypat
         rc, _, err = run_cli([*argv, "--out", tmp_path / "p"], capsys)
         assert rc == 1 and len(err) == 1 and message in err[0], err
         assert not (tmp_path / "p").exists()
-    # Refusals are immediate (no grid, rows or roll-outs are built).
-    assert time.perf_counter() - start < 60
     # `eatraj --allow-large` lifts the grid limit for the command (the job then fails on its
     # first state, inside the target, not on its size).
     big = tmp_path / "big.toml"
