@@ -123,19 +123,27 @@ def _perception_job(ctx: Context, stage_dir: Path, states: np.ndarray) -> tuple[
     return name, job
 
 
-def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, Any]:
+def _plans(ctx: Context, results: dict[str, Any]) -> tuple[list, list[float], Any, Any]:
+    """The plan stage's runs, their ``lambda_obs``, the learned envelope (checked positive along
+    every plan) and the CW model of the scenario: what both evaluate modes start from."""
     from envelope.envelope_file import load_envelope
     from planner.cw import ClohessyWiltshire
+
+    scenario = ctx.scenario
+    runs = read_trajectories(ctx.out / "plan" / "trajectories.parquet")
+    lambdas = [r.labels["lambda_obs"] for r in runs]
+    env = load_envelope(ctx.out / results["envelope"]["envelope_file"], state_dim=6)
+    _check_envelope_on_plans(env, lambdas, [r.X for r in runs])
+    return runs, lambdas, env, ClohessyWiltshire(scenario.dt, scenario.mean_motion)
+
+
+def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, Any]:
     from planner.observer import sample_measurements
     from planner.sensors import QuadraticSensor
     from render.job import read_rows
 
     ev, scenario = ctx.cfg.evaluate, ctx.scenario
-    runs = read_trajectories(ctx.out / "plan" / "trajectories.parquet")
-    lambdas = [r.labels["lambda_obs"] for r in runs]
-    env = load_envelope(ctx.out / results["envelope"]["envelope_file"], state_dim=6)
-    _check_envelope_on_plans(env, lambdas, [r.X for r in runs])
-    model = ClohessyWiltshire(scenario.dt, scenario.mean_motion)
+    runs, lambdas, env, model = _plans(ctx, results)
     name, job = _perception_job(ctx, stage_dir, closed_loop.node_states([r.X for r in runs]))
     rows = read_rows(job.out)
     nodes = len(runs[0].X)
@@ -243,17 +251,11 @@ def fly_rendered(ctx: Context, flights: list, nodes: int) -> tuple[pd.DataFrame,
 
 
 def _run_closed_loop(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, Any]:
-    from envelope.envelope_file import load_envelope
     from planner.closed_loop import EnvelopeMeasure, Flight, fly, stacked
-    from planner.cw import ClohessyWiltshire
     from planner.sensors import QuadraticSensor
 
     ev, scenario = ctx.cfg.evaluate, ctx.scenario
-    runs = read_trajectories(ctx.out / "plan" / "trajectories.parquet")
-    lambdas = [r.labels["lambda_obs"] for r in runs]
-    env = load_envelope(ctx.out / results["envelope"]["envelope_file"], state_dim=6)
-    _check_envelope_on_plans(env, lambdas, [r.X for r in runs])
-    model = ClohessyWiltshire(scenario.dt, scenario.mean_motion)
+    runs, lambdas, env, model = _plans(ctx, results)
     sensor = QuadraticSensor.from_envelope(env)
     loop = ev.loop
     shadow = loop.estimator == "kalman" and loop.gate_probability is not None
