@@ -30,12 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
-from eatraj import closed_loop
 from eatraj.pipeline.context import Context
 from eatraj.pipeline.evaluate import fly_rendered
 from eatraj.pipeline_config import PipelineConfig
 from eatraj.trajectories import read_trajectories
 from envelope.envelope_file import load_envelope
+from planner import evaluation
 from planner.closed_loop import Flight, fly
 from planner.cw import ClohessyWiltshire
 from planner.sensors import QuadraticSensor
@@ -54,7 +54,7 @@ def replay(ctx: Context, runs: list, rollouts: int, tmp: Path) -> tuple[float, f
     """Wall seconds, CPU seconds (workers + this process) and measurements of the replay's
     measurement job."""
     ev = ctx.cfg.evaluate
-    states = closed_loop.node_states([r.X for r in runs])
+    states = evaluation.node_states([r.X for r in runs])
     start = time.perf_counter()
     job = ctx.measurement_job(states, rollouts, ev.seed, ev.shard_size, tmp / f"job-{start}")
     return time.perf_counter() - start, job.worker_cpu_seconds + job.cpu_seconds, job.n_rows

@@ -24,6 +24,8 @@ only weakly observable breaks the invariance of the split and misplaces the pole
 observable pairs get their exact (larger) gains. Frozen-time placement does not by itself
 guarantee decay of the time-varying error system; the tests check that the error of the
 position and velocity decays and that of the heading stays bounded along thrusting plans.
+When every pair is the same (a time-invariant model such as CW), one design serves every
+node.
 
 A fixed ``subspace`` (a basis of the states to correct) can replace the numerical split, e.g.
 the position-velocity subsystem of the Dubins car, whose weakly observable heading otherwise
@@ -83,6 +85,8 @@ def observer_gains(
     need = n if subspace is None else np.shape(subspace)[1]
     if poles.shape != (need,) or np.any(np.abs(poles) >= 1):
         raise ValueError(f"observer: need {need} poles inside the unit disc, got {poles.tolist()}")
+    if T > 1 and np.all(A == A[:1]) and np.all(C == C[:1]):  # a time-invariant pair: one design
+        return np.repeat(observer_gains(A[:1], C[:1], poles, rank_tol, subspace), T, axis=0)
     K = np.zeros((T, n, C.shape[1]))
     for t in range(T):  # one small design per node; place_poles is not batched
         At, Ct = A[t], C[t]
@@ -212,6 +216,34 @@ def error_statistics(Xhat: np.ndarray, X_true: np.ndarray, dt: float) -> MonteCa
     )
 
 
+def estimate(
+    model: Model,
+    X: np.ndarray,
+    U: np.ndarray,
+    Y: np.ndarray,
+    poles: np.ndarray | None = None,
+    subspace: np.ndarray | None = None,
+) -> np.ndarray:
+    """The observer along a plan ``X: [T+1, n]``, ``U: [T, m]`` on measurements ``Y: [R, T+1, p]``.
+
+    The truth is taken to follow the plan: the gains are placed on the linearization along
+    ``X`` and the observer starts at ``xhat_0 = x_0`` (same initialization for every roll-out
+    and plan); a NaN row of ``Y`` is a missing measurement. ``poles`` and ``subspace`` go to
+    :func:`observer_gains` (default poles: :func:`default_poles` of the corrected dimension).
+
+    Returns
+    -------
+    Xhat : ``[R, T+1, n]``.
+    """
+    X = np.asarray(X, dtype=float)
+    A, _ = model.jac_f(X[:-1], U)
+    C = model.jac_h(X)
+    dim = model.n if subspace is None else np.shape(subspace)[1]
+    poles = default_poles(dim) if poles is None else np.asarray(poles)
+    K = observer_gains(A, C, poles, subspace=subspace)
+    return run_observer(X, model.h(X), A, C, K, Y, X[0])
+
+
 def monte_carlo(
     model: Model,
     sensor: Sensor,
@@ -225,19 +257,12 @@ def monte_carlo(
 ) -> MonteCarloResult:
     """Observer Monte Carlo along a plan ``X: [T+1, n]``, ``U: [T, m]`` (Figs. dubin, sat).
 
-    The truth follows the plan, the observer starts at ``xhat_0 = x_0`` (same initialization
-    for every roll-out and plan), measurements are uniform in the output balls. ``poles`` and
-    ``subspace`` go to :func:`observer_gains` (default poles: :func:`default_poles` of the
-    corrected dimension).
+    :func:`estimate` on measurements uniform in the output balls
+    (:func:`sample_measurements` from the stream ``SeedSequence([seed, run_index])``), and the
+    statistics of its errors (:func:`error_statistics`).
     """
     if rollouts < 1:
         raise ValueError(f"rollouts must be >= 1, got {rollouts}")
-    X = np.asarray(X, dtype=float)
-    A, _ = model.jac_f(X[:-1], U)
-    C = model.jac_h(X)
-    dim = model.n if subspace is None else np.shape(subspace)[1]
-    poles = default_poles(dim) if poles is None else np.asarray(poles)
-    K = observer_gains(A, C, poles, subspace=subspace)
     Y = sample_measurements(model, sensor, X, rollouts, seed, run_index)
-    Xhat = run_observer(X, model.h(X), A, C, K, Y, X[0])
-    return error_statistics(Xhat, X[None], model.dt)
+    Xhat = estimate(model, X, U, Y, poles, subspace)
+    return error_statistics(Xhat, np.asarray(X, dtype=float)[None], model.dt)

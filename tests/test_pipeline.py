@@ -11,9 +11,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from eatraj import closed_loop
 from eatraj.cli import main
 from eatraj.pipeline import STAGES
+from planner import evaluation
 from planner.cw import ClohessyWiltshire
 
 TINY = Path(__file__).resolve().parents[1] / "data" / "configs" / "pipeline_tiny.toml"
@@ -228,14 +228,14 @@ def test_measurements_from_rows_maps_nodes_and_rollouts() -> None:
     rng = np.random.default_rng(0)
     X = np.column_stack([np.linspace(20, 10, 5), np.ones((5, 2)), np.zeros((5, 3))])
     rows = _rows(2, 5, 4, X, rng)
-    Y = closed_loop.measurements_from_rows(rows, 2, 5, 4)
+    Y = evaluation.measurements_from_rows(rows, 2, 5, 4)
     assert Y.shape == (2, 4, 5, 3)
     first = rows.sort_index().iloc[7]  # plan 0, node 1, roll-out 3
     assert first["state_index"] == 1 and first["sample_index"] == 3
     np.testing.assert_array_equal(Y[0, 3, 1], first[["y0", "y1", "y2"]].to_numpy(float))
     assert np.isnan(Y).any(axis=-1).sum() == (~rows["ok"]).sum()
     with pytest.raises(ValueError, match="expected 2 plans x 5 nodes x 4 roll-outs"):
-        closed_loop.measurements_from_rows(rows.iloc[1:], 2, 5, 4)
+        evaluation.measurements_from_rows(rows.iloc[1:], 2, 5, 4)
 
 
 def test_observer_on_exact_measurements_has_no_error_and_missing_ones_count() -> None:
@@ -244,19 +244,19 @@ def test_observer_on_exact_measurements_has_no_error_and_missing_ones_count() ->
     X = model.rollout(np.array([15.0, 5.0, 2.0, 0.0, -0.1, 0.0]), U)
     Y = np.broadcast_to(X[:, :3], (3, 31, 3)).copy()
     Y[1, 4:9] = np.nan
-    loop = closed_loop.observe(model, X, U, Y)
+    loop = evaluation.observe(model, X, U, Y)
     assert loop.stats.max_error < 1e-9 and loop.missing == pytest.approx(5 / 93)
-    noisy = closed_loop.observe(
+    noisy = evaluation.observe(
         model, X, U, Y + 0.05 * np.random.default_rng(1).normal(size=Y.shape)
     )
     assert noisy.scalars()["mean_error"] > 1e-3
-    cmp = closed_loop.compare_mean_errors(loop, noisy)
+    cmp = evaluation.compare_mean_errors(loop, noisy)
     assert cmp["difference"] > 0 and cmp["lower_by_more_than_se"]
 
 
 def test_inside_share_counts_accepted_measurements() -> None:
     rows = pd.DataFrame({"ok": [True, True, False, True], "z_norm": [0.1, 0.3, np.nan, 0.2]})
-    share = closed_loop.inside_share(rows, np.array([0.2, 0.2, 0.2, 0.2]))
+    share = evaluation.inside_share(rows, np.array([0.2, 0.2, 0.2, 0.2]))
     assert share == {
         "n_measurements": 4,
         "n_accepted": 3,

@@ -17,7 +17,7 @@ tests). Adding a stage is one module ``eatraj/pipeline/<name>.py`` and one entry
    ``plan/plans.json``.
 4. ``evaluate``: the observer along every plan driven (a) by measurements drawn from the
    envelope's output sets and (b) by the perception pipeline in the loop (the measurement job
-   on the plans' nodes, one sample per roll-out; :mod:`eatraj.closed_loop`).
+   on the plans' nodes, one sample per roll-out; :mod:`planner.evaluation`).
 5. ``report``: ``report/report.md`` and the self-contained ``report/report.html``
    (:mod:`eatraj.pipeline_report`).
 

@@ -18,7 +18,7 @@ metrics (``closed_loop``), the replay-compatible scalars, and the comparisons ag
 smallest ``lambda_obs`` (mean estimation error and terminal position error).
 
 ``mode = "replay"`` (the earlier evaluation): for each plan ``X: [T+1, 6]``, ``U: [T, 3]`` of ``plan/trajectories.parquet`` the Luenberger
-observer (:mod:`eatraj.closed_loop`) runs on measurements drawn (a) uniformly from the
+observer (:mod:`planner.evaluation`) runs on measurements drawn (a) uniformly from the
 envelope's output sets ``B(h(x_t), Lambda(x_t))`` (``envelope_rollouts`` roll-outs) and (b) by
 the perception pipeline in the loop: the measurement job on the plans' nodes, one sample per
 roll-out (``perception_rollouts``), in ``evaluate/perception-<hash>/``. Writes
@@ -43,6 +43,7 @@ from eatraj.pipeline.context import Context, Sensor, job_name
 from eatraj.pipeline_config import EvaluateStageConfig
 from eatraj.stages import Stage
 from eatraj.trajectories import read_trajectories
+from planner import evaluation
 
 SOURCES = ("envelope", "perception")
 """(a) measurements from the envelope's output sets, (b) perception in the loop."""
@@ -67,7 +68,7 @@ def _check_envelope_on_plans(env: Any, lambdas: list[float], Xs: list[np.ndarray
             )
 
 
-def _series(lam: float, source: str, t: np.ndarray, loop: closed_loop.ClosedLoop) -> pd.DataFrame:
+def _series(lam: float, source: str, t: np.ndarray, loop: evaluation.ReplayErrors) -> pd.DataFrame:
     """Error and covariance over time ``t: [T+1]`` of one plan and source."""
     return pd.DataFrame(
         {
@@ -105,7 +106,7 @@ def _comparisons(lambdas: list[float], by_run: dict[str, list]) -> dict[str, lis
     return {
         source: [
             {"lambda_obs": lambdas[k], "baseline_lambda_obs": lambdas[base]}
-            | closed_loop.compare_mean_errors(loops[k], loops[base])
+            | evaluation.compare_mean_errors(loops[k], loops[base])
             for k in range(len(lambdas))
             if k != base
         ]
@@ -144,10 +145,10 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
 
     ev, scenario = ctx.cfg.evaluate, ctx.scenario
     runs, lambdas, env, model = _plans(ctx, results)
-    name, job = _perception_job(ctx, stage_dir, closed_loop.node_states([r.X for r in runs]))
+    name, job = _perception_job(ctx, stage_dir, evaluation.node_states([r.X for r in runs]))
     rows = read_rows(job.out)
     nodes = len(runs[0].X)
-    Y_b = closed_loop.measurements_from_rows(rows, len(runs), nodes, ev.perception_rollouts)
+    Y_b = evaluation.measurements_from_rows(rows, len(runs), nodes, ev.perception_rollouts)
     Lambda_rows = env(rows[[f"x{i}" for i in range(6)]].to_numpy(float))
     plan_of_row = rows["state_index"].to_numpy(int) // nodes
     sensor_a = QuadraticSensor.from_envelope(env)
@@ -157,12 +158,12 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
         Y_a = sample_measurements(model, sensor_a, run.X, ev.envelope_rollouts, ev.seed, k)
         entry: dict[str, Any] = {"lambda_obs": lambdas[k]}
         for source, Y in zip(SOURCES, (Y_a, Y_b[k]), strict=True):
-            loop = closed_loop.observe(model, run.X, run.U, Y)
+            loop = evaluation.observe(model, run.X, run.U, Y)
             by_run[source].append(loop)
             entry[source] = loop.scalars()
             series.append(_series(lambdas[k], source, run.t, loop))
         in_plan = plan_of_row == k
-        entry["inside"] = closed_loop.inside_share(rows[in_plan], Lambda_rows[in_plan])
+        entry["inside"] = evaluation.inside_share(rows[in_plan], Lambda_rows[in_plan])
         per_plan.append(entry)
     with RunWriter(stage_dir) as writer:
         pd.concat(series).to_parquet(writer.path("series.parquet"), index=False)
@@ -172,7 +173,7 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
         "mode": "replay",
         "plans": per_plan,
         "comparison": _comparisons(lambdas, by_run),
-        "inside": closed_loop.inside_share(rows, Lambda_rows),
+        "inside": evaluation.inside_share(rows, Lambda_rows),
         "perception_job": f"evaluate/{name}",
         "job_seconds": job.seconds,
         "worker_seconds": job.worker_seconds,
@@ -209,7 +210,7 @@ def _loop_comparisons(
     return {
         source: [
             {"lambda_obs": lambdas[k], "baseline_lambda_obs": lambdas[base]}
-            | {key: closed_loop.compare_metric(ms[k], ms[base], key) for key in keys}
+            | {key: evaluation.compare_metric(ms[k], ms[base], key) for key in keys}
             for k in range(len(lambdas))
             if k != base
         ]
@@ -282,18 +283,18 @@ def _run_closed_loop(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> 
         entry: dict[str, Any] = {"lambda_obs": lambdas[k]}
         for source in SOURCES:
             f = flown[source][k]
-            entry[source] = closed_loop.loop_scalars(f, metrics[source][k])
+            entry[source] = evaluation.loop_scalars(f, metrics[source][k])
             series.append(_closed_loop_series(lambdas[k], source, run.t, f))
             terminal.append(_terminal(lambdas[k], source, f))
         entry["closed_loop"] = {source: metrics[source][k] for source in SOURCES}
         in_plan = plan_of_row == k
-        entry["inside"] = closed_loop.inside_share(rows[in_plan], Lambda_rows[in_plan])
+        entry["inside"] = evaluation.inside_share(rows[in_plan], Lambda_rows[in_plan])
         per_plan.append(entry)
     base = int(np.argmin(lambdas))
     comparison = {
         source: [
             {"lambda_obs": lambdas[k], "baseline_lambda_obs": lambdas[base]}
-            | closed_loop.compare_metric(
+            | evaluation.compare_metric(
                 metrics[source][k], metrics[source][base], "mean_estimation_error"
             )
             for k in range(len(lambdas))
@@ -311,7 +312,7 @@ def _run_closed_loop(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> 
         "plans": per_plan,
         "comparison": comparison,
         "closed_loop_comparison": _loop_comparisons(lambdas, metrics),
-        "inside": closed_loop.inside_share(rows, Lambda_rows),
+        "inside": evaluation.inside_share(rows, Lambda_rows),
         "estimator": loop.estimator,
         "gate_probability": loop.gate_probability,
         **timing,
