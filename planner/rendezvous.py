@@ -81,14 +81,7 @@ from planner.observability import (
     surrogate_cvx,
     uncertainty_terms,
 )
-from planner.observer import (
-    MonteCarloResult,
-    default_poles,
-    error_statistics,
-    observer_gains,
-    run_observer,
-    sample_measurements,
-)
+from planner.observer import MonteCarloResult, monte_carlo
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario, scales
 from planner.scvx import SCvx, SCvxResult
 from planner.scvx_settings import SCvxSettings
@@ -460,10 +453,10 @@ class Rendezvous:
         return keepout_margin(self.model, self.sensor, X, U, self.loop, delta)
 
     def evaluate(self, plan: RendezvousPlan, rollouts: int, seed: int, run_index: int) -> None:
-        """Observer Monte Carlo along ``plan`` (stored in ``plan.mc``), as
-        :func:`planner.observer.monte_carlo`: the truth follows the plan, ``xhat_0 = x_0``, the
-        default poles, measurements uniform in the balls of radius ``Lambda(x_t)`` from the
-        stream ``SeedSequence([seed, run_index])``.
+        """Observer Monte Carlo along ``plan`` (:func:`planner.observer.monte_carlo`, stored in
+        ``plan.mc``): the truth follows the plan, ``xhat_0 = x_0``, the default poles,
+        measurements uniform in the balls of radius ``Lambda(x_t)`` from the stream
+        ``SeedSequence([seed, run_index])``.
 
         Raises
         ------
@@ -477,13 +470,4 @@ class Rendezvous:
                 f"envelope is negative ({sizes[t]:.3g} m) at node {t} of the "
                 f"lambda_obs = {plan.lambda_obs:g} plan; it must bound a set size"
             )
-        # CW is LTI: the Luenberger gain is the same at every node, so it is placed once
-        # (planner.observer.monte_carlo places one per node, 149 identical designs) and the
-        # rest is monte_carlo's own pipeline.
-        T = self.T
-        A = self._A
-        C = np.broadcast_to(self.model.C, (T + 1, 3, 6))
-        K = np.broadcast_to(observer_gains(A[:1], C[:1], default_poles(6)), (T, 6, 3))
-        Y = sample_measurements(self.model, self.sensor, plan.X, rollouts, seed, run_index)
-        Xhat = run_observer(plan.X, self.model.h(plan.X), A, C, K, Y, plan.X[0])
-        plan.mc = error_statistics(Xhat, plan.X[None], self.model.dt)
+        plan.mc = monte_carlo(self.model, self.sensor, plan.X, plan.U, rollouts, seed, run_index)
