@@ -11,8 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pytest  # noqa: E402
 
-from eatraj.report import Report  # noqa: E402
 from eatraj.stages import Stage, StageError, run_chain  # noqa: E402
+from report.document import Report  # noqa: E402
 
 
 @dataclass(frozen=True)

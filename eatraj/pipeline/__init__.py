@@ -19,7 +19,7 @@ tests). Adding a stage is one module ``eatraj/pipeline/<name>.py`` and one entry
    envelope's output sets and (b) by the perception pipeline in the loop (the measurement job
    on the plans' nodes, one sample per roll-out; :mod:`planner.evaluation`).
 5. ``report``: ``report/report.md`` and the self-contained ``report/report.html``
-   (:mod:`eatraj.pipeline_report`).
+   (:mod:`report.pipeline`).
 
 Stages are chained by :func:`eatraj.stages.run_chain` (:func:`eatraj.pipeline.chain.run_pipeline`
 runs them): an unchanged stage is skipped, a changed one reruns with everything after it, and

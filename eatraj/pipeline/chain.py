@@ -12,13 +12,14 @@ import importlib
 from pathlib import Path
 from typing import Any
 
-from eatraj import pipeline, pipeline_report
+from eatraj import pipeline
 from eatraj.config import to_dict
 from eatraj.outputs import RunWriter, package_version
 from eatraj.pipeline.context import Context
 from eatraj.pipeline_config import PipelineConfig
 from eatraj.stages import Stage, check_stage_dirs, run_chain
 from render.manifest import directory_lock
+from report.pipeline import headline
 
 
 def build_stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
@@ -80,5 +81,5 @@ def _summary(cfg: PipelineConfig, records: dict[str, dict[str, Any]]) -> dict[st
         "stages": stages,
         "total_seconds": sum(s["seconds"] for s in stages.values()),
         "report": {"markdown": "report/report.md", "html": "report/report.html"},
-        **pipeline_report.headline({name: rec["summary"] for name, rec in records.items()}),
+        **headline({name: rec["summary"] for name, rec in records.items()}),
     }

@@ -1,24 +1,28 @@
 """Pipeline stage ``report``: ``report/report.md`` and ``report/report.html`` with the figures.
 
-The content (headline numbers, verdict, tables, figures) is :mod:`eatraj.pipeline_report`; this
-stage only hands it the run directory, the earlier stages' summaries and the ``[report]``
-options.
+The content (headline numbers, verdict, tables, figures) is :mod:`report.pipeline`; this stage
+only hands it the run directory, the earlier stages' summaries and wall seconds (their
+:data:`eatraj.stages.MARKER` records) and the ``[report]`` options.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
-from eatraj import pipeline_report
+from eatraj.outputs import RunWriter
 from eatraj.pipeline.context import Context
-from eatraj.stages import Stage
+from eatraj.stages import MARKER, Stage
+from report.pipeline import write_report
 
 
 def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, Any]:
-    return pipeline_report.write_report(
-        ctx.out, stage_dir, results, ctx.scenario, ctx.cfg.report.dpi
-    )
+    seconds = [
+        (name, json.loads((ctx.out / name / MARKER).read_text())["seconds"]) for name in results
+    ]
+    with RunWriter(stage_dir) as run:
+        return write_report(ctx.out, run, results, ctx.scenario, ctx.cfg.report.dpi, seconds)
 
 
 def stage(ctx: Context) -> Stage:

@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from eatraj.config import check_sweep
-from eatraj.figures import save_error_figures
 from eatraj.limits import MAX_GAMMA, check_rollouts, check_sweep_bound
 from eatraj.plans import add_plan_arguments, resolve_plan
 from eatraj.trajectories import write_trajectories
+from report.figures import save_error_figures
 
 
 @dataclass(frozen=True)

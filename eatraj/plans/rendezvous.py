@@ -17,12 +17,12 @@ from typing import Any
 import numpy as np
 
 from eatraj.config import check_sweep
-from eatraj.figures import draw_keepout_and_sun, plot_scvx_history, save_error_figures
 from eatraj.limits import MAX_LAMBDA_OBS, check_rollouts, check_sweep_bound
 from eatraj.plans import add_plan_arguments, resolve_plan
 from eatraj.trajectories import write_trajectories
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
+from report.figures import draw_keepout_and_sun, plot_scvx_history, save_error_figures
 
 DEFAULT_ENVELOPE = Path(__file__).resolve().parents[2] / "data" / "envelope_default.json"
 """The shipped default envelope (Sun along ``-x``; see ``planner.rendezvous.default_envelope``)."""

@@ -12,7 +12,20 @@ import html
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
+
+
+class RunDirectory(Protocol):
+    """Where a report and its figures go (e.g. :class:`eatraj.outputs.RunWriter`, which moves
+    the files into place when its block ends)."""
+
+    def path(self, name: str) -> Path:
+        """The path to write the file ``name`` to."""
+        ...
+
+    def write_text(self, name: str, text: str) -> Path:
+        """Write ``text`` to the file ``name``."""
+        ...
 
 
 def _cell(value: Any) -> str:

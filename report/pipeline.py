@@ -24,12 +24,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from eatraj.figures import draw_keepout_and_sun, plot_scvx_history  # noqa: E402
-from eatraj.outputs import RunWriter  # noqa: E402
-from eatraj.pipeline import closed_loop_report  # noqa: E402
-from eatraj.report import Report  # noqa: E402
-from eatraj.stages import MARKER  # noqa: E402
 from planner.rendezvous_scenario import RendezvousScenario  # noqa: E402
+from report import closed_loop as closed_loop_report  # noqa: E402
+from report.document import Report, RunDirectory  # noqa: E402
+from report.figures import draw_keepout_and_sun, plot_scvx_history  # noqa: E402
 
 SOURCES = {"envelope": "(a) envelope output sets", "perception": "(b) perception in the loop"}
 
@@ -251,14 +249,6 @@ def plot_measurements(path: Path, meas: pd.DataFrame, dpi: int) -> None:
     plt.close(fig)
 
 
-def _stage_times(out: Path, names: list[str]) -> list[list[Any]]:
-    rows = []
-    for name in names:
-        marker = json.loads((out / name / MARKER).read_text())
-        rows.append([name, marker["seconds"]])
-    return rows
-
-
 PLAN_COLUMNS = (
     ("lambda_obs", "lambda_obs"),
     ("converged", "converged"),
@@ -349,7 +339,7 @@ def _setup_text(ev: dict[str, Any]) -> str:
 
 
 def _result_section(
-    report: Report, run: RunWriter, results: dict[str, Any], head: dict[str, Any], plot: Any
+    report: Report, run: RunDirectory, results: dict[str, Any], head: dict[str, Any], plot: Any
 ) -> None:
     """Verdict, comparisons, warnings, the per-plan table and the trajectories figure."""
     report.heading("Result")
@@ -389,7 +379,7 @@ _STATISTIC_NOTE = (
 
 
 def _envelope_section(
-    report: Report, run: RunWriter, out: Path, results: dict[str, Any], dpi: int
+    report: Report, run: RunDirectory, out: Path, results: dict[str, Any], dpi: int
 ) -> None:
     """The measurement job and the envelope's coverage, its figure and the measurements'."""
     env, ms = results["envelope"], results["measure"]
@@ -417,7 +407,7 @@ def _envelope_section(
 
 
 def _closed_loop_section(
-    report: Report, run: RunWriter, out: Path, ev: dict[str, Any], dpi: int
+    report: Report, run: RunDirectory, out: Path, ev: dict[str, Any], dpi: int
 ) -> None:
     report.heading("Closed loop over time")
     path = run.path("errors.png")
@@ -427,7 +417,7 @@ def _closed_loop_section(
         closed_loop_report.write_section(report, run, out, ev, dpi)
 
 
-def _scvx_section(report: Report, run: RunWriter, plans: list[dict[str, Any]], dpi: int) -> None:
+def _scvx_section(report: Report, run: RunDirectory, plans: list[dict[str, Any]], dpi: int) -> None:
     report.heading("SCvx")
     path = run.path("scvx_history.png")
     colors = _colors(len(plans))
@@ -446,28 +436,31 @@ def _scvx_section(report: Report, run: RunWriter, plans: list[dict[str, Any]], d
 
 def write_report(
     out: Path,
-    stage_dir: Path,
+    run: RunDirectory,
     results: dict[str, dict[str, Any]],
     scenario: RendezvousScenario,
     dpi: int,
+    stage_seconds: list[tuple[str, float]],
 ) -> dict[str, Any]:
-    """Write ``report.md``, ``report.html`` and the figures into ``stage_dir``."""
+    """Write ``report.md``, ``report.html`` and the figures into ``run``.
+
+    ``out`` is the pipeline's run directory (the earlier stages' files are read from it),
+    ``results`` the stage summaries by stage name, ``stage_seconds`` each stage's wall seconds
+    when it last ran.
+    """
     head = headline(results)
     frame = pd.read_parquet(out / "plan" / "trajectories.parquet")
     plans = json.loads((out / "plan" / "plans.json").read_text())
     report = Report("Estimation-aware rendezvous with the learned perception envelope")
-    with RunWriter(stage_dir) as run:
-        _result_section(
-            report, run, results, head, lambda path: plot_trajectories(path, frame, scenario, dpi)
-        )
-        _envelope_section(report, run, out, results, dpi)
-        _closed_loop_section(report, run, out, results["evaluate"], dpi)
-        _scvx_section(report, run, plans, dpi)
-        report.heading("Stage times")
-        report.paragraph(
-            "Wall seconds of each stage when it last ran (summary.json has this run's)."
-        )
-        report.table(["stage", "seconds"], _stage_times(out, list(results)))
-        run.write_text("report.md", report.markdown())
-        run.write_text("report.html", report.html())
+    _result_section(
+        report, run, results, head, lambda path: plot_trajectories(path, frame, scenario, dpi)
+    )
+    _envelope_section(report, run, out, results, dpi)
+    _closed_loop_section(report, run, out, results["evaluate"], dpi)
+    _scvx_section(report, run, plans, dpi)
+    report.heading("Stage times")
+    report.paragraph("Wall seconds of each stage when it last ran (summary.json has this run's).")
+    report.table(["stage", "seconds"], [[name, seconds] for name, seconds in stage_seconds])
+    run.write_text("report.md", report.markdown())
+    run.write_text("report.html", report.html())
     return {"headline": head, "files": ["report.md", "report.html"]}

@@ -1,13 +1,13 @@
 """The closed-loop part of the pipeline's report (``[evaluate] mode = "closed_loop"``).
 
 Reads ``evaluate/series.parquet`` and ``evaluate/terminal.parquet`` and the evaluate stage's
-summary, and adds to the report (:class:`eatraj.report.Report`): the lambda_obs comparison of
+summary, and adds to the report (:class:`report.document.Report`): the lambda_obs comparison of
 the terminal position error and of the mean estimation error with their standard errors, in
 plain sentences (and, when the estimation-aware plans do not arrive more precisely, what the
 terminal error is made of), the gating result, a metrics table per plan and source, and the
 figures: terminal dispersion (scatter with 95 % covariance ellipses), distance to the keep-out
 sphere over time, estimation error and NEES over time. Called by
-:func:`eatraj.pipeline_report.write_report`.
+:func:`report.pipeline.write_report`.
 """
 
 from __future__ import annotations
