@@ -38,41 +38,56 @@ def _check_value(key: str, value: Any, hint: Any) -> Any:
     if hint is Any:
         return value
     if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _check_value(key, value, arg)
-            except ConfigError as exc:
-                errors.append(str(exc))
-        raise ConfigError(errors[0] if errors else f"{key}: invalid value {value!r}")
+        return _check_union(key, value, args)
     if origin is typing.Literal:
         if value not in args:
             allowed = ", ".join(repr(a) for a in args)
             raise ConfigError(f"{key}: {value!r} is not one of {allowed}")
         return value
     if origin in (list, tuple):
-        if not isinstance(value, list | tuple):
-            raise ConfigError(f"{key}: expected a list, got {type(value).__name__}")
-        if origin is tuple and args and args[-1] is not Ellipsis:
-            if len(value) != len(args):
-                raise ConfigError(f"{key}: expected {len(args)} values, got {len(value)}")
-            return tuple(
-                _check_value(f"{key}[{i}]", v, a)
-                for i, (v, a) in enumerate(zip(value, args, strict=True))
-            )
-        item = args[0] if args else Any
-        clean = [_check_value(f"{key}[{i}]", v, item) for i, v in enumerate(value)]
-        return tuple(clean) if origin is tuple else clean
+        return _check_sequence(key, value, origin, args)
     if dataclasses.is_dataclass(hint):
         if isinstance(value, hint):
             return value
         if not isinstance(value, Mapping):
             raise ConfigError(f"{key}: expected a table, got {type(value).__name__}")
         return build(hint, value, prefix=f"{key}.")
+    return _check_scalar(key, value, hint)
+
+
+def _check_union(key: str, value: Any, args: tuple) -> Any:
+    """``value`` as the first member type of the union ``args`` that accepts it."""
+    if value is None and type(None) in args:
+        return None
+    errors = []
+    for arg in args:
+        if arg is type(None):
+            continue
+        try:
+            return _check_value(key, value, arg)
+        except ConfigError as exc:
+            errors.append(str(exc))
+    raise ConfigError(errors[0] if errors else f"{key}: invalid value {value!r}")
+
+
+def _check_sequence(key: str, value: Any, origin: type, args: tuple) -> Any:
+    """``value`` as a list (or tuple: fixed length unless ``tuple[T, ...]``) of ``args``."""
+    if not isinstance(value, list | tuple):
+        raise ConfigError(f"{key}: expected a list, got {type(value).__name__}")
+    if origin is tuple and args and args[-1] is not Ellipsis:
+        if len(value) != len(args):
+            raise ConfigError(f"{key}: expected {len(args)} values, got {len(value)}")
+        return tuple(
+            _check_value(f"{key}[{i}]", v, a)
+            for i, (v, a) in enumerate(zip(value, args, strict=True))
+        )
+    item = args[0] if args else Any
+    clean = [_check_value(f"{key}[{i}]", v, item) for i, v in enumerate(value)]
+    return tuple(clean) if origin is tuple else clean
+
+
+def _check_scalar(key: str, value: Any, hint: Any) -> Any:
+    """``value`` as a ``bool``, ``int``, ``float`` (finite), ``str`` or ``Path``."""
     if hint is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{key}: expected true or false, got {value!r}")
@@ -202,3 +217,30 @@ def check_sweep(key: str, values: list[float]) -> None:
     bad = [v for v in values if not (math.isfinite(v) and v >= 0)]
     if bad:
         raise ValueError(f"{key} must be finite and >= 0, got {bad[0]}")
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"cannot write {value!r} to TOML")
+        return repr(value)
+    if isinstance(value, str | Path):
+        return json.dumps(str(value))
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise ValueError(f"cannot write {type(value).__name__} to TOML")
+
+
+def to_toml(values: dict[str, Any], prefix: str = "") -> str:
+    """TOML text of a nested option table (``None`` values are left out: the default)."""
+    lines = [
+        f"{k} = {_toml_value(v)}" for k, v in values.items() if not isinstance(v, dict | type(None))
+    ]
+    for key, table in values.items():
+        if isinstance(table, dict):
+            name = f"{prefix}{key}"
+            body = to_toml(table, f"{name}.")
+            lines += ["", f"[{name}]", body] if body else []
+    return "\n".join(lines).strip("\n")

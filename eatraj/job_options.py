@@ -1,8 +1,10 @@
 """The options that choose where a job runs (``--workers``, ``--engine``, ``--scheduler``).
 
 They are shared by every command that runs render/measurement jobs. They never change the data,
-so they are kept out of the configuration that a job records and hashes (:data:`RUN_OPTIONS`).
-:func:`check_job_fields` validates the job fields that those commands' configs share.
+so they are kept out of the configuration that a job records and hashes
+(:data:`render.options.RUN_OPTIONS`). The commands are declared alike (:func:`add_command`,
+:func:`add_group`) and resolve and run their job alike (:func:`resolve_job`, :func:`grid_spec`,
+:func:`measure_job`).
 
 ``--tls-ca-file``, ``--tls-cert`` and ``--tls-key`` (PEM files) secure the connection to a
 remote Dask scheduler (``--scheduler tls://HOST:PORT``): :func:`dask_tls` applies them as
@@ -15,15 +17,15 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from eatraj.config import resolve
+from render.options import RUN_OPTIONS, check_job_fields  # noqa: F401 (pipeline_config)
+
 TLS_OPTIONS = {"tls_ca_file": "--tls-ca-file", "tls_cert": "--tls-cert", "tls_key": "--tls-key"}
 """argparse destinations of the TLS options and their flags."""
-
-RUN_OPTIONS = ("workers", "engine", "scheduler")
-"""Config keys that only choose how a job runs."""
 
 
 def add_job_arguments(parser: argparse.ArgumentParser) -> None:
@@ -79,27 +81,76 @@ def job_config(config: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in config.items() if k not in RUN_OPTIONS}
 
 
-def check_job_fields(config: Any) -> None:
-    """Validate the job fields a config has (``samples_per_state``, ``shard_size``,
-    ``root_seed``, and where present ``workers``, ``image_compression``, ``range_edges_m``).
+def add_command(
+    subparsers: argparse._SubParsersAction,
+    name: str,
+    func: Callable[[argparse.Namespace], int],
+    summary: str,
+    description: str,
+    *,
+    config: str | None = None,
+    out: str | None = None,
+    job: bool = False,
+) -> argparse.ArgumentParser:
+    """Add the command ``name`` running ``func``, with ``--config`` (its help ``config``),
+    ``--out`` (required, help ``out``) and the job options (``job``) where given."""
+    parser = subparsers.add_parser(name, help=summary, description=description)
+    if config is not None:
+        parser.add_argument("--config", type=Path, default=None, help=config)
+    if out is not None:
+        parser.add_argument("--out", type=Path, required=True, help=out)
+    if job:
+        add_job_arguments(parser)
+    parser.set_defaults(func=func)
+    return parser
 
-    Raises
-    ------
-    ValueError
-        Naming the first field out of range.
-    """
-    if config.samples_per_state < 1:
-        raise ValueError("samples_per_state must be at least 1")
-    if config.shard_size < 1:
-        raise ValueError("shard_size must be at least 1")
-    if not 0 <= getattr(config, "image_compression", 0) <= 9:
-        raise ValueError("image_compression must be in 0..9")
-    if getattr(config, "workers", 0) < 0:
-        raise ValueError("workers must be non-negative")
-    if getattr(config, "root_seed", 0) < 0:
-        raise ValueError("root_seed must be non-negative")
-    edges = getattr(config, "range_edges_m", None)
-    if edges is not None and (
-        len(edges) < 2 or any(b <= a for a, b in zip(edges, edges[1:], strict=False))
-    ):
-        raise ValueError("range_edges_m must be at least two increasing values")
+
+def add_group(
+    subparsers: argparse._SubParsersAction, name: str, summary: str, description: str, metavar: str
+) -> argparse._SubParsersAction:
+    """Add the command group ``name``; returns its sub-command parsers (one is required)."""
+    parser = subparsers.add_parser(name, help=summary, description=description)
+    return parser.add_subparsers(dest="subcommand", metavar=metavar, required=True)
+
+
+def resolve_job(schema: type, args: argparse.Namespace, **flags: Any) -> Any:
+    """``schema`` resolved from ``args.config`` with ``flags`` and the job options over it."""
+    return resolve(schema, args.config, {**flags, **job_overrides(args)})
+
+
+def run_options(cfg: Any) -> dict[str, Any]:
+    """``engine``, ``workers`` and ``scheduler`` of a config: the engine keywords of
+    :func:`render.job.run_job`."""
+    return {key: getattr(cfg, key) for key in RUN_OPTIONS}
+
+
+def grid_spec(cfg: Any, root_seed: int | None = None) -> Any:
+    """The :class:`render.job.JobSpec` of a job config: its grid's states, samples per state,
+    ``root_seed`` (default the config's) and shard size."""
+    from render.grids import states_from_grid
+    from render.job import JobSpec
+
+    seed = cfg.root_seed if root_seed is None else root_seed
+    return JobSpec(states_from_grid(cfg.grid), cfg.samples_per_state, seed, cfg.shard_size)
+
+
+def measure_job(cfg: Any, spec: Any, out: Path, model: Path, **job: Any) -> Any:
+    """Run (or resume) the measurement job of ``cfg``'s sensor (``scene``, ``pnp``,
+    ``detector``) and ``model`` on ``spec`` into ``out``, on the engine ``cfg`` names
+    (:func:`perception.measure.run_measurement`; ``job``: its other keywords)."""
+    from perception.measure import run_measurement
+
+    parts = (cfg.scene, cfg.pnp, cfg.detector)
+    return run_measurement(spec, out, model, *parts, **run_options(cfg), **job)
+
+
+def add_schema_flags(parser: argparse.ArgumentParser, schema: type, helps: dict[str, str]) -> None:
+    """Add ``--<field>`` (dashes for underscores; default ``None``: not given) for each field
+    of the config ``schema`` named in ``helps``, typed as the field (``Path``, ``int``, ...)."""
+    import typing
+
+    hints = typing.get_type_hints(schema)
+    for name, text in helps.items():
+        kinds = [t for t in typing.get_args(hints[name]) or (hints[name],) if t is not type(None)]
+        flag = "--" + name.replace("_", "-")
+        parser.add_argument(flag, dest=name, type=kinds[0], default=None, help=text)

@@ -19,7 +19,7 @@ ratios ``poorly_lit / well_lit`` and ``far / near`` (last / first range bin) of 
 ``rel_p90`` and ``kp_median_px``, and the drop in acceptance between the same groups.
 
 Uncertainty: with ``n_boot > 0`` each group also gets ``rel_median_ci`` and ``acceptance_ci``,
-percentile intervals of a cluster bootstrap over *states* (:func:`bootstrap_median`): samples
+percentile intervals of a cluster bootstrap over *states* (:func:`bootstrap_interval`): samples
 of one state share its range and lighting, so they are not independent, and resampling states
 (with all their samples) is what a fresh grid of the same kind would vary. Pooled root seeds
 render the same states again; their samples join the state's cluster. The two contrasts of
@@ -29,7 +29,7 @@ bootstrap, both groups resampled together in each replicate (:func:`bootstrap_co
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
@@ -142,24 +142,27 @@ def _replicate_means(values: np.ndarray, idx: np.ndarray, draws: np.ndarray) -> 
         return np.where(counts > 0, sums / np.maximum(counts, 1e-300), np.nan)
 
 
-def bootstrap_median(
+def bootstrap_interval(
     values: np.ndarray,
     clusters: np.ndarray,
+    statistic: Literal["median", "mean"] = "median",
     n_boot: int = 2000,
     level: float = 0.95,
     seed: int = 0,
 ) -> tuple[float, float]:
-    """Percentile interval of the median of ``values`` under a cluster bootstrap.
+    """Percentile interval of the median (or mean) of ``values`` under a cluster bootstrap.
 
     Each replicate draws the clusters (states) with replacement, each drawn cluster bringing
-    all its values; the replicate's statistic is the weighted median of the values, weighted by
-    how often their cluster was drawn (the midpoint convention of ``np.median``). Vectorized:
-    ``weights: [n_boot, N]``.
+    all its values; the replicate's statistic is the weighted median (the midpoint convention
+    of ``np.median``) or mean of the values, weighted by how often their cluster was drawn.
+    Vectorized: ``weights: [n_boot, N]``.
 
     Parameters
     ----------
     values : ``[N]`` finite values (e.g. ``||z|| / range`` of accepted samples).
     clusters : ``[N]`` cluster label of each value (e.g. ``state_index``).
+    statistic : ``"median"``, or ``"mean"`` (e.g. the acceptance, with ``values`` the 0/1
+        ``ok`` flags).
     n_boot : bootstrap replicates.
     level : coverage of the interval, in (0, 1).
     seed : seed of the replicates (the interval is deterministic for a seed).
@@ -168,21 +171,9 @@ def bootstrap_median(
     -------
     (lo, hi) : the ``(1 - level) / 2`` and ``(1 + level) / 2`` quantiles of the replicates.
     """
+    replicates = {"median": _replicate_medians, "mean": _replicate_means}[statistic]
     idx, draws = _cluster_draws(clusters, n_boot, level, seed)
-    return _interval(_replicate_medians(values, idx, draws), level)
-
-
-def bootstrap_mean(
-    values: np.ndarray,
-    clusters: np.ndarray,
-    n_boot: int = 2000,
-    level: float = 0.95,
-    seed: int = 0,
-) -> tuple[float, float]:
-    """Percentile interval of the mean of ``values: [N]`` under the cluster bootstrap of
-    :func:`bootstrap_median` (e.g. the acceptance, with ``values`` the 0/1 ``ok`` flags)."""
-    idx, draws = _cluster_draws(clusters, n_boot, level, seed)
-    return _interval(_replicate_means(values, idx, draws), level)
+    return _interval(replicates(values, idx, draws), level)
 
 
 def bootstrap_contrast(
@@ -196,7 +187,7 @@ def bootstrap_contrast(
     seed: int = 0,
 ) -> dict[str, list[float]]:
     """Intervals of the contrast of two groups under the cluster bootstrap of
-    :func:`bootstrap_median`: the clusters of both groups are drawn together in each replicate,
+    :func:`bootstrap_interval`: the clusters of both groups are drawn together in each replicate,
     which then gives the ratio ``median(worse) / median(better)`` of ``rel`` over accepted
     samples and the acceptance drop ``mean(ok | better) - mean(ok | worse)``.
 
@@ -206,7 +197,7 @@ def bootstrap_contrast(
     ok : ``[N]`` accepted flags.
     clusters : ``[N]`` cluster (state) of each sample.
     worse, better : ``[N]`` bool masks of the two groups (e.g. poorly lit, well lit).
-    n_boot, level, seed : as in :func:`bootstrap_median`.
+    n_boot, level, seed : as in :func:`bootstrap_interval`.
 
     Returns
     -------
@@ -253,9 +244,9 @@ def group_metrics(
     if n_boot > 0:
         states = rows["state_index"].to_numpy(int)[select]
         out["n_states"] = int(np.unique(states).size)
-        out["acceptance_ci"] = list(bootstrap_mean(ok, states, n_boot, level))
+        out["acceptance_ci"] = list(bootstrap_interval(ok, states, "mean", n_boot, level))
         out["rel_median_ci"] = (
-            list(bootstrap_median(rel, states[ok], n_boot, level)) if rel.size else None
+            list(bootstrap_interval(rel, states[ok], "median", n_boot, level)) if rel.size else None
         )
     return out
 

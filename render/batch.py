@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from types import TracebackType
 
 import numpy as np
 import pandas as pd
@@ -94,14 +93,9 @@ class BatchRunner:
         self._open = True
         return self
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         self._open = False
-        self._engine.__exit__(exc_type, exc, tb)
+        self._engine.__exit__(*exc_info)
 
     def run(self, items: Sequence[WorkItem]) -> pd.DataFrame:
         """Rows of ``items`` in item order (index ``0 .. N-1``)."""

@@ -31,7 +31,6 @@ import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from types import TracebackType
 from typing import Any
 
 RETRIES = 2
@@ -52,12 +51,7 @@ class Engine:
     def __enter__(self) -> Engine:
         return self
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         return None
 
     def map_unordered(self, fn: Callable[..., Any], args: Sequence[tuple]) -> Iterator[Any]:
@@ -172,7 +166,7 @@ class DaskEngine(Engine):
                 ) from exc
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         self._stack.close()
 
     def map_unordered(self, fn: Callable[..., Any], args: Sequence[tuple]) -> Iterator[Any]:

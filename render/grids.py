@@ -42,18 +42,6 @@ def spherical_grid(
     return np.column_stack([p, g[:, 3:]])
 
 
-def cartesian_grid(
-    x_m: np.ndarray,
-    y_m: np.ndarray,
-    z_m: np.ndarray,
-    vx: np.ndarray = (0.0,),
-    vy: np.ndarray = (0.0,),
-    vz: np.ndarray = (0.0,),
-) -> np.ndarray:
-    """States ``[S, 6]`` on an x x y x z x velocity grid."""
-    return product(x_m, y_m, z_m, vx, vy, vz)
-
-
 @dataclass(frozen=True)
 class GridConfig:
     """The ``[grid]`` table: ``kind`` selects which axes are used.
@@ -105,7 +93,7 @@ def states_from_grid(grid: GridConfig) -> np.ndarray:
             grid.vz,
         )
     elif grid.kind == "cartesian":
-        states = cartesian_grid(grid.x_m, grid.y_m, grid.z_m, grid.vx, grid.vy, grid.vz)
+        states = product(grid.x_m, grid.y_m, grid.z_m, grid.vx, grid.vy, grid.vz)
     else:
         bad = [i for i, s in enumerate(grid.states) if len(s) != 6]
         if bad:

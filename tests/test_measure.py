@@ -90,8 +90,8 @@ def test_measure_refuses_a_truncated_model(model: Path, tmp_path: Path, capsys) 
 
 @pytest.mark.slow
 def test_measure_rows_do_not_depend_on_engine(tmp_path: Path) -> None:
-    from eatraj.commands.measure import DEFAULT_MODEL
     from perception.measure import MeasureTask
+    from perception.shipped import DEFAULT_MODEL
     from render.grids import spherical_grid
     from render.job import JobSpec, read_rows, run_job
 

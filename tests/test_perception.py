@@ -215,9 +215,9 @@ def test_consensus_averages_agreeing_views_and_drops_the_odd_one() -> None:
 
 
 def test_two_fill_views_are_the_median_of_each_fill_and_skip_large_targets() -> None:
-    from eatraj.commands.measure import DEFAULT_MODEL
     from perception.detector import KeypointDetector
     from perception.options import DetectorConfig
+    from perception.shipped import DEFAULT_MODEL
     from render.scene import Scene
 
     scene = Scene()

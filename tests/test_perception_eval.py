@@ -13,14 +13,14 @@ import torch
 from _tiny_data import render_tiny, run_cli
 from safetensors.torch import load_file
 
-from eatraj.commands.perception import (
+from perception.eval_protocol import (
     EvalConfig,
     check_eval_seeds,
     check_test_size,
     eval_targets,
     expected_well_lit,
 )
-from perception.evaluate import bootstrap_contrast, bootstrap_mean, bootstrap_median
+from perception.evaluate import bootstrap_contrast, bootstrap_interval
 from perception.network import KeypointNet
 from perception.weights import (
     SELECTION_SEEDS,
@@ -48,7 +48,7 @@ def test_median_interval_covers_the_population_median() -> None:
     hits = 0
     for rep in range(200):
         values, states = _clustered(60, 8, rep)
-        lo, hi = bootstrap_median(values, states, n_boot=400, seed=rep)
+        lo, hi = bootstrap_interval(values, states, n_boot=400, seed=rep)
         hits += lo <= 0.0 <= hi
     assert 0.88 <= hits / 200 <= 0.99
 
@@ -56,8 +56,8 @@ def test_median_interval_covers_the_population_median() -> None:
 def test_cluster_interval_is_wider_than_a_sample_interval() -> None:
     # Treating correlated samples as independent understates the uncertainty.
     values, states = _clustered(40, 10, 3)
-    lo_c, hi_c = bootstrap_median(values, states, seed=1)
-    lo_s, hi_s = bootstrap_median(values, np.arange(values.size), seed=1)
+    lo_c, hi_c = bootstrap_interval(values, states, seed=1)
+    lo_s, hi_s = bootstrap_interval(values, np.arange(values.size), seed=1)
     assert hi_c - lo_c > 1.5 * (hi_s - lo_s)
     assert lo_c <= np.median(values) <= hi_c
 
@@ -65,15 +65,15 @@ def test_cluster_interval_is_wider_than_a_sample_interval() -> None:
 def test_mean_interval_and_determinism() -> None:
     ok = np.r_[np.ones(90), np.zeros(10)]
     states = np.arange(100) // 4
-    a = bootstrap_mean(ok, states, seed=5)
-    assert a == bootstrap_mean(ok, states, seed=5)
+    a = bootstrap_interval(ok, states, "mean", seed=5)
+    assert a == bootstrap_interval(ok, states, "mean", seed=5)
     assert a[0] < 0.9 < a[1]
 
 
 @pytest.mark.parametrize("level", [0.0, 1.0, 1.5])
 def test_bad_level(level: float) -> None:
     with pytest.raises(ValueError, match="level"):
-        bootstrap_median(np.ones(3), np.arange(3), level=level)
+        bootstrap_interval(np.ones(3), np.arange(3), level=level)
 
 
 def test_contrast_intervals_contain_the_point_ratio() -> None:

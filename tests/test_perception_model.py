@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eatraj.commands.measure import DEFAULT_MODEL
-from eatraj.commands.perception import EvalConfig
 from eatraj.config import resolve
+from perception.eval_protocol import EvalConfig
 from perception.evaluate import summarize
 from perception.measure import MeasureTask, file_sha256
+from perception.shipped import DEFAULT_MODEL
 from perception.weights import read_info
 from render.camera import Intrinsics
 from render.grids import spherical_grid

@@ -16,12 +16,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from eatraj.config import resolve, to_dict
-from eatraj.job_options import add_job_arguments, check_job_fields, job_config, job_overrides
+from eatraj.config import to_dict
+from eatraj.job_options import add_command, grid_spec, job_config, measure_job, resolve_job
 from eatraj.outputs import RunWriter, package_version
 from perception.options import DetectorConfig, PnPConfig
 from perception.shipped import DEFAULT_MODEL
 from render.grids import GridConfig
+from render.options import check_job_fields
 from render.scene import SceneConfig
 
 
@@ -55,46 +56,35 @@ class MeasureConfig:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``measure`` command."""
-    parser = subparsers.add_parser(
+    parser = add_command(
+        subparsers,
         "measure",
-        help="perception map over a state grid: render, keypoint CNN, PnP",
-        description="Render every state of a grid (several randomized samples per state), "
-        "estimate the relative position with the keypoint CNN and PnP, and write the "
-        "measurement errors as a resumable sharded dataset.",
+        handler,
+        "perception map over a state grid: render, keypoint CNN, PnP",
+        "Render every state of a grid (several randomized samples per state), estimate the "
+        "relative position with the keypoint CNN and PnP, and write the measurement errors as a "
+        "resumable sharded dataset.",
+        config="TOML file (docs/perception.md)",
+        out="dataset directory",
+        job=True,
     )
-    parser.add_argument("--config", type=Path, default=None, help="TOML file (docs/perception.md)")
     parser.add_argument("--model", type=Path, default=None, help="weights file (default: shipped)")
-    parser.add_argument("--out", type=Path, required=True, help="dataset directory")
-    add_job_arguments(parser)
-    parser.set_defaults(func=handler)
 
 
 def handler(args: argparse.Namespace) -> int:
     """Resolve the config, check the model, run (or resume) the job, summarise it."""
     from perception.evaluate import per_state, summarize
-    from perception.measure import run_measurement
-    from render.grids import states_from_grid
-    from render.job import JobSpec, read_rows
+    from render.job import read_rows
 
-    overrides = {
-        "model": args.model,
-        **job_overrides(args),
-    }
-    cfg = resolve(MeasureConfig, args.config, overrides)
+    cfg = resolve_job(MeasureConfig, args, model=args.model)
     model = cfg.model or DEFAULT_MODEL
     cam = cfg.scene.camera
-    spec = JobSpec(states_from_grid(cfg.grid), cfg.samples_per_state, cfg.root_seed, cfg.shard_size)
-    result = run_measurement(
-        spec,
+    result = measure_job(
+        cfg,
+        grid_spec(cfg),
         args.out,
         model,
-        cfg.scene,
-        cfg.pnp,
-        cfg.detector,
         keep_images=cfg.keep_images,
-        engine=cfg.engine,
-        workers=cfg.workers,
-        scheduler=cfg.scheduler,
         config=job_config(to_dict(cfg)),
         image_compression=cfg.image_compression,
     )

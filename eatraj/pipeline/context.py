@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from eatraj.config import config_hash
+from eatraj.job_options import measure_job
 from eatraj.pipeline_config import PipelineConfig
 from perception.options import DetectorConfig, PnPConfig
 from planner.rendezvous_scenario import RendezvousScenario
@@ -92,21 +93,11 @@ class Context:
     ) -> Any:
         """The perception measurement job (render, CNN, PnP) on ``states: [N, 6]`` into ``out``;
         returns the job's :class:`render.job.JobResult`."""
-        from perception.measure import run_measurement
         from render.job import JobSpec
 
-        cfg = self.cfg
         self.jobs.append(Path(out))
-        return run_measurement(
-            JobSpec(states, samples, seed, shard),
-            out,
-            cfg.model_path,
-            cfg.scene,
-            cfg.pnp,
-            cfg.detector,
-            engine=cfg.engine,
-            workers=cfg.workers,
-            scheduler=cfg.scheduler,
+        return measure_job(
+            self.cfg, JobSpec(states, samples, seed, shard), out, self.cfg.model_path
         )
 
     def job_dirs(self, stage_dir: Path) -> list[Path]:

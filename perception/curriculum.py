@@ -1,0 +1,184 @@
+"""Running a keypoint sensor's curriculum (:mod:`perception.build`) into a run directory ``RUN``.
+
+Each phase renders its set into ``RUN/phases/<name>/data`` and trains on it into
+``RUN/phases/<name>/train`` (from the previous phase's weights); ``RUN/model.safetensors`` is
+the last phase's weights with the target's hash and every seed in its provenance
+(:func:`perception.provenance.build_provenance`), evaluated into ``RUN/eval``. How a render,
+a training or an evaluation runs is the caller's (:class:`Commands`: the ``eatraj`` commands);
+this module orders the stages, skips finished phases and reports progress.
+
+Resume: a finished phase leaves ``done.json`` with its key (the hash of its resolved options)
+and is skipped when the key matches; ``RUN/build.json`` holds the build's hash, and a ``RUN``
+holding another build or unrelated files is refused (:func:`check_run_dir`).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from perception.build import eta_seconds, stage_weights
+
+
+@dataclass(frozen=True)
+class PhaseRun:
+    """A resolved phase: its directory, its render and train options (``render``:
+    :class:`render.options.RenderConfig`, ``train``: :class:`perception.options.TrainConfig`),
+    the rows it renders and its resume ``key``."""
+
+    name: str
+    dir: Path
+    render: Any
+    train: Any
+    rows: int
+    key: str
+
+
+@dataclass(frozen=True)
+class Curriculum:
+    """The resolved build: its phases, the eval options (``evaluation``:
+    :class:`perception.eval_protocol.EvalConfig`, ``None``: no evaluation), its seeds and rows."""
+
+    phases: list[PhaseRun]
+    evaluation: Any
+    eval_seeds: list[int]
+    eval_rows: int
+
+
+class Commands(Protocol):
+    """How the stages run: each writes its results into ``out``."""
+
+    def render(self, cfg: Any, out: Path) -> None: ...
+
+    def train(self, cfg: Any, out: Path) -> None: ...
+
+    def evaluate(self, cfg: Any, out: Path) -> None: ...
+
+
+def check_run_dir(out: Path, digest: str) -> None:
+    """Refuse a run directory that holds another build (``digest``: this build's hash) or
+    unrelated files."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise ValueError(f"--out {out} is not a directory")
+    record = out / "build.json"
+    if record.is_file():
+        held = json.loads(record.read_text()).get("config_hash")
+        if held != digest:
+            raise ValueError(
+                f"output directory {out} holds another build (config hash {str(held)[:12]}, this "
+                f"build {digest[:12]}); use another --out"
+            )
+    elif any(out.iterdir()):
+        raise ValueError(f"output directory {out} holds other files; use an empty or new --out")
+
+
+def check_seeds(training_seeds: list[int], eval_seeds: list[int]) -> None:
+    """Refuse an evaluation on a root seed that a training set of the build used."""
+    shared = sorted(set(training_seeds) & set(eval_seeds))
+    if shared:
+        raise ValueError(
+            f"eval root seed {shared[0]} is also a training set's root seed; evaluate on fresh seeds"
+        )
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` to ``path`` as JSON (a temporary file, then rename)."""
+    tmp = path.with_name(f".tmp-{path.name}")
+    tmp.write_text(json.dumps(data, indent=1, sort_keys=True, default=str) + "\n")
+    tmp.replace(path)
+
+
+class Progress:
+    """Build-wide progress: a bar on a terminal, a line per stage with the ETA."""
+
+    def __init__(self, stages: list[tuple[str, int, float]]) -> None:
+        from tqdm import tqdm
+
+        self.total = sum(w for _, _, w in stages)
+        self.done, self.start = 0.0, time.perf_counter()
+        self.bar = tqdm(total=self.total, unit="w", desc="build", disable=not sys.stderr.isatty())
+
+    def step(self, label: str, weight: float) -> None:
+        self.done += weight
+        self.bar.update(weight)
+        elapsed = time.perf_counter() - self.start
+        eta = eta_seconds(elapsed, self.done, self.total)
+        print(
+            f"build: {label} done ({100 * self.done / self.total:.0f}% of the work, "
+            f"{elapsed / 60:.1f} min, ETA {eta / 60:.1f} min)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
+def final_model(plan: Curriculum, out: Path, target: Any) -> None:
+    """``RUN/model.safetensors``: the last phase's weights, provenance with target and seeds
+    (kept when an earlier run wrote the same provenance)."""
+    from perception.provenance import build_provenance
+    from perception.weights import ModelInfo, load_weights, read_info, save_weights
+
+    net, info = load_weights(plan.phases[-1].dir / "train" / "model.safetensors")
+    phases = [
+        {
+            "name": p.name,
+            "render_root_seed": p.render.root_seed,
+            "train_seed": p.train.seed,
+            "epochs": p.train.epochs,
+            "rows": p.rows,
+        }
+        for p in plan.phases
+    ]
+    provenance = build_provenance(info.provenance, target, phases, plan.eval_seeds)
+    path = out / "model.safetensors"
+    if path.is_file() and read_info(path).provenance == provenance:
+        return  # written by an earlier run (safetensors headers are not byte-stable)
+    save_weights(
+        path, net, ModelInfo(info.architecture, info.keypoints, info.image_size, provenance)
+    )
+
+
+def _phase_stage(phase: PhaseRun, kind: str, commands: Commands) -> None:
+    """Render or train one phase (skipped when its ``done.json`` matches)."""
+    done = phase.dir / "done.json"
+    if done.is_file() and json.loads(done.read_text()).get("hash") == phase.key:
+        return
+    phase.dir.mkdir(parents=True, exist_ok=True)
+    if kind == "render":
+        commands.render(phase.render, phase.dir)
+        return
+    commands.train(phase.train, phase.dir)
+    write_json(done, {"hash": phase.key, "phase": phase.name})
+
+
+def run_curriculum(
+    plan: Curriculum, out: Path, target: Any, commands: Commands
+) -> tuple[dict[str, float], float]:
+    """Run (or resume) every stage of ``plan`` into ``out``, then write the final model;
+    returns the seconds of each stage this run and in all."""
+    phases = plan.phases
+    stages = stage_weights(
+        [p.rows for p in phases],
+        [p.rows for p in phases],
+        [p.train.epochs for p in phases],
+        plan.eval_rows if plan.evaluation is not None else 0,
+    )
+    progress, seconds = Progress(stages), {}
+    for kind, i, weight in stages:
+        label = "eval" if kind == "eval" else f"phase {phases[i].name} {kind}"
+        start = time.perf_counter()
+        if kind == "eval":
+            final_model(plan, out, target)
+            commands.evaluate(plan.evaluation, out)
+        else:
+            _phase_stage(phases[i], kind, commands)
+        seconds[label] = time.perf_counter() - start
+        progress.step(label, weight)
+    if plan.evaluation is None:
+        final_model(plan, out, target)
+    return seconds, time.perf_counter() - progress.start
