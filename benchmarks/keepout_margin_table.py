@@ -10,8 +10,8 @@ Usage::
 ``keepout_delta`` none and 0.01; each plan flown by :func:`planner.closed_loop.fly` with the
 Kalman filter and envelope measurements (a) (``ClosedLoopConfig()`` defaults, ``ROLLOUTS``
 roll-outs, disturbance and measurement streams ``SEED`` with ``run_index = k`` for the k-th
-weight). ``pipeline``: the rows of pipeline runs (``plan/plans.json``, ``evaluate/stage.json``),
-both sources. Each row: final range, margin at the last node, planned / used delta-v, terminal
+weight). ``pipeline``: the rows of pipeline runs (``plan/plans.json`` and ``plan/stage.json`` for the
+margin's dispersion and bias parts, ``evaluate/stage.json``), both sources. Each row: final range, margin at the last node, planned / used delta-v, terminal
 position error (mean and standard error), violations, share with its 95 % Clopper-Pearson
 interval, deepest violation.
 """
@@ -31,6 +31,7 @@ from planner.rendezvous import Rendezvous
 from planner.rendezvous_scenario import RendezvousScenario
 
 WEIGHTS = (0.0, 1.0, 2.0, 3.0)
+PARTS = ("margin_dispersion_final", "margin_bias_final")
 
 
 def row(label: str, plan: dict, m: dict) -> str:
@@ -38,9 +39,12 @@ def row(label: str, plan: dict, m: dict) -> str:
     R, v = m["rollouts"], m["keepout_violations"]
     ci = binomtest(v, R).proportion_ci(0.95, method="exact")
     iters = f"{plan['iterations']}" + ("" if plan["converged"] else " (cap)")
+    margin = f"{plan.get('chance_margin_final') or 0:.4f}"
+    if plan.get("margin_bias_final") is not None:
+        margin += f" ({plan['margin_dispersion_final']:.4f} + {plan['margin_bias_final']:.4f})"
     return (
         f"| {plan['lambda_obs']:g} | {label} | {iters} | "
-        f"{np.linalg.norm(plan['final_position']):.4f} | {plan.get('chance_margin_final') or 0:.4f} | "
+        f"{np.linalg.norm(plan['final_position']):.4f} | {margin} | "
         f"{m['planned_delta_v_mps']:.3f} / {m['delta_v_mps']:.3f} | "
         f"{m['terminal_position_error_m']:.4f} +- {m['terminal_position_error_m_se']:.4f} | "
         f"{v} / {R} | {v / R:.4f} [{ci.low:.4f}, {ci.high:.4f}] | {m['keepout_depth_max_m']:.3f} |"
@@ -64,6 +68,10 @@ def pipeline(runs: list[str]) -> None:
     """The ``pipeline`` table (module docstring)."""
     for run in runs:
         summaries = json.loads(Path(run, "plan", "plans.json").read_text())
+        entries = json.loads(Path(run, "plan", "stage.json").read_text())["summary"]["plans"]
+        summaries = [
+            s | {k: e.get(k) for k in PARTS} for s, e in zip(summaries, entries, strict=True)
+        ]
         stage = json.loads(Path(run, "evaluate", "stage.json").read_text())
         for p, e in zip(summaries, stage["summary"]["plans"], strict=True):
             for src in ("perception", "envelope"):

@@ -102,6 +102,10 @@ class MeasureStageConfig:
         check_job_fields(self)
 
 
+SAFE_KEEPOUT_DELTA = 0.01
+"""The pipeline's per-plan probability of entering the keep-out sphere (``[plan] safe_keepout``)."""
+
+
 @dataclass(frozen=True)
 class PlanStageConfig:
     """``[plan]``: one rendezvous plan per ``lambda_obs`` with the learned envelope; the
@@ -109,14 +113,21 @@ class PlanStageConfig:
 
     ``within_measured_range`` (default true) sets ``scenario.max_range``, when it is not given,
     to the largest range of the measure grid: the learned envelope is an extrapolation beyond it,
-    and plans that fly there to lower ``Lambda`` meet a sensor worse than predicted."""
+    and plans that fly there to lower ``Lambda`` meet a sensor worse than predicted.
+
+    ``safe_keepout`` (default true) sets ``scenario.keepout_delta``, when it is not given, to
+    :data:`SAFE_KEEPOUT_DELTA`: the plans hold the chance margin of the rendered sensor's error
+    model (docs/rendezvous.md "Safe keep-out"); false plans without a margin."""
 
     lambda_obs: list[float] = field(default_factory=lambda: [0.0, 1.0, 2.0, 3.0])
     scenario: RendezvousScenario = field(default_factory=RendezvousScenario)
     scvx: SCvxSettings = field(default_factory=lambda: RENDEZVOUS_SCVX)
     within_measured_range: bool = True
+    safe_keepout: bool = True
 
     def __post_init__(self) -> None:
+        if not self.safe_keepout and self.scenario.keepout_delta is not None:
+            raise ValueError("safe_keepout = false contradicts scenario.keepout_delta; drop one")
         if not self.lambda_obs:
             raise ValueError("lambda_obs: give at least one value")
         if any(v < 0 for v in self.lambda_obs) or len(set(self.lambda_obs)) != len(self.lambda_obs):
@@ -193,6 +204,12 @@ class PipelineConfig:
                 "plan.scenario.sun differs from scene.sun.direction; the pipeline plans with the "
                 "Sun it renders: set scene.sun.direction only"
             )
+        chance = self.plan.safe_keepout or self.plan.scenario.keepout_delta is not None
+        if chance and self.evaluate.loop.estimator != "kalman":
+            raise ValueError(
+                "the plans' keep-out margin models the Kalman filter: set evaluate.loop.estimator "
+                '= "kalman" or plan.safe_keepout = false'
+            )
         axes = {"x": 0, "y": 1, "z": 2}
         for axis in self.envelope.symmetry:
             if abs(sun[axes[axis]]) > 1e-9 * np.linalg.norm(sun):
@@ -210,8 +227,11 @@ class PipelineConfig:
     @property
     def scenario(self) -> RendezvousScenario:
         """The rendezvous scenario with the rendered Sun (and, with ``plan.within_measured_range``,
-        ``max_range`` at the measure grid's largest range unless the scenario sets one)."""
+        ``max_range`` at the measure grid's largest range unless the scenario sets one; with
+        ``plan.safe_keepout``, ``keepout_delta`` at :data:`SAFE_KEEPOUT_DELTA` unless it sets one)."""
         scenario = dataclasses.replace(self.plan.scenario, sun=tuple(self.scene.sun.direction))
+        if self.plan.safe_keepout and scenario.keepout_delta is None:
+            scenario = dataclasses.replace(scenario, keepout_delta=SAFE_KEEPOUT_DELTA)
         if self.plan.within_measured_range and scenario.max_range is None:
             states = states_from_grid(self.measure.grid)
             max_range = float(np.max(np.linalg.norm(states[:, :3], axis=1)))

@@ -10,23 +10,37 @@ deviation ``dp_t``; the chance constraint is
 
 Deterministic tightening. With the sphere linearized at the nominal (outward unit normal
 ``n_t = pbar_t / ||pbar_t||``), ``||p_t|| ~ ||pbar_t|| + n_t' dp_t``; with ``dp_t`` Gaussian,
-``N(0, Sigma_t)``, ``P(||p_t|| < d) <= delta_t`` holds when
+``N(mu_t, Sigma_t)``, ``P(||p_t|| < d) <= delta_t`` holds when
 
-    ||pbar_t|| >= d + m_t,     m_t = Phi^-1(1 - delta_t) sqrt(n_t' Sigma_t n_t)
+    ||pbar_t|| >= d + m_t,     m_t = Phi^-1(1 - delta_t) sqrt(n_t' Sigma_t n_t) + |n_t' mu_t|
 
-(:func:`chance_margin`), and by Boole's inequality the per-plan bound holds with
-``delta_t = delta / (T + 1)`` (:func:`node_quantile`).
+(:func:`chance_margin` for the first term), and by Boole's inequality the per-plan bound holds
+with ``delta_t = delta / (T + 1)`` (:func:`node_quantile`).
+
+Sensor error (:mod:`planner.sensor_error`). The measurement error is ``z_t = beta Lambda_t n_t
++ eps_t``: a radial bias of at most ``c_b Lambda`` and zero-mean noise of covariance
+``Lambda_t^2 (kappa_r n n' + kappa_l (I - n n'))``, calibrated on the measure stage's samples
+(the envelope's ball noise, ``c_b = 0``, ``kappa = 1/5``, is the default). The noise enters
+``Sigma_t``; the bias, deterministic, moves the mean: ``mu_t = sum_s D_{t,s} b_s`` with
+``D_{t,s}`` the loop's response of ``dp_t`` to a measurement bias ``b_s`` at node ``s`` (the
+same linear recursion without noise). With ``G[t, s] = n_t' D_{t,s} n_s`` and a bias that is one
+``beta`` (``|beta| <= c_b``) over the loop's memory (tens of seconds, a few metres of the
+trajectory: the bias is a smooth function of the state), ``|n_t' mu_t| <= c_b |sum_s G[t, s]
+Lambda_s|`` (:func:`margin_terms`). A bias that changes sign within that memory could move the
+truth by up to ``c_b sum_s |G[t, s]| Lambda_s`` (1.6-1.7 times more on the pipeline's plans:
+the loop overshoots); the quasi-static bound does not cover that.
 
 Dispersion (:func:`closed_loop_dispersion`). The deviation ``dx_t = x_t - xbar_t`` and the
 filter's posterior error ``e_t = xhat_t - x_t`` evolve linearly (``u_t = ubar_t - K_t (dx_t +
-e_t)``, ``x_{t+1} = A x_t + B (u_t + eta_t)``, ``eta_t`` the execution error plus ``w_t``)::
+e_t)``, ``x_{t+1} = A x_t + B (u_t + eta_t)``, ``eta_t`` the execution error plus ``w_t``,
+``z_t`` the measurement error)::
 
     dx_{t+1} = (A - B K_t) dx_t - B K_t e_t + B eta_t
     e^-_{t+1} = A e_t - B eta_t,      e_t = (I - L_t C) e^-_t + L_t z_t
 
 with ``dx_0 = e0``, ``e^-_0 = -e0``, ``e0 ~ N(0, P0)``, ``cov(eta_t) = Sigma_u(ubar_t) +
-sigma_a^2 I``, ``cov(z_t) = r_t I``, ``r_t = max(Lambda(xbar_t), min_Lambda)^2 / 5``, and the
-gain ``L_t`` of the filter's own covariance recursion (:mod:`planner.kalman`, whose predicted
+sigma_a^2 I``, ``cov(z_t)`` that of the sensor error model, ``r_t = max(Lambda(xbar_t),
+min_Lambda)^2 / 5``, and the gain ``L_t`` of the filter's own covariance recursion (:mod:`planner.kalman`, whose predicted
 covariance is driven by the same ``r_t``). The joint covariance of ``[dx_t, e_t]`` follows
 exactly; ``Sigma_t`` is its position block. The LQR gains ``K_t`` are those of
 :mod:`planner.lqr` with the :class:`planner.closed_loop.ClosedLoopConfig` weights. The margin
@@ -46,9 +60,12 @@ Approximations, and when they are conservative:
 * Linearizing the sphere at ``pbar_t``: ``||p|| >= n_t' p`` for every ``p``, so ``||p_t|| < d``
   implies ``n_t' dp_t < d - ||pbar_t||``: the linearized event contains the true one, and the
   bound is conservative.
-* Gaussian dispersion: the measurement noise is uniform in a ball (lighter tails than a
-  Gaussian of the same covariance), the thruster and drag errors are Gaussian; the deviation
-  is a sum of many such terms. Not a bound, but the uniform's tails make it conservative.
+* Gaussian dispersion: the deviation is a filtered sum of many measurement, thruster and drag
+  errors. Not a bound: for the envelope's uniform-ball noise (lighter tails than a Gaussian)
+  it errs on the safe side; the rendered PnP errors have rare gross outliers, which the
+  filter's innovation gate removes but the untrimmed ``kappa_r`` counts.
+* The bias: bounded per cell of the measure grid at a confidence level (not at every state),
+  and quasi-static over the loop's memory (above).
 * Lambda at the nominal instead of the prediction, the execution covariance at ``ubar``
   instead of the command, and no gating: second-order in the deviations.
 """
@@ -65,6 +82,7 @@ from planner.cw import ClohessyWiltshire
 from planner.disturbances import execution_covariance
 from planner.kalman import ball_covariance
 from planner.lqr import bryson_weights, lqr_gains
+from planner.sensor_error import BALL, RadialError
 from planner.sensors import Sensor
 
 
@@ -86,16 +104,31 @@ def chance_margin(Sigma: np.ndarray, normals: np.ndarray, z: float) -> np.ndarra
     return z * np.sqrt(np.maximum(var, 0.0))
 
 
-def closed_loop_dispersion(
+def _normals(X: np.ndarray) -> np.ndarray:
+    """Outward unit normals of the sphere at the nominal positions: ``X: [T+1, 6]`` -> ``[T+1, 3]``."""
+    P = X[:, :3]
+    return P / np.maximum(np.linalg.norm(P, axis=-1, keepdims=True), 1e-300)
+
+
+def closed_loop_response(
     model: ClohessyWiltshire,
     sensor: Sensor,
     X: np.ndarray,
     U: np.ndarray,
     cfg: ClosedLoopConfig,
-) -> np.ndarray:
-    """Predicted covariance of the true position about the plan, ``Sigma: [T+1, 3, 3]`` (m^2).
+    error: RadialError = BALL,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Dispersion and bias response of the true position about the plan.
 
-    ``X: [T+1, 6]``, ``U: [T, 3]``; the recursions of the module docstring (Kalman estimator).
+    ``X: [T+1, 6]``, ``U: [T, 3]``; the recursions of the module docstring (Kalman estimator)
+    with the measurement noise ``cov(eps_t)`` of ``error`` (:mod:`planner.sensor_error`) and the
+    filter's own ``r_t`` for its gains.
+
+    Returns
+    -------
+    Sigma : ``[T+1, 3, 3]`` (m^2), the covariance of ``p_t - pbar_t``.
+    G : ``[T+1, T+1]``, ``G[t, s] = n_t' (d p_t / d b_s) n_s``: the normal displacement at node
+        ``t`` per metre of radial measurement bias at node ``s`` (zero for ``s > t``).
     """
     if cfg.estimator != "kalman":
         raise ValueError("keepout_delta needs the Kalman estimator (estimator = 'kalman')")
@@ -105,30 +138,81 @@ def closed_loop_dispersion(
     K, _ = lqr_gains(A, B, Q, Rw, cfg.terminal_weight * Q, T)
     dist = cfg.disturbances
     W_eta = execution_covariance(dist, U) + dist.accel_sigma**2 * np.eye(3)  # [T, 3, 3]
-    r = ball_covariance(np.maximum(sensor.size(X), cfg.min_Lambda))  # [T+1]
+    Lam = np.maximum(sensor.size(X), cfg.min_Lambda)  # [T+1]
+    r = ball_covariance(Lam)  # the filter's model, [T+1]
+    normals = _normals(X)
+    R_eps = error.covariance(Lam, normals)  # the sensor's noise, [T+1, 3, 3]
     P0 = dist.P0_array
     P = P0.copy()  # filter's predicted covariance
     J = np.block([[P0, -P0], [-P0, P0]])  # cov [dx, e^-]
+    D = np.zeros((2 * n, 3 * (T + 1)))  # d [dx, e^-] / d [b_0 .. b_T]
     Id = np.eye(n)
-    G = np.vstack([B, -B])
+    Gv = np.vstack([B, -B])
     Sigma = np.empty((T + 1, 3, 3))
+    G = np.empty((T + 1, T + 1))
     for t in range(T + 1):
         S = C @ P @ C.T + r[t] * np.eye(C.shape[0])
         L = np.linalg.solve(S, C @ P).T  # [n, p]
         IKC = Id - L @ C
         M = np.block([[Id, np.zeros((n, n))], [np.zeros((n, n)), IKC]])
         J = M @ J @ M.T
-        J[n:, n:] += r[t] * (L @ L.T)
+        J[n:, n:] += L @ R_eps[t] @ L.T
+        D = M @ D
+        D[n:, 3 * t : 3 * t + 3] += L
         P = IKC @ P @ IKC.T + r[t] * (L @ L.T)
         Sigma[t] = J[:3, :3]
+        G[t] = np.einsum("i,isj,sj->s", normals[t], D[:3].reshape(3, T + 1, 3), normals)
         if t == T:
             break
         BK = B @ K[t]
         F = np.block([[A - BK, -BK], [np.zeros((n, n)), A]])
-        J = F @ J @ F.T + G @ W_eta[t] @ G.T
+        J = F @ J @ F.T + Gv @ W_eta[t] @ Gv.T
+        D = F @ D
         P = A @ P @ A.T + B @ W_eta[t] @ B.T
         J, P = 0.5 * (J + J.T), 0.5 * (P + P.T)
-    return Sigma
+    return Sigma, G
+
+
+def closed_loop_dispersion(
+    model: ClohessyWiltshire,
+    sensor: Sensor,
+    X: np.ndarray,
+    U: np.ndarray,
+    cfg: ClosedLoopConfig,
+    error: RadialError = BALL,
+) -> np.ndarray:
+    """``Sigma: [T+1, 3, 3]`` (m^2) of :func:`closed_loop_response`."""
+    return closed_loop_response(model, sensor, X, U, cfg, error)[0]
+
+
+def _neighbour_max(s: np.ndarray) -> np.ndarray:
+    """``max(s_{t-1}, s_t, s_{t+1})`` per node (``[T+1]``): a step held by its larger end."""
+    s_step = np.maximum(s[:-1], s[1:])  # [T]
+    out = s.copy()
+    out[:-1] = np.maximum(out[:-1], s_step)
+    out[1:] = np.maximum(out[1:], s_step)
+    return out
+
+
+def margin_terms(
+    model: ClohessyWiltshire,
+    sensor: Sensor,
+    X: np.ndarray,
+    U: np.ndarray,
+    cfg: ClosedLoopConfig,
+    delta: float,
+    error: RadialError = BALL,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The two parts of the margin (m), each ``[T+1]``: the dispersion part ``Phi^-1(1 - delta /
+    (T+1)) s_t`` and the bias part ``c_b |sum_s G[t, s] Lambda_s|`` (a radial bias ``beta
+    Lambda_s n_s`` with one ``|beta| <= c_b`` over the loop's memory), each with the between-node
+    rule of the module docstring (neighbouring nodes' largest)."""
+    z = node_quantile(delta, X.shape[0])
+    Sigma, G = closed_loop_response(model, sensor, X, U, cfg, error)
+    s = chance_margin(Sigma, _normals(X), 1.0)
+    Lam = np.maximum(sensor.size(X), cfg.min_Lambda)
+    bias = error.bias * np.abs(G @ Lam)
+    return z * _neighbour_max(s), _neighbour_max(bias)
 
 
 def keepout_margin(
@@ -138,18 +222,11 @@ def keepout_margin(
     U: np.ndarray,
     cfg: ClosedLoopConfig,
     delta: float,
+    error: RadialError = BALL,
 ) -> np.ndarray:
-    """Per-node chance margin ``m_t`` (m), ``[T+1]``, with Boole's ``delta / (T + 1)`` and the
-    between-node rule of the module docstring (neighbouring nodes' largest deviation)."""
-    Sigma = closed_loop_dispersion(model, sensor, X, U, cfg)
-    P = X[:, :3]
-    normals = P / np.maximum(np.linalg.norm(P, axis=-1, keepdims=True), 1e-300)
-    s = chance_margin(Sigma, normals, 1.0)
-    s_step = np.maximum(s[:-1], s[1:])  # [T]
-    s_node = s.copy()
-    s_node[:-1] = np.maximum(s_node[:-1], s_step)
-    s_node[1:] = np.maximum(s_node[1:], s_step)
-    return node_quantile(delta, X.shape[0]) * s_node
+    """Per-node margin ``m_t`` (m), ``[T+1]``: the sum of :func:`margin_terms`."""
+    dispersion, bias = margin_terms(model, sensor, X, U, cfg, delta, error)
+    return dispersion + bias
 
 
 def chance_tightening(
@@ -158,12 +235,13 @@ def chance_tightening(
     radius: float,
     cfg: ClosedLoopConfig,
     delta: float,
+    error: RadialError = BALL,
 ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """``(X, U) -> [T+1, 1]``: :func:`keepout_margin` over ``d`` (the dimensionless margin of
     :func:`planner.keepout.keepout_constraint`)."""
     check_delta(delta)
 
     def tighten(X: np.ndarray, U: np.ndarray) -> np.ndarray:
-        return (keepout_margin(model, sensor, X, U, cfg, delta) / radius)[:, None]
+        return (keepout_margin(model, sensor, X, U, cfg, delta, error) / radius)[:, None]
 
     return tighten

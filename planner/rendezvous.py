@@ -85,6 +85,7 @@ from planner.observer import MonteCarloResult, monte_carlo
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario, scales
 from planner.scvx import SCvx, SCvxResult
 from planner.scvx_settings import SCvxSettings
+from planner.sensor_error import BALL, RadialError
 from planner.sensors import QuadraticSensor
 
 
@@ -261,6 +262,8 @@ class Rendezvous:
     settings : SCvx settings (default :data:`RENDEZVOUS_SCVX`).
     loop : the closed loop whose dispersion sizes the chance margin (``keepout_delta``;
         default :class:`planner.closed_loop.ClosedLoopConfig`).
+    sensor_error : the sensor's error model for the chance margin
+        (:class:`planner.sensor_error.RadialError`; default the envelope's ball noise).
     """
 
     def __init__(
@@ -269,6 +272,7 @@ class Rendezvous:
         envelope: QuadraticEnvelope,
         settings: SCvxSettings = RENDEZVOUS_SCVX,
         loop: ClosedLoopConfig | None = None,
+        sensor_error: RadialError = BALL,
     ) -> None:
         if envelope.state_dim != 6:
             raise ValueError(f"envelope: state_dim is {envelope.state_dim}, the rendezvous needs 6")
@@ -290,6 +294,7 @@ class Rendezvous:
         self.lambda_obs = cp.Parameter(nonneg=True, value=0.0, name="lambda_obs")
         self.settings = settings
         self.loop = ClosedLoopConfig() if loop is None else loop
+        self.sensor_error = sensor_error
         self.solver = self._make_solver(self._cost_cvx)
         self._task_solver: SCvx | None = None
 
@@ -301,7 +306,12 @@ class Rendezvous:
         chance = None
         if sc.keepout_delta is not None:
             chance = chance_tightening(
-                self.model, self.sensor, sc.keepout_radius, self.loop, sc.keepout_delta
+                self.model,
+                self.sensor,
+                sc.keepout_radius,
+                self.loop,
+                sc.keepout_delta,
+                self.sensor_error,
             )
         keepout = keepout_constraint(
             sc.keepout_radius, tighten if sc.keepout_between_nodes else None, chance
@@ -450,7 +460,7 @@ class Rendezvous:
         delta = self.scenario.keepout_delta
         if delta is None:
             return None
-        return keepout_margin(self.model, self.sensor, X, U, self.loop, delta)
+        return keepout_margin(self.model, self.sensor, X, U, self.loop, delta, self.sensor_error)
 
     def evaluate(self, plan: RendezvousPlan, rollouts: int, seed: int, run_index: int) -> None:
         """Observer Monte Carlo along ``plan`` (:func:`planner.observer.monte_carlo`, stored in

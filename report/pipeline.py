@@ -26,6 +26,7 @@ import pandas as pd  # noqa: E402
 
 from planner.rendezvous_scenario import RendezvousScenario  # noqa: E402
 from report import closed_loop as closed_loop_report  # noqa: E402
+from report import safe_keepout  # noqa: E402
 from report.document import Report, RunDirectory  # noqa: E402
 from report.figures import draw_keepout_and_sun, plot_scvx_history  # noqa: E402
 
@@ -457,6 +458,7 @@ def write_report(
     )
     _envelope_section(report, run, out, results, dpi)
     _closed_loop_section(report, run, out, results["evaluate"], dpi)
+    safe_keepout.write_section(report, results)
     _scvx_section(report, run, plans, dpi)
     report.heading("Stage times")
     report.paragraph("Wall seconds of each stage when it last ran (summary.json has this run's).")

@@ -203,6 +203,11 @@ PROSE: list[tuple[str, str, Callable[[], list[Any]]]] = [
     ),
     (
         "docs/pipeline.md",
+        r"\| `\[plan\]` \|[^\n]*\| [^\n]*`safe_keepout` (\w+): `keepout_delta` ([\d.]+) \|",
+        lambda: [_pipeline().plan.safe_keepout, _pipeline().scenario.keepout_delta],
+    ),
+    (
+        "docs/pipeline.md",
         r"\| `\[evaluate\]` \|[^\n]*\| `(\"\w+\")`, (\d+), (\d+), (\d+), (\d+), (\d+), (\d+) \|",
         lambda: [
             getattr(_pipeline().evaluate, k)

@@ -10,11 +10,20 @@ import pytest
 from scipy.stats import binomtest
 
 from eatraj.cli import main
+from eatraj.config import ConfigError, build
+from eatraj.pipeline_config import SAFE_KEEPOUT_DELTA, PipelineConfig
 from planner.closed_loop import ClosedLoopConfig, EnvelopeMeasure, Flight, fly
 from planner.disturbances import Disturbances
-from planner.margin import chance_margin, closed_loop_dispersion, keepout_margin
+from planner.margin import (
+    chance_margin,
+    closed_loop_dispersion,
+    closed_loop_response,
+    keepout_margin,
+    margin_terms,
+)
 from planner.rendezvous import Rendezvous, default_envelope
 from planner.rendezvous_scenario import RendezvousScenario
+from planner.sensor_error import BALL, RadialError, calibrate
 from planner.sensors import QuadraticSensor
 
 SHORT = {"nodes": 30, "dt": 10.0}
@@ -153,3 +162,115 @@ def test_bad_delta_in_a_config_is_one_error_line_and_no_outputs(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "keepout_delta must lie in (0, 1)" in err[0], err
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_ball_error_model_is_the_default_and_has_no_bias_part(short_plan) -> None:
+    rz, plan = short_plan
+    cfg = ClosedLoopConfig()
+    m = keepout_margin(rz.model, rz.sensor, plan.X, plan.U, cfg, 0.01)
+    dispersion, bias = margin_terms(rz.model, rz.sensor, plan.X, plan.U, cfg, 0.01, BALL)
+    np.testing.assert_array_equal(bias, 0.0)
+    np.testing.assert_allclose(dispersion, m, rtol=1e-12, atol=0)
+
+
+def test_margin_is_monotone_in_the_systematic_terms(short_plan) -> None:
+    """A larger bias bound c_b or radial variance kappa_r never lowers the margin; the bias
+    raises it at every node after the first measurement."""
+    rz, plan = short_plan
+    cfg = ClosedLoopConfig()
+    margins = [
+        keepout_margin(rz.model, rz.sensor, plan.X, plan.U, cfg, 0.01, RadialError(b, v, 0.001))
+        for b, v in ((0.0, 0.2), (0.1, 0.2), (0.2, 0.2), (0.2, 0.4))
+    ]
+    for lo, hi in zip(margins, margins[1:], strict=False):
+        assert np.all(hi >= lo)
+    assert np.all(margins[1][1:] > margins[0][1:]) and np.all(margins[2][1:] > margins[1][1:])
+    assert np.all(margins[3][-10:] > margins[2][-10:])
+
+
+def test_bias_response_matches_the_closed_loop(short_plan) -> None:
+    """A radial measurement bias beta Lambda(x) n moves the mean normal deviation of 2,000
+    roll-outs (envelope noise (a) plus the bias) by the recursion's sum_s G[t, s] beta Lambda_s,
+    within 4 standard errors plus 5 % at every node."""
+    rz, plan = short_plan
+    cfg = ClosedLoopConfig()
+    R, beta = 2000, 0.3
+    base = EnvelopeMeasure(rz.sensor, R, plan.X.shape[0], 5, 0)
+
+    def biased(t: int, X: np.ndarray) -> np.ndarray:
+        n = X[:, :3] / np.linalg.norm(X[:, :3], axis=1, keepdims=True)
+        return base(t, X) + beta * rz.sensor.size(X)[:, None] * n
+
+    n = plan.X[:, :3] / np.linalg.norm(plan.X[:, :3], axis=1, keepdims=True)
+    means = []
+    for measure in (base, biased):
+        f = Flight(rz.model, plan.X, plan.U, rz.sensor, cfg, R, 5, 0, 10.0)
+        fly([f], measure)
+        means.append(np.einsum("rti,ti->rt", f.X_true[..., :3] - plan.X[:, :3], n))
+    shift = (means[1] - means[0]).mean(axis=0)
+    se = (means[1] - means[0]).std(axis=0, ddof=1) / np.sqrt(R)
+    _, G = closed_loop_response(rz.model, rz.sensor, plan.X, plan.U, cfg)
+    predicted = G @ (beta * np.maximum(rz.sensor.size(plan.X), cfg.min_Lambda))
+    assert np.all(np.abs(shift - predicted) <= 4 * se + 0.05 * np.abs(predicted) + 1e-6)
+    assert predicted[-1] < -0.5 * beta * rz.sensor.size(plan.X[-1:])[0]  # the truth moves in
+
+
+def test_calibration_recovers_a_known_error_model() -> None:
+    """Samples z = beta(cell) Lambda n + noise (radial sd 0.5 Lambda, lateral 0.03 Lambda): the
+    calibration returns kappa_r, kappa_l within 5 % and a bias bound at least the largest
+    cell's |beta| (0.15), within a few standard errors of it."""
+    rng = np.random.default_rng(3)
+    S, N = 400, 16
+    P = rng.standard_normal((S, 3))
+    P *= rng.uniform(10, 25, (S, 1)) / np.linalg.norm(P, axis=1, keepdims=True)
+    Lam_s = rng.uniform(0.3, 1.5, S)
+    cell_s = np.arange(S) % 4
+    beta = np.array([0.15, -0.1, 0.0, 0.05])[cell_s]
+    P, Lam, cell = np.repeat(P, N, 0), np.repeat(Lam_s, N), np.repeat(cell_s, N)
+    state = np.repeat(np.arange(S), N)
+    n = P / np.linalg.norm(P, axis=1, keepdims=True)
+    lateral = 0.03 * rng.standard_normal((S * N, 3))
+    lateral -= np.einsum("ni,ni->n", lateral, n)[:, None] * n
+    u = np.repeat(beta, N) + 0.5 * rng.standard_normal(S * N)
+    Z = Lam[:, None] * (u[:, None] * n + lateral)
+    model = calibrate(P, Z, Lam, state, cell)
+    assert abs(model.radial_var / 0.25 - 1) < 0.05
+    assert abs(model.lateral_var / 0.03**2 - 1) < 0.05
+    se = 0.5 / np.sqrt(N * S / 4)
+    assert 0.15 <= model.bias <= 0.15 + 4 * se
+    assert calibrate(P, Z, Lam, state, cell, level=0.99).bias > model.bias
+
+
+@pytest.mark.parametrize("terms", [(-0.1, 0.2, 0.2), (0.1, float("nan"), 0.2), (0, 0.2, -1)])
+def test_bad_error_terms_are_one_clear_line(terms) -> None:
+    with pytest.raises(ValueError) as info:
+        RadialError(*terms)
+    assert "sensor error terms" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_pipeline_default_holds_the_safe_keepout() -> None:
+    """The pipeline plans with keepout_delta = SAFE_KEEPOUT_DELTA unless told otherwise; a
+    scenario value wins; safe_keepout = false with a delta, or a margin without the Kalman
+    filter, is one error naming the keys."""
+    assert PipelineConfig().scenario.keepout_delta == SAFE_KEEPOUT_DELTA == 0.01
+    with_table = build(PipelineConfig, {"plan": {"scenario": {"nodes": 40}}})
+    assert with_table.scenario.keepout_delta == 0.01
+    given = build(PipelineConfig, {"plan": {"scenario": {"keepout_delta": 0.05}}})
+    assert given.scenario.keepout_delta == 0.05
+    off = build(PipelineConfig, {"plan": {"safe_keepout": False}})
+    assert off.scenario.keepout_delta is None
+    bad = [
+        {"plan": {"safe_keepout": False, "scenario": {"keepout_delta": 0.05}}},
+        {"evaluate": {"loop": {"estimator": "luenberger"}}},
+    ]
+    for values in bad:
+        with pytest.raises(ConfigError) as info:
+            build(PipelineConfig, values)
+        assert "\n" not in str(info.value) and "safe_keepout" in str(info.value)
+    assert (
+        build(
+            PipelineConfig,
+            {"plan": {"safe_keepout": False}, "evaluate": {"loop": {"estimator": "luenberger"}}},
+        ).scenario.keepout_delta
+        is None
+    )
