@@ -11,7 +11,8 @@ from __future__ import annotations
 import time
 
 from planner.btr import TrustRegionSubproblem, btr
-from planner.dubins_scenario import DubinsScenario, nominal
+from planner.dubins_plan import nominal
+from planner.dubins_scenario import DubinsScenario
 
 
 def main() -> None:

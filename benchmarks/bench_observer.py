@@ -10,7 +10,8 @@ from __future__ import annotations
 import statistics
 import time
 
-from planner.dubins_scenario import OBSERVER_SUBSPACE, DubinsScenario, nominal
+from planner.dubins_plan import nominal
+from planner.dubins_scenario import OBSERVER_SUBSPACE, DubinsScenario
 from planner.observer import (
     default_poles,
     error_statistics,

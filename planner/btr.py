@@ -42,57 +42,17 @@ from dataclasses import dataclass, field
 import cvxpy as cp
 import numpy as np
 
+from planner.btr_settings import Bounds, BTRSettings
 from planner.ltv import flatten, ltv_dynamics
 from planner.model import Model
 from planner.observability import (
-    BoundForm,
     D_lower,
     linearize,
     observability_factors,
     surrogate_cvx,
 )
-from planner.sensors import LipschitzMethod, Sensor
+from planner.sensors import Sensor
 from planner.solve import solve_with_fallback
-
-
-@dataclass(frozen=True)
-class Bounds:
-    """Box bounds (``inf`` where unbounded). ``x_lo, x_hi: [n]``, ``u_lo, u_hi: [m]``."""
-
-    x_lo: np.ndarray
-    x_hi: np.ndarray
-    u_lo: np.ndarray
-    u_hi: np.ndarray
-
-
-@dataclass(frozen=True)
-class BTRSettings:
-    """Algorithm 1 settings.
-
-    Attributes
-    ----------
-    eps : radius of the initial-state sphere of ``D_O^l``.
-    alpha : initial trust region ``Delta^0`` (infinity norm of ``dX``).
-    shrink : trust-region factor ``l`` of Algorithm 1 (the paper's learning rate, 0.5).
-    max_iter : cap on subproblem solves.
-    step_tol : stop when an accepted step has ``||X^{k+1} - X^k||_F < step_tol``.
-    min_trust : stop when ``Delta < min_trust``.
-    terminal_tol : a candidate whose roll-out misses ``xbar_T`` by more (2-norm) is discarded;
-        this is the linearization-accuracy check of the trust region (Eq:trust).
-    w_goal : weight of the goal penalty in the subproblem.
-    form, lipschitz : the bound's form and Lipschitz method (planner.observability).
-    """
-
-    eps: float = 0.4
-    alpha: float = 0.2
-    shrink: float = 0.5
-    max_iter: int = 60
-    step_tol: float = 1e-4
-    min_trust: float = 1e-3
-    terminal_tol: float = 1e-2
-    w_goal: float = 1e3
-    form: BoundForm = "stacked"
-    lipschitz: LipschitzMethod = "exact"
 
 
 @dataclass(frozen=True)

@@ -40,16 +40,14 @@ Problem and notation. Along a trajectory ``X: [T+1, n]``, ``U: [T, m]`` of a mod
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import cvxpy as cp
 import numpy as np
 from scipy.optimize import minimize
 
+from planner.forms import BoundForm, LipschitzMethod
 from planner.model import LinearModel, Model
-from planner.sensors import LipschitzMethod, Sensor
-
-BoundForm = Literal["stacked", "paper"]
+from planner.sensors import Sensor
 
 
 def transition_products(A: np.ndarray) -> np.ndarray:

@@ -29,15 +29,13 @@ nonnegative ``cp.Parameter`` ``[T]`` (the products are DPP: parameter times para
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Literal
 
 import cvxpy as cp
 import numpy as np
 
 from envelope.envelope_file import QuadraticEnvelope, validate_envelope
+from planner.forms import LipschitzMethod
 from planner.model import fd_jacobian
-
-LipschitzMethod = Literal["ball", "exact"]
 
 
 class Sensor(ABC):

@@ -1045,34 +1045,42 @@ CASES: list[Case] = [
     Case("plan dubins", "--rollouts 0", D + " --rollouts 0"),
     Case("plan dubins", "--rollouts 10^12", D + " --rollouts 1000000000000"),
     Case("plan dubins", "--rollouts not an integer", D + " --rollouts 1e4"),
-    Case("plan dubins", "T 0", D + " --config {d}/c.toml", cfg("T = 0\n")),
-    Case("plan dubins", "dt 0", D + " --config {d}/c.toml", cfg("dt = 0.0\n")),
-    Case("plan dubins", "epsilon negative", D + " --config {d}/c.toml", cfg("epsilon = -0.4\n")),
+    Case("plan dubins", "T 0", D + " --config {d}/c.toml", cfg("[scenario]\nT = 0\n")),
+    Case("plan dubins", "dt 0", D + " --config {d}/c.toml", cfg("[scenario]\ndt = 0.0\n")),
     Case(
-        "plan dubins", "lipschitz unknown", D + " --config {d}/c.toml", cfg('lipschitz = "fast"\n')
+        "plan dubins",
+        "btr eps negative",
+        D + " --config {d}/c.toml",
+        cfg("[scenario.btr]\neps = -0.4\n"),
+    ),
+    Case(
+        "plan dubins",
+        "lipschitz unknown",
+        D + " --config {d}/c.toml",
+        cfg('[scenario.btr]\nlipschitz = "fast"\n'),
     ),
     Case(
         "plan dubins",
         "light of 3 values",
         D + " --config {d}/c.toml",
-        cfg("light = [1.0, 0.0, 0.0]\n"),
+        cfg("[scenario]\nlight = [1.0, 0.0, 0.0]\n"),
     ),
     Case(
         "plan dubins",
-        "lq_Q not PSD",
+        "Q not PSD",
         D + " --config {d}/c.toml",
         cfg(
-            "lq_Q = [[-1.0, 0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0, 0], [0, 0, 1.0, 0, 0, 0], "
+            "[scenario]\nQ = [[-1.0, 0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0, 0], [0, 0, 1.0, 0, 0, 0], "
             "[0, 0, 0, 1.0, 0, 0], [0, 0, 0, 0, 1.0, 0], [0, 0, 0, 0, 0, 1.0]]\n"
         ),
     ),
     Case(
         "plan dubins",
-        "lq_R singular",
+        "R singular",
         D + " --config {d}/c.toml",
-        cfg("lq_R = [[0.0, 0.0], [0.0, 0.1]]\n"),
+        cfg("[scenario]\nR = [[0.0, 0.0], [0.0, 0.1]]\n"),
     ),
-    Case("plan dubins", "v_max 0", D + " --config {d}/c.toml", cfg("v_max = 0.0\n")),
+    Case("plan dubins", "v_max 0", D + " --config {d}/c.toml", cfg("[scenario]\nv_max = 0.0\n")),
     Case("plan dubins", "unknown key", D + " --config {d}/c.toml", cfg("horizon = 5\n")),
     Case("plan dubins", "config is binary", D + " --config {d}/c.toml", cfg(BINARY)),
     Case("plan dubins", "config is a directory", D + " --config {d}"),

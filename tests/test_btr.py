@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from planner.btr import TrustRegionSubproblem, btr
-from planner.dubins_scenario import DubinsScenario, nominal, sweep
+from planner.dubins_plan import nominal, sweep
+from planner.dubins_scenario import DubinsScenario
 
 GAMMAS = [0.0, 5.0, 10.0, 15.0]
 

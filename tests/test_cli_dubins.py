@@ -10,7 +10,7 @@ import pytest
 
 from eatraj.cli import main
 
-SMALL = "T = 30\nrollouts = 300\n"
+SMALL = "rollouts = 300\n[scenario]\nT = 30\n"
 
 
 def test_plan_dubins_writes_the_run_directory(tmp_path: Path) -> None:
@@ -32,7 +32,7 @@ def test_plan_dubins_writes_the_run_directory(tmp_path: Path) -> None:
             "final_cov_trace",
         }
         assert run["mc"]["rollouts"] == 300
-    assert summary["config"]["T"] == 30 and summary["config"]["gamma"] == [4.0]
+    assert summary["config"]["scenario"]["T"] == 30 and summary["config"]["gamma"] == [4.0]
     df = pd.read_parquet(out / "trajectories.parquet")
     expected = ["run", "gamma", "t"] + [f"x{i}" for i in range(6)] + ["u0", "u1"]
     assert list(df.columns) == expected
@@ -48,10 +48,15 @@ def test_plan_dubins_writes_the_run_directory(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("config", "args", "message"),
     [
-        ("unknown_key = 1\n", [], "unknown config key 'unknown_key'"),
+        ("unknown_key = 1\n", [], "unknown config key 'scenario.unknown_key'"),
         ("", ["--gamma", "-1"], "gamma must be finite and >= 0"),
-        ("epsilon = nan\n", [], "epsilon: must be finite"),
-        ("lq_Q = [[-1.0, 0, 0, 0, 0, 0]" + ", [0, 1, 0, 0, 0, 0]" * 5 + "]\n", [], "lq_Q"),
+        ("[scenario.btr]\neps = nan\n", [], "scenario.btr.eps: must be finite"),
+        ("[scenario.btr]\nalpha = 0.0\n", [], "scenario.btr: alpha must be > 0, got 0.0"),
+        (
+            f"Q = {[[(-1.0 if i == j == 0 else float(i == j)) for j in range(6)] for i in range(6)]}\n",
+            [],
+            "scenario: Q must be positive semidefinite",
+        ),
         ("v_max = 0.01\n", [], "CLARABEL: infeasible"),
     ],
 )
@@ -70,3 +75,22 @@ def test_bad_input_gives_one_error_line(
     if "subproblem" in message:
         assert "nominal SCP iteration" in lines[0]
     assert not out.exists() or not any(out.iterdir())  # no partial results
+
+
+def test_readme_lists_the_nested_config_tables() -> None:
+    """The README's TOML keys of ``eatraj plan dubins`` are the fields of the nested dataclasses."""
+    import dataclasses
+    import re
+    import typing
+
+    from planner.btr_settings import BTRSettings
+    from planner.dubins_scenario import DubinsScenario
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    text = " ".join(readme.split("### eatraj plan dubins")[1].split("### ")[0].split())
+    for table, schema in (("[scenario]", DubinsScenario), ("[scenario.btr]", BTRSettings)):
+        listed = re.search(re.escape(f"`{table}`") + r" \([^:]*: ([^)]*)\)", text).group(1)
+        names = {re.match(r"\w+", item.strip()).group(0) for item in listed.split(",")}
+        hints = typing.get_type_hints(schema)
+        nested = {name for name, hint in hints.items() if dataclasses.is_dataclass(hint)}
+        assert names | nested == {f.name for f in dataclasses.fields(schema)}, table

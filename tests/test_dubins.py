@@ -7,7 +7,8 @@ import pytest
 
 from planner.btr import within
 from planner.dubins import DubinsCar
-from planner.dubins_scenario import DubinsScenario, nominal
+from planner.dubins_plan import nominal
+from planner.dubins_scenario import DubinsScenario
 from planner.model import Model
 
 

@@ -1,8 +1,10 @@
 """Scenarios of ``eatraj plan``: each module here defines ``register(subparsers)``.
 
 The scenarios share their command line (:func:`add_plan_arguments`: the swept weight,
-``--rollouts``, ``--seed``, ``--config``, ``--out``) and its resolution (:func:`resolve_plan`:
-the TOML file, the flags over it, ``--out`` checked before any planning).
+``--rollouts``, ``--seed``, ``--config``, ``--out``), its checks (:func:`check_plan`) and its
+resolution (:func:`resolve_plan`: the TOML file, the flags over it, ``--out`` checked before any
+planning). Each scenario's config nests the planner's own dataclasses as TOML tables
+(``[scenario]``, ...), which validate themselves.
 """
 
 from __future__ import annotations
@@ -33,6 +35,21 @@ def add_plan_arguments(
     parser.add_argument("--config", type=Path, default=None, help="TOML file with these options")
     parser.add_argument("--out", type=Path, required=True, help="run directory")
     parser.set_defaults(func=handler)
+
+
+def check_plan(sweep: str, values: list[float], limit: float, rollouts: int, seed: int) -> None:
+    """Raise ``ValueError`` for a bad swept weight ``sweep`` (empty, negative, non-finite, above
+    ``limit``), fewer than one or too many roll-outs, or a negative seed."""
+    from eatraj.config import check_sweep
+    from eatraj.limits import check_rollouts, check_sweep_bound
+
+    check_sweep(sweep, values)
+    if rollouts < 1:
+        raise ValueError(f"rollouts must be >= 1, got {rollouts}")
+    check_sweep_bound(sweep, values, limit)
+    check_rollouts(rollouts)
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
 
 
 def resolve_plan(config_cls: type, args: argparse.Namespace, keys: tuple[str, ...]) -> Any:

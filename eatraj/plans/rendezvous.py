@@ -12,17 +12,14 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from eatraj.config import check_sweep
-from eatraj.limits import MAX_LAMBDA_OBS, check_rollouts, check_sweep_bound
-from eatraj.plans import add_plan_arguments, resolve_plan
+from eatraj.limits import MAX_LAMBDA_OBS
+from eatraj.plans import add_plan_arguments, check_plan, resolve_plan
 from eatraj.trajectories import write_trajectories
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
-from report.figures import draw_keepout_and_sun, plot_scvx_history, save_error_figures
 
 DEFAULT_ENVELOPE = Path(__file__).resolve().parents[2] / "data" / "envelope_default.json"
 """The shipped default envelope (Sun along ``-x``; see ``planner.rendezvous.default_envelope``)."""
@@ -45,13 +42,7 @@ class RendezvousPlanConfig:
     scvx: SCvxSettings = field(default_factory=lambda: RENDEZVOUS_SCVX)
 
     def __post_init__(self) -> None:
-        check_sweep("lambda_obs", self.lambda_obs)
-        if self.rollouts < 1:
-            raise ValueError(f"rollouts must be >= 1, got {self.rollouts}")
-        check_sweep_bound("lambda_obs", self.lambda_obs, MAX_LAMBDA_OBS)
-        check_rollouts(self.rollouts)
-        if self.seed < 0:
-            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        check_plan("lambda_obs", self.lambda_obs, MAX_LAMBDA_OBS, self.rollouts, self.seed)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -75,6 +66,7 @@ def handle(args: argparse.Namespace) -> int:
     from eatraj.config import to_dict
     from eatraj.outputs import RunWriter, package_version
     from envelope.envelope_file import file_sha256, load_envelope
+    from planner.evaluation import monte_carlo_frame
     from planner.rendezvous import Rendezvous
 
     log = logging.getLogger("eatraj.plan.rendezvous")
@@ -114,70 +106,10 @@ def handle(args: argparse.Namespace) -> int:
     with RunWriter(args.out) as run:
         run.write_json("summary.json", summary)
         write_trajectories(run.path("trajectories.parquet"), [(p.X, p.U) for p in plans], sc.dt)
-        _monte_carlo_frame(plans, sc.dt).to_parquet(run.path("monte_carlo.parquet"), index=False)
+        frame = monte_carlo_frame([p.mc for p in plans], sc.dt)
+        frame.to_parquet(run.path("monte_carlo.parquet"), index=False)
         if cfg.figures:
-            _figures(run, rz, plans)
+            from report.plans import rendezvous_figures
+
+            rendezvous_figures(run, rz.scenario, plans)
     return 0
-
-
-def _monte_carlo_frame(plans: list, dt: float) -> Any:
-    """``run, t, err_mean, err_max, cov_trace`` per node."""
-    import pandas as pd
-
-    frames = []
-    for i, plan in enumerate(plans):
-        mc = plan.mc
-        T1 = mc.err_mean.shape[0]
-        frames.append(
-            pd.DataFrame(
-                {
-                    "run": np.full(T1, i),
-                    "t": np.arange(T1) * dt,
-                    "err_mean": mc.err_mean,
-                    "err_max": mc.err_max,
-                    "cov_trace": mc.cov_trace,
-                }
-            )
-        )
-    return pd.concat(frames, ignore_index=True)
-
-
-def _figures(run: Any, rz: Any, plans: list) -> None:
-    """Trajectories in 3D, error and covariance over time, SCvx history (Figs. sat, satstat)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    sc = rz.scenario
-    colors = plt.cm.RdPu(np.linspace(0.35, 1.0, len(plans)))
-    labels = [f"lambda_obs = {p.lambda_obs:g}" for p in plans]
-    time = np.arange(plans[0].X.shape[0]) * sc.dt
-
-    fig = plt.figure(figsize=(7, 6))
-    ax = fig.add_subplot(projection="3d")
-    draw_keepout_and_sun(ax, sc.keepout_radius, sc.sun_unit)
-    for plan, c, lab in zip(plans, colors, labels, strict=True):
-        P = plan.X[:, :3]
-        ax.plot(P[:, 0], P[:, 1], P[:, 2], color=c, label=lab)
-        ax.scatter(*P[-1], color=c, s=25)
-    ax.scatter(*plans[0].X[0, :3], color="black", s=30, label="start")
-    ax.scatter(0, 0, 0, color="green", s=30, label="target")
-    ax.set(xlabel="x radial [m]", ylabel="y along-track [m]", zlabel="z cross-track [m]")
-    ax.set_aspect("equal")
-    ax.set_title("Rendezvous trajectories and the keep-out sphere")
-    ax.legend(fontsize=7, loc="upper left")
-    fig.savefig(run.path("trajectories.png"), dpi=120, bbox_inches="tight")
-    plt.close(fig)
-
-    save_error_figures(
-        run.path("errors.png"),
-        run.path("covariance.png"),
-        time,
-        [(lab, c, plan.mc) for plan, c, lab in zip(plans, colors, labels, strict=True)],
-    )
-
-    histories = [
-        (lab, c, plan.scvx.history) for plan, c, lab in zip(plans, colors, labels, strict=True)
-    ]
-    plot_scvx_history(run.path("scvx_history.png"), histories, dpi=120)
