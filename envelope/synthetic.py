@@ -31,20 +31,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from envelope.envelope_file import file_sha256
-
-SUN = np.array([-1.0, 0.0, 0.0])
-"""Default Sun direction in the Hill frame (conventions.md)."""
+from envelope.sun import sun_angle
 
 ERROR_MODELS = ("ball", "sphere", "gaussian", "student")
 
 STUDENT_DOF = 3.0
 """Degrees of freedom of the ``student`` error model."""
-
-
-def sun_angle(P: np.ndarray, sun: np.ndarray = SUN) -> np.ndarray:
-    """Angle between ``p / ||p||`` and the Sun direction. ``P: [M, 3] -> [M]`` radians."""
-    cos = (P @ sun) / np.linalg.norm(P, axis=1)
-    return np.arccos(np.clip(cos, -1.0, 1.0))
 
 
 def grid_states(

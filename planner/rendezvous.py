@@ -70,6 +70,7 @@ import cvxpy as cp
 import numpy as np
 
 from envelope.envelope_file import QuadraticEnvelope
+from envelope.sun import sun_angle
 from planner.certificate import CertificateSurrogate, certified_D_lower
 from planner.closed_loop import ClosedLoopConfig
 from planner.cw import ClohessyWiltshire
@@ -154,14 +155,6 @@ def default_envelope(
             "sun": s.tolist(),
         },
     )
-
-
-def sun_angle(P: np.ndarray, sun: np.ndarray) -> np.ndarray:
-    """Angle in radians between ``p/||p||`` and the Sun direction. ``P: [..., 3]`` -> ``[...]``."""
-    P = np.asarray(P, dtype=float)
-    s = np.asarray(sun, dtype=float) / np.linalg.norm(sun)
-    cos = (P @ s) / np.linalg.norm(P, axis=-1)
-    return np.arccos(np.clip(cos, -1.0, 1.0))
 
 
 @dataclass

@@ -24,6 +24,15 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def sun_angle(p: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Sun angle (rad) of camera positions ``p: [..., 3]`` for the unit Sun direction ``s: [3]``:
+    ``arccos(p_hat . s)``. The envelope and planner layers use their copy,
+    :func:`envelope.sun.sun_angle` (``tests/test_sun_angle.py`` pins the two)."""
+    p = np.asarray(p, dtype=float)
+    cos = (p @ s) / np.linalg.norm(p, axis=-1)
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
 @dataclass(frozen=True)
 class Sun:
     """Directional light: ``direction`` (target to Sun, Hill frame) and shading coefficients."""
@@ -48,10 +57,8 @@ class Sun:
         return d / np.linalg.norm(d)
 
     def sun_angle(self, p: np.ndarray) -> np.ndarray:
-        """Sun angle (rad) of camera positions ``p: [..., 3]``: ``arccos(p_hat . s)``."""
-        p = np.asarray(p, dtype=float)
-        cos = (p @ self.s) / np.linalg.norm(p, axis=-1)
-        return np.arccos(np.clip(cos, -1.0, 1.0))
+        """Sun angle (rad) of camera positions ``p: [..., 3]``: :func:`sun_angle`."""
+        return sun_angle(p, self.s)
 
     def tiny_renderer_args(self) -> dict:
         """Keyword arguments of ``pybullet.getCameraImage`` for this light."""

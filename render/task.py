@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from render.job import ShardOutput, Task, WorkItem
+from render.lights import sun_angle
 from render.renderer import RENDERER_NAME
 from render.scene import Sample, Scene, SceneConfig
 
@@ -33,7 +34,7 @@ def sample_columns(samples: Sequence[Sample], sun_s: np.ndarray) -> pd.DataFrame
     r = np.linalg.norm(p, axis=1)
     columns: dict[str, Any] = {
         "range_m": r,
-        "sun_angle_rad": np.arccos(np.clip(p @ sun_s / r, -1.0, 1.0)),
+        "sun_angle_rad": sun_angle(p, sun_s),
         "target_qx": q[:, 0],
         "target_qy": q[:, 1],
         "target_qz": q[:, 2],

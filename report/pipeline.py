@@ -24,6 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from envelope.sun import sun_angle  # noqa: E402
 from planner.rendezvous_scenario import RendezvousScenario  # noqa: E402
 from report import closed_loop as closed_loop_report  # noqa: E402
 from report import safe_keepout  # noqa: E402
@@ -176,7 +177,7 @@ def plot_trajectories(
         ax3.scatter(*P[-1], color=color, s=20)
         ax2.plot(P[:, 0], P[:, 1], color=color, label=label)
         ax2.scatter(P[-1, 0], P[-1, 1], color=color, s=20)
-        angle = np.degrees(np.arccos(np.clip(P @ s / np.linalg.norm(P, axis=1), -1, 1)))
+        angle = np.degrees(sun_angle(P, s))
         axs.plot(group["t"], angle, color=color, label=label)
     P0 = runs[0][1][["x0", "x1", "x2"]].to_numpy(float)[0]
     ax3.scatter(*P0, color="black", s=25)
