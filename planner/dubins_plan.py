@@ -15,8 +15,10 @@ on each plan, nominal included.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
@@ -116,6 +118,27 @@ class SweepRun:
 
     btr: BTRResult
     mc: MonteCarloResult
+
+    def summary(self) -> dict[str, Any]:
+        """The per-run entry of ``eatraj plan dubins``'s summary.json (docs/planner.md)."""
+        res = self.btr
+        solves = res.history[1:]
+        return {
+            "gamma": res.gamma,
+            "D_lower": res.D_lower,
+            "D_lower_history": res.D_lower_history,
+            "iterations": len(solves),
+            "accepted": sum(it.accepted for it in solves),
+            "max_deviation": res.max_deviation,
+            "total_deviation": res.total_deviation,
+            "terminal_error": res.terminal_error,
+            "converged": res.converged,
+            "seconds": res.seconds,
+            "solve_seconds": sum(it.solve_seconds for it in solves),
+            "compile_seconds": sum(it.compile_seconds for it in solves),
+            "history": [dataclasses.asdict(it) for it in res.history],
+            "mc": self.mc.scalars(),
+        }
 
 
 def sweep(

@@ -9,7 +9,6 @@ in seconds) and four figures into ``--out``.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from dataclasses import dataclass, field
 
 from eatraj.limits import MAX_GAMMA
@@ -72,7 +71,7 @@ def handle(args: argparse.Namespace) -> int:
         "gamma_units": "sum over nodes of ||x_t - xbar_t||_2 (state units)",
         "nominal": nominal_stats,
         "subproblem_build_seconds": build_s,
-        "runs": [_run_entry(r) for r in runs],
+        "runs": [r.summary() for r in runs],
         "config": to_dict(cfg),
         "version": package_version(),
     }
@@ -96,24 +95,3 @@ def handle(args: argparse.Namespace) -> int:
 
             dubins_figures(run, sc, runs)
     return 0
-
-
-def _run_entry(r) -> dict:
-    res = r.btr
-    solves = res.history[1:]
-    return {
-        "gamma": res.gamma,
-        "D_lower": res.D_lower,
-        "D_lower_history": res.D_lower_history,
-        "iterations": len(solves),
-        "accepted": sum(it.accepted for it in solves),
-        "max_deviation": res.max_deviation,
-        "total_deviation": res.total_deviation,
-        "terminal_error": res.terminal_error,
-        "converged": res.converged,
-        "seconds": res.seconds,
-        "solve_seconds": sum(it.solve_seconds for it in solves),
-        "compile_seconds": sum(it.compile_seconds for it in solves),
-        "history": [dataclasses.asdict(it) for it in res.history],
-        "mc": r.mc.scalars(),
-    }
