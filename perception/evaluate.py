@@ -328,6 +328,17 @@ def summarize(
     return out
 
 
+def scene_metrics(
+    rows: pd.DataFrame, range_edges: list[float], scene: Any, **options: Any
+) -> dict[str, Any]:
+    """:func:`summarize` with the camera and the target keypoints of ``scene``
+    (:class:`render.scene.SceneConfig`); ``options``: ``lit_deg``, ``dark_deg``, ``n_boot``,
+    ``level``."""
+    cam = scene.camera
+    body = scene.load_target().keypoints
+    return summarize(rows, range_edges, cam.K, (cam.height, cam.width), body_points=body, **options)
+
+
 def _contrast(worse: dict[str, Any], better: dict[str, Any]) -> dict[str, float | None]:
     """Ratios ``worse / better`` of the error metrics and the acceptance drop of two groups."""
 

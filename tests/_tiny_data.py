@@ -2,7 +2,8 @@
 
 ``render_tiny(out)`` renders 3 states x 2 samples (128 x 128, in-process, about a second);
 ``run_cli(argv, capsys)`` runs ``eatraj.cli.main`` in-process with the console script's
-logging (a stream handler on stderr) and returns ``(exit code, stdout, stderr lines)``.
+logging (a stream handler on stderr) and returns ``(exit code, stdout, stderr lines)``;
+``cli_argv(*args)`` is the command line of the same call in a separate process.
 """
 
 from __future__ import annotations
@@ -17,15 +18,25 @@ import pytest
 
 from eatraj.cli import main
 
-TINY_RENDER = """samples_per_state = 2
-shard_size = 2
-root_seed = 5
-workers = 0
-[grid]
-kind = "list"
-states = [[15.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 15.0, 0.0, 0.0, 0.0, 0.0],
-          [-15.0, 0.0, 5.0, 0.0, 0.0, 0.0]]
-"""
+TINY_STATES = [[15.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 15.0, 0.0, 0.0, 0.0, 0.0]]
+TINY_STATES += [[-15.0, 0.0, 5.0, 0.0, 0.0, 0.0]]
+
+
+def tiny_job(samples_per_state: int, shard_size: int, root_seed: int, states: list) -> str:
+    """TOML of an in-process job (``workers = 0``) on the listed ``states``."""
+    rows = ", ".join(str(s) for s in states)
+    return (
+        f"samples_per_state = {samples_per_state}\nshard_size = {shard_size}\n"
+        f'root_seed = {root_seed}\nworkers = 0\n[grid]\nkind = "list"\nstates = [{rows}]\n'
+    )
+
+
+TINY_RENDER = tiny_job(2, 2, 5, TINY_STATES)
+
+
+def cli_argv(*args: object) -> list[str]:
+    """The argv of ``python -m eatraj.cli ARGS`` (a separate process)."""
+    return [sys.executable, "-m", "eatraj.cli", *map(str, args)]
 
 
 def run_cli(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, list[str]]:

@@ -28,7 +28,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import torch
-from _tiny_data import TINY_RENDER, rewrite_manifest_sha, run_cli, snapshot
+from _tiny_data import TINY_RENDER, TINY_STATES, rewrite_manifest_sha, run_cli, snapshot, tiny_job
 from safetensors.torch import save_file
 
 from eatraj.cli import main
@@ -54,16 +54,9 @@ COMMANDS = (
     "perception build",
 )
 
-TINY_MEASURE = """samples_per_state = 3
-shard_size = 6
-root_seed = 9
-workers = 0
-[grid]
-kind = "list"
-states = [[15.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 15.0, 0.0, 0.0, 0.0, 0.0],
-          [-15.0, 0.0, 5.0, 0.0, 0.0, 0.0], [0.0, -15.0, 5.0, 0.0, 0.0, 0.0],
-          [10.0, 10.0, 0.0, 0.0, 0.0, 0.0]]
-"""
+TINY_MEASURE = tiny_job(
+    3, 6, 9, [*TINY_STATES, [0.0, -15.0, 5.0, 0.0, 0.0, 0.0], [10.0, 10.0, 0.0, 0.0, 0.0, 0.0]]
+)
 
 
 @dataclass
@@ -1211,6 +1204,12 @@ CASES: list[Case] = [
         "evaluate mode unknown",
         P + " --config {d}/c.toml",
         cfg('[evaluate]\nmode = "fast"\n'),
+    ),
+    Case(
+        "pipeline",
+        "evaluate replan_interval 0",
+        P + " --config {d}/c.toml",
+        cfg("[evaluate]\nreplan_interval = 0\n"),
     ),
     Case(
         "pipeline",

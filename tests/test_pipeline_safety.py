@@ -38,10 +38,16 @@ def _files(root: Path) -> dict[str, bytes]:
     }
 
 
-def _one_error(capsys: pytest.CaptureFixture) -> str:
+def _refused(
+    capsys: pytest.CaptureFixture, message: str, config: Path, out: Path, *argv: str
+) -> None:
+    """``eatraj pipeline --config CONFIG --out OUT ARGV`` exits 1 with one error line that
+    says ``message``."""
+    capsys.readouterr()
+    assert main(["pipeline", "--config", str(config), "--out", str(out), *argv]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("eatraj pipeline: error: "), err
-    return err[0]
+    assert message in err[0], err
 
 
 def _copy(tiny_run: Path, tmp_path: Path) -> Path:
@@ -82,14 +88,11 @@ def test_a_linked_stage_directory_or_out_is_refused(
     (elsewhere / "precious.txt").write_text("keep me")
     (out / "report").symlink_to(elsewhere, target_is_directory=True)
     before, outside = _files(out), _files(elsewhere)
-    capsys.readouterr()
-    assert main(["pipeline", "--config", str(TINY), "--out", str(out), "--from", "report"]) == 1
-    assert "is a symbolic link" in _one_error(capsys)
+    _refused(capsys, "is a symbolic link", TINY, out, "--from", "report")
     assert _files(out) == before and _files(elsewhere) == outside
     link = tmp_path / "link"
     link.symlink_to(out, target_is_directory=True)
-    assert main(["pipeline", "--config", str(TINY), "--out", str(link)]) == 1
-    assert "is a symbolic link" in _one_error(capsys)
+    _refused(capsys, "is a symbolic link", TINY, link)
     assert _files(out) == before
 
 
@@ -98,10 +101,8 @@ def test_a_second_pipeline_into_the_same_out_is_refused(
 ) -> None:
     out = _copy(tiny_run, tmp_path)
     before = _files(out)
-    capsys.readouterr()
     with directory_lock(out):  # what a running pipeline holds
-        assert main(["pipeline", "--config", str(TINY), "--out", str(out)]) == 1
-        assert "is in use by another job" in _one_error(capsys)
+        _refused(capsys, "is in use by another job", TINY, out)
     assert _files(out) == before  # nothing lost, summary.json included
     assert main(["pipeline", "--config", str(TINY), "--out", str(out)]) == 0  # lock released
 
@@ -122,9 +123,10 @@ def test_two_concurrent_pipelines_one_refused_nothing_lost(tiny_run: Path, tmp_p
         assert codes == [0, 0], errors
     assert (out / "report" / "my_notes.md").read_text() == "mine"
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["per_lambda_obs"] == json.loads((tiny_run / "summary.json").read_text())[
-        "per_lambda_obs"
-    ]
+    assert (
+        summary["per_lambda_obs"]
+        == json.loads((tiny_run / "summary.json").read_text())["per_lambda_obs"]
+    )
 
 
 def test_summary_survives_a_failed_check(
@@ -134,9 +136,7 @@ def test_summary_survives_a_failed_check(
     before = _files(out)
     cfg = tmp_path / "nomodel.toml"
     cfg.write_text(f'model = "{tmp_path / "missing.safetensors"}"\n' + TINY.read_text())
-    capsys.readouterr()
-    assert main(["pipeline", "--config", str(cfg), "--out", str(out)]) == 1
-    assert "missing.safetensors" in _one_error(capsys)
+    _refused(capsys, "missing.safetensors", cfg, out)
     assert _files(out) == before
 
 

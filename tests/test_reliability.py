@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from _tiny_data import TINY_RENDER, render_tiny, rewrite_manifest_sha, run_cli, snapshot
+from _tiny_data import TINY_RENDER, cli_argv, render_tiny, rewrite_manifest_sha, run_cli, snapshot
 from safetensors.torch import save_file
 
 from eatraj.limits import check_rollouts
@@ -155,16 +155,7 @@ def test_two_concurrent_jobs_into_one_directory_lose_nothing(tmp_path, capsys) -
     reference = tmp_path / "reference"
     assert run_cli(["render", "--config", config, "--out", reference], capsys)[0] == 0
     out = tmp_path / "shared"
-    command = [
-        sys.executable,
-        "-m",
-        "eatraj.cli",
-        "render",
-        "--config",
-        str(config),
-        "--out",
-        str(out),
-    ]
+    command = cli_argv("render", "--config", config, "--out", out)
     procs = [subprocess.Popen(command, stderr=subprocess.PIPE, text=True) for _ in range(2)]
     results = [(p.wait(timeout=300), p.stderr.read()) for p in procs]
     for rc, err in results:
@@ -214,16 +205,7 @@ def test_camera_intrinsics_are_validated(tmp_path, capsys) -> None:
     ]
     # In a real process: exit 1 and the one line, not PyBullet's std::bad_alloc abort (134).
     proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "eatraj.cli",
-            "render",
-            "--config",
-            str(config),
-            "--out",
-            str(tmp_path / "o"),
-        ],
+        cli_argv("render", "--config", config, "--out", tmp_path / "o"),
         capture_output=True,
         text=True,
         timeout=120,

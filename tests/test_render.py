@@ -79,12 +79,15 @@ def test_sun_behind_camera_is_much_brighter_than_sun_ahead(clean_scene: Scene) -
     assert min(ratios) > 2.5, ratios
 
 
-def test_visible_keypoints_land_on_the_target_mask(scene: Scene) -> None:
-    """Keypoints that pass the ray test fall on rendered target pixels (within 1 px)."""
+def _keypoints_on_mask(scene: Scene, min_mask_px: int = 0) -> tuple[int, int]:
+    """Render 9 views (10-35 m) and check that every keypoint the ray test calls visible
+    falls on target pixels (within 1 px; each mask has more than ``min_mask_px`` pixels);
+    returns the in-view keypoints on the mask and all in-view keypoints."""
     states = spherical_grid([10.0, 20.0, 35.0], np.radians([30.0, 160.0, 250.0]), [0.4])
     hits, n_in_view = 0, 0
     for i, x in enumerate(states):
         s = scene.render(x, seed=i)
+        assert s.mask.sum() > min_mask_px
         padded = np.pad(s.mask, 1)
         for (u, v), in_view, vis in zip(s.keypoints_px, s.in_view, s.visible, strict=True):
             r, c = int(round(v)) + 1, int(round(u)) + 1
@@ -92,6 +95,12 @@ def test_visible_keypoints_land_on_the_target_mask(scene: Scene) -> None:
             assert on_target or not vis
             n_in_view += bool(in_view)
             hits += bool(in_view and on_target)
+    return hits, n_in_view
+
+
+def test_visible_keypoints_land_on_the_target_mask(scene: Scene) -> None:
+    """Keypoints that pass the ray test fall on rendered target pixels (within 1 px)."""
+    hits, n_in_view = _keypoints_on_mask(scene)
     assert n_in_view > 40
     assert hits >= 0.9 * n_in_view, (hits, n_in_view)  # misses: sub-pixel slivers at 35 m
 
@@ -107,18 +116,7 @@ def test_mesh_target_keypoints_land_on_its_mask() -> None:
     rendered pixels (within 1 px); a top view shows the top hexagon corners, not the bottom."""
     sc = Scene(SceneConfig(**SINGLE_WING))
     assert sc.target.keypoint_names[0] == "bus_top_0" and len(sc.target.parts) == 4
-    states = spherical_grid([10.0, 20.0, 35.0], np.radians([30.0, 160.0, 250.0]), [0.4])
-    hits, n_in_view = 0, 0
-    for i, x in enumerate(states):
-        s = sc.render(x, seed=i)
-        assert s.mask.sum() > 50
-        padded = np.pad(s.mask, 1)
-        for (u, v), in_view, vis in zip(s.keypoints_px, s.in_view, s.visible, strict=True):
-            r, c = int(round(v)) + 1, int(round(u)) + 1
-            on_target = bool(padded[r - 1 : r + 2, c - 1 : c + 2].any())
-            assert on_target or not vis
-            n_in_view += bool(in_view)
-            hits += bool(in_view and on_target)
+    hits, n_in_view = _keypoints_on_mask(sc, min_mask_px=50)
     top = sc.render(np.array([0.1, 0.1, 15.0]), seed=0, attitude=np.array([0, 0, 0, 1.0]))
     sc.close()
     assert n_in_view > 40

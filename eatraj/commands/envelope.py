@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from eatraj.config import resolve, to_dict
+from eatraj.job_options import add_command, add_group
 from envelope.options import ESTIMATOR_NAMES, EnvelopeOptions
 
 
@@ -108,12 +109,13 @@ def _add_fit_flags(fit: argparse.ArgumentParser) -> None:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``envelope fit`` and ``envelope show``."""
-    parser = subparsers.add_parser(
+    sub = add_group(
+        subparsers,
         "envelope",
-        help="fit the convex quadratic envelope of the measurement-set size",
-        description="Per-state error statistics and convex quadratic size envelopes.",
+        "fit the convex quadratic envelope of the measurement-set size",
+        "Per-state error statistics and convex quadratic size envelopes.",
+        "SUBCOMMAND",
     )
-    sub = parser.add_subparsers(dest="subcommand", metavar="SUBCOMMAND", required=True)
     fit = sub.add_parser(
         "fit",
         help="fit an envelope to a measurement dataset",
@@ -127,13 +129,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     _add_fit_flags(fit)
     fit.set_defaults(func=run_fit)
-    show = sub.add_parser(
+    show = add_command(
+        sub,
         "show",
-        help="print an envelope file",
-        description="Print an envelope JSON file readably (validated as the planner loads it).",
+        run_show,
+        "print an envelope file",
+        "Print an envelope JSON file readably (validated as the planner loads it).",
     )
     show.add_argument("file", type=Path, help="envelope JSON file")
-    show.set_defaults(func=run_show)
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:

@@ -73,12 +73,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def handler(args: argparse.Namespace) -> int:
     """Resolve the config, check the model, run (or resume) the job, summarise it."""
-    from perception.evaluate import per_state, summarize
+    from perception.evaluate import per_state, scene_metrics
     from render.job import read_rows
 
     cfg = resolve_job(MeasureConfig, args, model=args.model)
     model = cfg.model or DEFAULT_MODEL
-    cam = cfg.scene.camera
     result = measure_job(
         cfg,
         grid_spec(cfg),
@@ -89,8 +88,7 @@ def handler(args: argparse.Namespace) -> int:
         image_compression=cfg.image_compression,
     )
     rows = read_rows(args.out)
-    body = cfg.scene.load_target().keypoints
-    metrics = summarize(rows, cfg.range_edges_m, cam.K, (cam.height, cam.width), body_points=body)
+    metrics = scene_metrics(rows, cfg.range_edges_m, cfg.scene)
     states = per_state(rows)
     with RunWriter(args.out) as run:
         states.reset_index().to_parquet(run.path("per_state.parquet"), index=False)

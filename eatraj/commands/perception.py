@@ -311,7 +311,7 @@ def eval_handler(args: argparse.Namespace) -> int:
     """Check the seeds and the test set's size, render the set of each root seed with the
     measurement job, pool them and summarise the errors with their intervals."""
     from perception.eval_protocol import check_eval_seeds, check_test_size, eval_targets
-    from perception.evaluate import summarize
+    from perception.evaluate import scene_metrics
     from perception.figures import errors_figure
     from perception.weights import load_weights
 
@@ -322,17 +322,14 @@ def eval_handler(args: argparse.Namespace) -> int:
     if not args.validation:
         check_test_size(cfg)
     results, rows = _measure_seeds(cfg, model, args.out)
-    cam = cfg.scene.camera
-    metrics = summarize(
+    metrics = scene_metrics(
         rows,
         cfg.range_edges_m,
-        cam.K,
-        (cam.height, cam.width),
-        cfg.lit_deg,
-        cfg.dark_deg,
+        cfg.scene,
+        lit_deg=cfg.lit_deg,
+        dark_deg=cfg.dark_deg,
         n_boot=cfg.n_boot,
         level=cfg.level,
-        body_points=cfg.scene.load_target().keypoints,
     )
     targets = {"targets": eval_targets(metrics["well_lit"], args.validation)}
     summary = _eval_summary(args, cfg, model, info, results) | metrics | targets

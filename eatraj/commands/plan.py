@@ -7,16 +7,18 @@ import importlib
 import pkgutil
 
 from eatraj import plans
+from eatraj.job_options import add_group
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``plan`` and one sub-parser per scenario module in :mod:`eatraj.plans`."""
-    parser = subparsers.add_parser(
+    scenarios = add_group(
+        subparsers,
         "plan",
-        help="estimation-aware trajectory planning",
-        description="Plan estimation-aware trajectories for a scenario and evaluate them with "
-        "observer Monte Carlo.",
+        "estimation-aware trajectory planning",
+        "Plan estimation-aware trajectories for a scenario and evaluate them with observer Monte "
+        "Carlo.",
+        "SCENARIO",
     )
-    scenarios = parser.add_subparsers(dest="subcommand", metavar="SCENARIO", required=True)
     for info in sorted(pkgutil.iter_modules(plans.__path__), key=lambda m: m.name):
         importlib.import_module(f"{plans.__name__}.{info.name}").register(scenarios)

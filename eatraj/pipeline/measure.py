@@ -27,11 +27,11 @@ class MeasureKey:
 
 
 def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, Any]:
-    from perception.evaluate import per_state, summarize
+    from perception.evaluate import per_state, scene_metrics
     from render.grids import states_from_grid
     from render.job import read_rows
 
-    m, cam = ctx.cfg.measure, ctx.cfg.scene.camera
+    m = ctx.cfg.measure
     states = states_from_grid(m.grid)
     name = job_name("dataset", MeasureKey(ctx.sensor, m), states)
     job = ctx.measurement_job(
@@ -40,8 +40,7 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
     rows = read_rows(job.out)
     r = np.linalg.norm(states[:, :3], axis=1)
     per_state(rows).reset_index().to_parquet(stage_dir / "per_state.parquet", index=False)
-    body = ctx.cfg.scene.load_target().keypoints
-    metrics = summarize(rows, m.range_edges_m, cam.K, (cam.height, cam.width), body_points=body)
+    metrics = scene_metrics(rows, m.range_edges_m, ctx.cfg.scene)
     return {
         "dataset": f"measure/{name}",
         "manifest_hash": job.manifest.get("job_hash"),
