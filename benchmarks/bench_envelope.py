@@ -63,7 +63,7 @@ from envelope.fit import ACTIVE_TOL, FitOptions, fit_envelope
 from envelope.fit_lsq import SOLVER_OPTIONS, vec_to_q_quad
 from envelope.statistics import per_state_quantile, state_statistics
 from envelope.symmetry import data_asymmetry, fit_asymmetry, reflection_signs
-from envelope.synthetic import SunRangeSize, grid_states, synthetic_frame
+from envelope.synthetic import SunRangeSize, SyntheticMeasurements, grid_states
 
 
 def synthetic(M: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -124,7 +124,7 @@ def coverage_study(real: list[str]) -> None:
     X = grid_states(np.linspace(10.0, 30.0, 5), 80, seed=0)
     for model in ("ball", "gaussian", "student"):
         for N in (16, 60, 200):
-            frame = synthetic_frame(X, SunRangeSize(), N, model, seed=N)
+            frame = SyntheticMeasurements(X, SunRangeSize(), N, model, seed=N).frame()
             names = [e for e in STUDY_ESTIMATORS if e != "bound" or N >= 59]
             st = state_statistics(frame, names)
             _study_rows(st, names, None, f"{model}, {N}")

@@ -110,55 +110,6 @@ def _draw_errors(
     return z, q / np.linalg.norm(q)
 
 
-def synthetic_frame(
-    X: np.ndarray,
-    size: Callable[[np.ndarray], np.ndarray],
-    n_samples: int,
-    error_model: str = "ball",
-    reject_prob: float = 0.0,
-    seed: int = 0,
-) -> pd.DataFrame:
-    """One row per sample (conventions.md columns) for the states ``X: [M, 6]``."""
-    if error_model not in ERROR_MODELS:
-        raise ValueError(f"error_model must be one of {ERROR_MODELS}, got {error_model!r}")
-    Lam = size(X)
-    M = X.shape[0]
-    rows: dict[str, list] = {k: [] for k in ("z", "quat", "ok")}
-    for i in range(M):
-        for j in range(n_samples):
-            rng = np.random.default_rng(np.random.SeedSequence([seed, i, j]))
-            z, quat = _draw_errors(float(Lam[i]), error_model, rng)
-            rows["z"].append(z)
-            rows["quat"].append(quat)
-            rows["ok"].append(rng.uniform() >= reject_prob)
-    Z = np.array(rows["z"])
-    ok = np.array(rows["ok"])
-    Z[~ok] = np.nan
-    state = np.repeat(np.arange(M), n_samples)
-    Xr = X[state]
-    quat = np.array(rows["quat"])
-    frame = {"state_index": state, "sample_index": np.tile(np.arange(n_samples), M)}
-    frame |= {f"x{k}": Xr[:, k] for k in range(6)}
-    frame |= {
-        "range_m": np.linalg.norm(Xr[:, :3], axis=1),
-        "sun_angle_rad": sun_angle(Xr[:, :3]),
-        "target_qx": quat[:, 0],
-        "target_qy": quat[:, 1],
-        "target_qz": quat[:, 2],
-        "target_qw": quat[:, 3],
-        "seed": np.full(state.size, seed),
-    }
-    frame |= {f"y{k}": Xr[:, k] + Z[:, k] for k in range(3)}
-    frame |= {f"z{k}": Z[:, k] for k in range(3)}
-    frame |= {
-        "z_norm": np.linalg.norm(Z, axis=1),
-        "ok": ok,
-        "n_inliers": np.where(ok, 11, 0),
-        "reproj_px": np.where(ok, 0.0, np.nan),
-    }
-    return pd.DataFrame(frame)
-
-
 def write_dataset(out: Path, frame: pd.DataFrame, config: dict, shard_rows: int = 5000) -> Path:
     """Write ``frame`` as a dataset directory: shards (temporary name, then rename) + manifest.
 
@@ -192,24 +143,72 @@ def write_dataset(out: Path, frame: pd.DataFrame, config: dict, shard_rows: int 
     return out
 
 
-def write_synthetic_dataset(
-    out: Path,
-    X: np.ndarray,
-    size: Callable[[np.ndarray], np.ndarray],
-    n_samples: int,
-    error_model: str = "ball",
-    reject_prob: float = 0.0,
-    seed: int = 0,
-    shard_rows: int = 5000,
-) -> Path:
-    """Generate (:func:`synthetic_frame`) and write (:func:`write_dataset`) a dataset."""
-    frame = synthetic_frame(X, size, n_samples, error_model, reject_prob, seed)
-    config = {
-        "size_model": repr(size),
-        "n_states": int(X.shape[0]),
-        "n_samples": n_samples,
-        "error_model": error_model,
-        "reject_prob": reject_prob,
-        "seed": seed,
-    }
-    return write_dataset(out, frame, config, shard_rows)
+@dataclass(frozen=True, eq=False)
+class SyntheticMeasurements:
+    """A synthetic measurement dataset: ``n_samples`` samples of each state of ``X: [M, 6]``
+    with errors of the model ``error_model`` (module docstring) for the true size ``size(X)``,
+    rejected with probability ``reject_prob``; sample ``j`` of state ``i`` draws from
+    ``SeedSequence([seed, i, j])``."""
+
+    X: np.ndarray
+    size: Callable[[np.ndarray], np.ndarray]
+    n_samples: int
+    error_model: str = "ball"
+    reject_prob: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.error_model not in ERROR_MODELS:
+            raise ValueError(f"error_model must be one of {ERROR_MODELS}, got {self.error_model!r}")
+
+    def frame(self) -> pd.DataFrame:
+        """One row per sample (conventions.md columns)."""
+        X, seed, n_samples = self.X, self.seed, self.n_samples
+        Lam = self.size(X)
+        M = X.shape[0]
+        rows: dict[str, list] = {k: [] for k in ("z", "quat", "ok")}
+        for i in range(M):
+            for j in range(n_samples):
+                rng = np.random.default_rng(np.random.SeedSequence([seed, i, j]))
+                z, quat = _draw_errors(float(Lam[i]), self.error_model, rng)
+                rows["z"].append(z)
+                rows["quat"].append(quat)
+                rows["ok"].append(rng.uniform() >= self.reject_prob)
+        Z = np.array(rows["z"])
+        ok = np.array(rows["ok"])
+        Z[~ok] = np.nan
+        state = np.repeat(np.arange(M), n_samples)
+        Xr = X[state]
+        quat = np.array(rows["quat"])
+        frame = {"state_index": state, "sample_index": np.tile(np.arange(n_samples), M)}
+        frame |= {f"x{k}": Xr[:, k] for k in range(6)}
+        frame |= {
+            "range_m": np.linalg.norm(Xr[:, :3], axis=1),
+            "sun_angle_rad": sun_angle(Xr[:, :3]),
+            "target_qx": quat[:, 0],
+            "target_qy": quat[:, 1],
+            "target_qz": quat[:, 2],
+            "target_qw": quat[:, 3],
+            "seed": np.full(state.size, seed),
+        }
+        frame |= {f"y{k}": Xr[:, k] + Z[:, k] for k in range(3)}
+        frame |= {f"z{k}": Z[:, k] for k in range(3)}
+        frame |= {
+            "z_norm": np.linalg.norm(Z, axis=1),
+            "ok": ok,
+            "n_inliers": np.where(ok, 11, 0),
+            "reproj_px": np.where(ok, 0.0, np.nan),
+        }
+        return pd.DataFrame(frame)
+
+    def write(self, out: Path, shard_rows: int = 5000) -> Path:
+        """Write :meth:`frame` as a dataset directory (:func:`write_dataset`) into ``out``."""
+        config = {
+            "size_model": repr(self.size),
+            "n_states": int(self.X.shape[0]),
+            "n_samples": self.n_samples,
+            "error_model": self.error_model,
+            "reject_prob": self.reject_prob,
+            "seed": self.seed,
+        }
+        return write_dataset(out, self.frame(), config, shard_rows)

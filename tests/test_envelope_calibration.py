@@ -14,7 +14,7 @@ from envelope.diagnostics import clopper_pearson, coverage_report
 from envelope.fit import FitOptions, fit_envelope
 from envelope.statistics import state_statistics
 from envelope.symmetry import data_asymmetry, fit_asymmetry, parse_symmetry, reflection_signs
-from envelope.synthetic import QuadraticSize, SunRangeSize, grid_states, synthetic_frame
+from envelope.synthetic import QuadraticSize, SunRangeSize, SyntheticMeasurements, grid_states
 
 SYM_Z = FitOptions(form="lsq", upper=False, symmetry=("z",))
 
@@ -45,8 +45,12 @@ def test_calibrated_envelope_between_grid_points() -> None:
     size = _size()
     grid = grid_states(np.array([10.0, 17.5, 25.0]), 120, seed=0)
     between = grid_states(np.array([13.0, 21.0]), 50, seed=1)
-    g = state_statistics(synthetic_frame(grid, size, 16, "gaussian", seed=1), ["quantile"])
-    b = state_statistics(synthetic_frame(between, size, 40, "gaussian", seed=2), ["quantile"])
+    g = state_statistics(
+        SyntheticMeasurements(grid, size, 16, "gaussian", seed=1).frame(), ["quantile"]
+    )
+    b = state_statistics(
+        SyntheticMeasurements(between, size, 40, "gaussian", seed=2).frame(), ["quantile"]
+    )
     coverage, ratio = [], []
     for seed in range(5):
         cf = fit_calibrated(
@@ -86,7 +90,9 @@ def test_marginal_guarantee_holds_for_a_misfitting_family() -> None:
     for run in range(runs):
         X = grid_states(np.array([10.0, 17.5, 25.0]), 80, seed=run)
         X[:, :3] *= np.random.default_rng(run).uniform(0.8, 1.2, (len(X), 1))
-        st = state_statistics(synthetic_frame(X, SunRangeSize(), 8, "ball", seed=run), ["quantile"])
+        st = state_statistics(
+            SyntheticMeasurements(X, SunRangeSize(), 8, "ball", seed=run).frame(), ["quantile"]
+        )
         train, test = np.arange(0, len(X), 2), np.arange(1, len(X), 2)
         cf = fit_calibrated(
             X,
@@ -155,7 +161,9 @@ def test_lsq_on_a_400_state_grid_and_solver_fallback(monkeypatch: pytest.MonkeyP
     # The 400-state dataset on which `envelope fit --form lsq --holdout 0` stopped with
     # "CLARABEL failed" (padding rows 0 <= 0 q left the interior-point solver no interior).
     X = grid_states(np.array([10.0, 20.0, 30.0, 40.0]), 100)
-    st = state_statistics(synthetic_frame(X, SunRangeSize(), 80, "ball", 0.05), ["max"])
+    st = state_statistics(
+        SyntheticMeasurements(X, SunRangeSize(), 80, "ball", 0.05).frame(), ["max"]
+    )
     L = st.sizes("max")
     fit = fit_envelope(X, L, options=FitOptions(form="lsq"))
     assert fit.info["solver"] == "cvxpy CLARABEL" and np.all(fit(X) >= L)

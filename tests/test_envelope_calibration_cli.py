@@ -11,7 +11,7 @@ import pytest
 
 from eatraj.cli import main
 from envelope.envelope_file import load_envelope
-from envelope.synthetic import SunRangeSize, grid_states, write_synthetic_dataset
+from envelope.synthetic import SunRangeSize, SyntheticMeasurements, grid_states
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     X = grid_states(np.array([10.0, 17.5, 25.0]), 80, seed=2)
     out = tmp_path_factory.mktemp("cal")
-    return write_synthetic_dataset(out, X, SunRangeSize(), 12, "gaussian", 0.02, seed=4)
+    return SyntheticMeasurements(X, SunRangeSize(), 12, "gaussian", 0.02, seed=4).write(out)
 
 
 def _fit(data: Path, out: Path, *extra: str) -> list[str]:
@@ -92,7 +92,7 @@ def test_psi2_with_too_few_samples_names_the_state(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     X = grid_states(np.array([10.0, 20.0]), 20, seed=0)
-    data = write_synthetic_dataset(tmp_path / "ds", X, SunRangeSize(), 4, "ball", seed=1)
+    data = SyntheticMeasurements(X, SunRangeSize(), 4, "ball", seed=1).write(tmp_path / "ds")
     out = tmp_path / "run"
     capsys.readouterr()
     assert main(_fit(data, out, "--estimator", "psi2")) == 1

@@ -16,10 +16,9 @@ from envelope.envelope_file import load_envelope
 from envelope.synthetic import (
     QuadraticSize,
     SunRangeSize,
+    SyntheticMeasurements,
     grid_states,
-    synthetic_frame,
     write_dataset,
-    write_synthetic_dataset,
 )
 
 ESTIMATORS = ["max", "bound", "quantile", "subgaussian", "paper"]
@@ -33,7 +32,9 @@ def grid() -> np.ndarray:
 @pytest.fixture(scope="module")
 def sun_dataset(tmp_path_factory: pytest.TempPathFactory, grid: np.ndarray) -> Path:
     out = tmp_path_factory.mktemp("sun")
-    return write_synthetic_dataset(out, grid, SunRangeSize(), 70, "ball", reject_prob=0.02, seed=3)
+    return SyntheticMeasurements(grid, SunRangeSize(), 70, "ball", reject_prob=0.02, seed=3).write(
+        out
+    )
 
 
 def _fails(argv: list[str], capsys: pytest.CaptureFixture[str], out: Path, message: str) -> None:
@@ -88,7 +89,7 @@ def test_known_quadratic_through_the_pipeline(
     Q = np.diag([1e-4, 1.5e-4, 0.8e-4, 0.5, 0.4, 0.6])
     Q[0, 1] = Q[1, 0] = 2e-5
     truth = QuadraticSize(Q=Q, b=np.array([2e-3, 0.0, -1e-3, 0.0, 0.1, 0.0]), c=0.05)
-    data = write_synthetic_dataset(tmp_path / "quad", grid, truth, 5, "sphere", seed=4)
+    data = SyntheticMeasurements(grid, truth, 5, "sphere", seed=4).write(tmp_path / "quad")
     config = tmp_path / "fit.toml"
     config.write_text('form = "lsq"\nholdout = 0.0\ncompare = false\nfigures = false\n')
     out = tmp_path / "run"
@@ -110,7 +111,7 @@ def _write(path: Path, frame: pd.DataFrame) -> Path:
 def test_bad_inputs_fail_with_one_line(
     tmp_path: Path, grid: np.ndarray, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    good = synthetic_frame(grid[:40], SunRangeSize(), 4, seed=5)
+    good = SyntheticMeasurements(grid[:40], SunRangeSize(), 4, seed=5).frame()
     cases: dict[str, tuple[Path, list[str], str]] = {}
 
     empty = tmp_path / "empty"
@@ -179,7 +180,7 @@ def test_grid_without_velocities_drops_them(
 ) -> None:
     still = grid.copy()
     still[:, 3:] = 0.0  # a render grid of positions only
-    data = write_synthetic_dataset(tmp_path / "still", still, SunRangeSize(), 6, "ball", seed=6)
+    data = SyntheticMeasurements(still, SunRangeSize(), 6, "ball", seed=6).write(tmp_path / "still")
     out = tmp_path / "run"
     argv = ["envelope", "fit", "--data", str(data), "--out", str(out), "--no-figures"]
     assert main([*argv, "--form", "lsq", "--no-compare", "--weight", "samples"]) == 0
@@ -193,7 +194,7 @@ def test_grid_without_velocities_drops_them(
 def test_states_without_accepted_samples_can_be_left_out(
     tmp_path: Path, grid: np.ndarray, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    frame = synthetic_frame(grid[:40], SunRangeSize(), 4, seed=5)
+    frame = SyntheticMeasurements(grid[:40], SunRangeSize(), 4, seed=5).frame()
     dark = frame["state_index"].isin([3, 7])
     frame.loc[dark, "ok"] = False
     frame.loc[dark, ["z0", "z1", "z2", "z_norm"]] = np.nan
