@@ -7,14 +7,16 @@ Usage::
 ``RUN_DIR`` holds the ``trajectories.parquet`` of ``eatraj plan rendezvous`` (or of the
 pipeline's plan stage). Prints one markdown row per plan and ``eps``: ``D_O`` (dense sampling
 plus 20 Powell starts, :func:`planner.observability.optimized_D_O`), the certificate
-(:func:`planner.certificate.certified_D_lower`, ``refine = 2``) with its form and node count,
-the surrogate the planner maximizes (:class:`planner.certificate.CertificateSurrogate`), the
-stacked bound of Eq:Obs_lb2, and the two terms of the certificate (separation, 2 sum Lambda).
+(:func:`planner.certificate.certified_D_lower`) with its form and the sum of its node weights
+``theta``, the surrogate the planner maximizes (:class:`planner.certificate.CertificateSurrogate`),
+the stacked bound of Eq:Obs_lb2, the two terms of the certificate (separation ``lambda_min(K)
+eps``, ``sum_t theta_t 2 Lambda_t``) and the certificate's seconds.
 """
 
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -32,10 +34,10 @@ def main(run_dir: str, envelope: str, dt: str, eps_list: str) -> None:
     sensor = QuadraticSensor.from_envelope(load_envelope(Path(envelope)))
     df = pd.read_parquet(Path(run_dir) / "trajectories.parquet")
     print(
-        "| run | eps | D_O | D_lower (cert.) | form, nodes | surrogate | stacked Eq:Obs_lb2 |"
-        " separation | 2 sum Lambda |"
+        "| run | eps | D_O | D_lower (cert.) | form, sum theta | surrogate | stacked Eq:Obs_lb2 |"
+        " separation | sum theta 2 Lambda | cert. s |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for run in sorted(df.run.unique()):
         sub = df[df.run == run]
         X = sub[[f"x{i}" for i in range(6)]].to_numpy()
@@ -43,14 +45,16 @@ def main(run_dir: str, envelope: str, dt: str, eps_list: str) -> None:
         T = U.shape[0]
         A = np.broadcast_to(model.A, (T, 6, 6))
         for eps in (float(e) for e in eps_list.split(",")):
-            cert = certified_D_lower(model, sensor, X, U, eps, refine=2)
+            t0 = time.perf_counter()
+            cert = certified_D_lower(model, sensor, X, U, eps)
+            seconds = time.perf_counter() - t0
             D_O, _ = optimized_D_O(model, sensor, X, U, eps, starts=20, extra=cert.d[None])
             sur = CertificateSurrogate(model, sensor, T, eps)
             stacked = D_lower(sensor, X, A, model.C, eps, "stacked", "exact", clip=False)
             print(
                 f"| {run} | {eps:g} | {D_O:.3f} | {cert.value:.3f} ({cert.bound:.2f}) | "
-                f"{cert.form}, {int(cert.nodes.sum())} | {sur.value(X):.2f} | {stacked:.1f} | "
-                f"{cert.separation * eps:.2f} | {cert.uncertainty:.2f} |",
+                f"{cert.form}, {cert.weights.sum():.1f} | {sur.value(X):.2f} | {stacked:.1f} | "
+                f"{cert.separation * eps:.2f} | {cert.uncertainty:.2f} | {seconds:.2f} |",
                 flush=True,
             )
 

@@ -16,58 +16,62 @@ rendezvous: it bounds each node's change of ``Lambda`` by its worst case on the 
 separation by ``sigma_min(O_T) eps``, which loses a factor up to ``sqrt(T+1)`` against the sum of
 norms. The bound here is proved in five steps; each holds for every ``d`` on the sphere.
 
-1. Nodes. For any set ``S`` of nodes, ``sum_t max(gap_t, 0) >= sum_{t in S} gap_t`` (each term
-   ``max(a, 0)`` is ``>= a`` and ``>= 0``). Hence ``D_O >= inf_d sum_{t in S} gap_t(d)``. This
-   replaces eq:aa, whose per-node infimum is 0 when ``p < n`` (paper-notes section 6).
+1. Node weights. For ``theta_t`` in ``[0, 1]``, ``max(a, 0) >= theta_t a`` (if ``a >= 0``,
+   ``a >= theta_t a``; else ``0 >= theta_t a``). Hence ``D_O >= inf_d sum_t theta_t gap_t(d)``
+   for every ``theta`` in ``[0, 1]^{T+1}``; a node set ``S`` is ``theta = 1_S``. Since
+   ``max(a, 0) = max_theta theta a``, the only loss is exchanging ``inf_d`` and ``max_theta``.
+   This replaces eq:aa, whose per-node infimum is 0 when ``p < n`` (paper-notes section 6).
 2. Outputs. ``e_t = Phi_t d + w_t``. For a :class:`~planner.model.LinearModel` (CW),
    ``w_t = 0``: ``x_t = xbar_t + Phi_t d`` exactly. For the Dubins car ``||C w_t|| <= rho_t(eps)``
    (:func:`output_remainder_bound`, proved there). So ``||Delta y_t|| >= ||B_t d|| - rho_t``.
 3. Sensor. (a) :class:`~planner.sensors.QuadraticSensor` on a linear model:
-   ``Lambda(xbar_t + Phi_t d) = Lambda_t + g_t' Phi_t d + d' Phi_t' Q Phi_t d`` exactly
-   (``g_t = 2 Q xbar_t + b``), so with ``G_S = sum_S Phi_t' g_t: [n]``,
-   ``H_S = sum_S Phi_t' Q Phi_t: [n, n]`` and ``N_S(d) = sum_S ||B_t d||``::
+   ``Lambda(xbar_t + Phi_t d) = Lambda_t + G_t' d + d' H_t d`` exactly, with
+   ``G_t = Phi_t' (2 Q xbar_t + b): [n]`` and ``H_t = Phi_t' Q Phi_t: [n, n]``, so::
 
-       sum_S gap_t(d) = N_S(d) - G_S' d - d' H_S d - 2 sum_S Lambda_t          (an identity)
+       sum_t theta_t gap_t(d) = sum_t theta_t ||B_t d|| - G(theta)' d - d' H(theta) d
+                                - sum_t theta_t 2 Lambda_t                      (an identity)
 
-   The changes of ``Lambda`` enter with their signs and partly cancel across nodes; no Lipschitz
-   constant is needed. (b) Output-Lipschitz sensors, whose ``Lambda`` depends on the state only
-   through ``y = C x``, with ``|Lambda(xbar_t + e) - Lambda_t| <= l_t ||C e||`` on the reachable
-   outputs (:func:`output_lipschitz`): then ``gap_t >= kappa_t ||Delta y_t|| - 2 Lambda_t`` with
-   ``kappa_t = 1 - l_t``, and for ``kappa = min_S kappa_t >= 0``::
+   with ``G(theta) = sum_t theta_t G_t``, ``H(theta) = sum_t theta_t H_t``. The changes of
+   ``Lambda`` enter with their signs and partly cancel across nodes; no Lipschitz constant is
+   needed. (b) Output-Lipschitz sensors, whose ``Lambda`` depends on the state only through
+   ``y = C x``, with ``|Lambda(xbar_t + e) - Lambda_t| <= l_t ||C e||`` on the reachable outputs
+   (:func:`output_lipschitz`, the closed-form constant of a quadratic over that ball): with
+   ``kappa_t = 1 - l_t >= 0``, ``gap_t >= kappa_t ||Delta y_t|| - 2 Lambda_t >= kappa_t
+   ||B_t d|| - (kappa_t rho_t + 2 Lambda_t)``, node by node (``theta_t = 0`` where
+   ``kappa_t < 0``).
+4. Separation. For ``R_t: [p, n]`` with ``||R_t||_2 <= c_t theta_t`` (``c_t = 1`` in (a),
+   ``kappa_t`` in (b)), ``w = R_t d / ||d||`` has ``||w|| <= c_t theta_t``, so
+   ``c_t theta_t ||B_t d|| >= w' B_t d`` (Cauchy-Schwarz) and::
 
-       sum_S gap_t >= kappa sum_S ||Delta y_t|| - 2 sum_S Lambda_t
-                   >= kappa (N_S(d) - sum_S rho_t) - 2 sum_S Lambda_t
-4. Separation. For any ``R_t: [p, n]`` with ``||R_t||_2 <= 1``, ``w = R_t d / ||d||`` is in the
-   unit ball, so ``||B_t d|| >= w' B_t d`` (Cauchy-Schwarz) and::
+       sum_t c_t theta_t ||B_t d|| >= d' K d / ||d||,      K = sym(sum_t B_t' R_t)
 
-       N_S(d) >= d' K d / ||d||,      K = sym(sum_S B_t' R_t)
-
-   (``d' K d`` only sees the symmetric part). :func:`separation_multipliers` picks the ``R_t``
-   by an SDP maximizing ``lambda_min(K)``; its value matched the infimum of ``N_S`` over the unit
+   (``d' K d`` only sees the symmetric part). With ``theta = 1``, :func:`separation_multipliers`
+   maximizes ``lambda_min(K)``; its value matched the infimum of ``sum_t ||B_t d||`` over the unit
    sphere found by multi-start local minimization to 7 digits on the default rendezvous plans
-   (61.77, every node of the 150-node horizon), where ``sigma_min(O_T)`` is 6.11. Validity does not rest on the solver: every ``R_t``
-   is divided by ``max(1, ||R_t||_2)`` (numpy) before ``K`` is formed.
-5. Sphere. (a) ``sum_S gap_t >= d' M d - G_S' d - 2 sum_S Lambda_t`` with
-   ``M = K / eps - H_S``. For any ``mu < lambda_min(M)`` and ``||d|| = eps``,
-   ``d' M d - G' d = d' (M - mu I) d - G' d + mu eps^2 >= mu eps^2 - G' (M - mu I)^-1 G / 4``
-   (the minimum of a strictly convex quadratic); :func:`sphere_quadratic_bound` maximizes this
-   concave function of ``mu`` (Lagrangian duality of the trust-region problem: the value is the
-   exact minimum over the sphere outside the "hard case", and every ``mu`` is valid).
-   (b) ``N_S(d) >= lambda_min(K) eps``, so
-   ``sum_S gap_t >= kappa (lambda_min(K) eps - sum_S rho_t) - 2 sum_S Lambda_t``.
+   (61.77 on the default 150-node horizon of 2 s steps), where ``sigma_min(O_T)`` is 6.11.
+5. Sphere. With ``a_t`` the constant of node ``t`` (``2 Lambda_t``, plus ``kappa_t rho_t`` in
+   (b)), steps 1-4 give ``D_O >= inf_{||d|| = eps} d' M d - G' d - a' theta`` with
+   ``M = K / eps - H(theta)``, ``G = G(theta)`` (both 0 in (b)). For any ``mu < lambda_min(M)``
+   and ``||d|| = eps``, ``d' M d - G' d = d' (M - mu I) d - G' d + mu eps^2 >= mu eps^2 -
+   G' (M - mu I)^-1 G / 4`` (the minimum of a strictly convex quadratic);
+   :func:`sphere_quadratic_bound` maximizes this concave function of ``mu`` (Lagrangian duality
+   of the trust-region problem: the value is the exact minimum over the sphere outside the
+   "hard case", and every ``mu`` is valid). For ``G = 0`` it is ``lambda_min(M) eps^2``.
 
-The certificate is ``D_cert = max(bound, 0)`` for the best form ((a) and (b) where each
-applies) and the best ``S`` found: ``S_0`` is every node;
-``S_{j+1}`` is the set of nodes with ``gap_t(d_j) > 0`` at the worst direction ``d_j`` of step 5
-(evaluated with the model), re-solving the SDP, ``refine`` times; any ``S`` is valid, the search
-only makes the bound larger. Concave surrogate for planning (:class:`CertificateSurrogate`,
-linear time-invariant models, output-only quadratic envelope): form (b) over every node, whose
-multipliers depend on the dynamics alone, ``Dhat(X) = kappa(X) lambda_min(K) eps - 2 sum_t
-Lambda(x_t)`` with ``kappa(X) = 1 - max_t (||g_y(x_t)|| + sigma_1(Q_y) sigma_max(B_t) eps)``:
-concave in the trajectory and a valid lower bound on ``D_O`` for every plan with
-``kappa(X) >= 0``. (Form (a) is tighter, but its multipliers depend on the trajectory through
-``G_S``: frozen at the planner's initial reference they gave -57 on the ``lambda_obs = 0`` plan
-at ``eps = 1``, where multipliers solved for that plan give +16.)
+Choosing ``(theta, R, mu)``: steps 1-5 hold for all of them at once and every constraint is
+linear in them, so one SDP (:mod:`planner.certificate_sdp`, the S-lemma form of step 5) picks
+them jointly to maximize the bound: the best of this family, which contains every node set
+``S``. Validity does not rest on the solver: ``theta`` is clipped to ``[0, 1]`` (0 where
+``kappa_t < 0``), every ``R_t`` is scaled to ``||R_t||_2 <= c_t theta_t`` (numpy), and the
+bound is recomputed from them by step 5. The certificate is ``D_cert = max(bound, 0)`` for the
+better of forms (a) and (b) where each applies.
+
+Concave surrogate for planning (:class:`CertificateSurrogate`, linear time-invariant models,
+output-only quadratic envelope): form (b) with ``theta = 1`` and ``c_t = kappa(X) = 1 - max_t
+(||g_y(x_t)|| + sigma_1(Q_y) sigma_max(B_t) eps)``, ``Dhat(X) = kappa(X) lambda_min(K) eps - 2
+sum_t Lambda(x_t)``: concave in the trajectory, its multipliers depend on the dynamics alone, and
+for ``kappa(X) >= 0`` it is a feasible point of the SDP of form (b) (``theta = 1``, ``R_t``
+scaled by ``kappa(X) <= kappa_t``), so ``Dhat(X) <= D_cert <= D_O``.
 """
 
 from __future__ import annotations
@@ -78,60 +82,46 @@ import cvxpy as cp
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from convex.solve import StatusPolicy, solve_path
+from planner.certificate_sdp import weighted_separation_sdp
 from planner.dubins import DubinsCar
 from planner.model import LinearModel, Model
 from planner.observability import linearize, transition_products
 from planner.sensors import LightSourceSensor, QuadraticSensor, Sensor
 
-SDP_SOLVERS = ("CLARABEL", "SCS")
-"""Solver order of the separation SDP (an inaccurate answer only weakens the bound)."""
+_SEPARATION_CACHE: dict[bytes, np.ndarray] = {}
 
 
-def separation_multipliers(
-    B: np.ndarray,
-    H: np.ndarray | None = None,
-    G: np.ndarray | None = None,
-    eps: float = 1.0,
-) -> np.ndarray:
-    """Multipliers ``R_t`` of step 4 (``||R_t||_2 <= 1``) chosen by an SDP.
+def separation_multipliers(B: np.ndarray) -> np.ndarray:
+    """Multipliers ``R_t`` of step 4 with ``theta = 1`` (``||R_t||_2 <= 1``) maximizing
+    ``lambda_min(K)``, the bound on ``inf sum_t ||B_t d||`` over the unit sphere.
 
-    Without ``H``: ``max lambda`` s.t. ``K(R) >= lambda I`` (the bound on ``inf N_S`` over the
-    unit sphere; step 5b). With ``H``, ``G`` (step 5a): ``max gamma`` s.t. ``[[K(R)/eps - H -
-    mu I, -G/2], [-G'/2, mu eps^2 - gamma]] >= 0``, the S-lemma form of ``inf_{||d|| = eps}
-    d' (K/eps - H) d - G' d >= gamma``, so that ``K`` is large where the envelope's curvature
-    ``H`` is. The answer is projected (``R_t / max(1, ||R_t||_2)``) so that step 4 holds
-    whatever the solver's accuracy; the bound itself is then recomputed in numpy.
+    Depends on the dynamics only, so it is solved once per ``B`` in a process (cached). The
+    answer is projected (``R_t / max(1, ||R_t||_2)``) so that step 4 holds whatever the solver's
+    accuracy.
 
     Parameters
     ----------
-    B : ``[k, p, n]`` the blocks ``C Phi_t`` of the nodes in ``S``.
-    H : ``[n, n]`` or ``None``; ``G : [n]`` (with ``H``); ``eps`` sphere radius (with ``H``).
+    B : ``[k, p, n]`` the blocks ``C Phi_t``.
 
     Returns
     -------
     R : ``[k, p, n]``.
     """
-    k, p, n = B.shape
-    R = cp.Variable((k * p, n))
-    K = sum(B[t].T @ R[t * p : (t + 1) * p] for t in range(k))
-    K = (K + K.T) / 2
-    cons = [cp.sigma_max(R[t * p : (t + 1) * p]) <= 1 for t in range(k)]
-    if H is None:
-        lam = cp.Variable()
-        cons.append(K - lam * np.eye(n) >> 0)
-    else:
-        lam, mu = cp.Variable(), cp.Variable()
-        g = np.asarray(G, dtype=float).reshape(n, 1)
-        top = cp.hstack([K / eps - H - mu * np.eye(n), -g / 2])
-        bottom = cp.hstack([-g.T / 2, cp.reshape(mu * eps**2 - lam, (1, 1), order="C")])
-        lmi = cp.vstack([top, bottom])
-        cons.append((lmi + lmi.T) / 2 >> 0)
-    problem = cp.Problem(cp.Maximize(lam), cons)
-    solve_path(problem, SDP_SOLVERS, StatusPolicy.INACCURATE, "certificate separation SDP")
-    Rv = np.asarray(R.value, dtype=float).reshape(k, p, n)
-    norms = np.linalg.norm(Rv, ord=2, axis=(1, 2))
-    return Rv / (np.maximum(norms, 1.0) * (1.0 + 1e-12))[:, None, None]  # round-off margin
+    B = np.ascontiguousarray(B, dtype=float)
+    key = repr(B.shape).encode() + B.tobytes()
+    if key not in _SEPARATION_CACHE:
+        k = B.shape[0]
+        _, R, _ = weighted_separation_sdp(B, np.ones(k), np.zeros(k), 1.0, lower=np.ones(k))
+        _SEPARATION_CACHE[key] = project_multipliers(R, np.ones(k))
+    return _SEPARATION_CACHE[key].copy()
+
+
+def project_multipliers(R: np.ndarray, caps: np.ndarray) -> np.ndarray:
+    """``R_t`` scaled to ``||R_t||_2 <= caps_t`` (step 4's constraint, in numpy); ``[k, p, n]``."""
+    norms = np.linalg.norm(R, ord=2, axis=(1, 2))
+    caps = np.maximum(np.asarray(caps, dtype=float), 0.0)
+    scale = np.where(norms > caps, caps / np.maximum(norms, 1e-300), 1.0)
+    return R * (scale / (1.0 + 1e-12))[:, None, None]  # round-off margin
 
 
 def separation_matrix(B: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -257,20 +247,21 @@ class Certificate:
     Attributes
     ----------
     value : ``D_cert = max(bound, 0)``.
-    bound : the unclipped bound of the best node set.
+    bound : the unclipped bound.
     eps : sphere radius.
-    nodes : ``[T+1]`` bool, the node set ``S``.
-    form : ``"quadratic"`` (step 3a/5a), ``"output"`` (3b/5b) or ``"none"`` (empty ``S``).
-    separation : ``lambda_min(K)`` of the multipliers used (for form ``output``, the bound on
-        ``inf N_S`` over the unit sphere, step 4).
-    uncertainty : ``2 sum_S Lambda_t``.
+    weights : ``[T+1]`` the node weights ``theta`` (step 1).
+    form : ``"quadratic"`` (step 3a) or ``"output"`` (3b).
+    separation : ``lambda_min(K)`` of the multipliers used (in form ``output``, the bound on
+        ``inf sum_t kappa_t theta_t ||B_t d||`` over the unit sphere, step 4).
+    uncertainty : ``a' theta`` (step 5: ``2 sum_t theta_t Lambda_t``, plus ``kappa_t rho_t``
+        in form ``output``).
     d : ``[n]`` the worst direction of step 5 (a candidate, not a proof).
     """
 
     value: float
     bound: float
     eps: float
-    nodes: np.ndarray
+    weights: np.ndarray
     form: str
     separation: float
     uncertainty: float
@@ -288,14 +279,12 @@ def _output_matrix(model: Model, X: np.ndarray) -> np.ndarray:
 def envelope_terms(
     sensor: QuadraticSensor, X: np.ndarray, Phi: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``G = sum_t Phi_t' (2 Q x_t + b): [n]`` and ``H = sum_t Phi_t' Q Phi_t: [n, n]`` (step 3a).
-
-    ``X: [k, n]`` and ``Phi: [k, n, n]`` of the nodes in ``S``.
-    """
+    """Per-node ``G_t = Phi_t' (2 Q x_t + b): [k, n]`` and ``H_t = Phi_t' Q Phi_t: [k, n, n]``
+    (step 3a); ``X: [k, n]``, ``Phi: [k, n, n]``."""
     g = 2.0 * X @ sensor.Q + sensor.b  # [k, n]
-    G = np.einsum("tji,tj->i", Phi, g)
-    H = np.einsum("tki,kl,tlj->ij", Phi, sensor.Q, Phi)
-    return G, 0.5 * (H + H.T)
+    G = np.einsum("tji,tj->ti", Phi, g)
+    H = np.einsum("tki,kl,tlj->tij", Phi, sensor.Q, Phi)
+    return G, 0.5 * (H + np.swapaxes(H, 1, 2))
 
 
 def output_envelope(sensor: QuadraticSensor, C: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -348,68 +337,93 @@ def output_lipschitz(
     return None
 
 
-def node_bound(
-    model: Model,
-    sensor: Sensor,
-    X: np.ndarray,
-    Phi: np.ndarray,
+def weighted_bound(
     B: np.ndarray,
-    rho: np.ndarray,
-    nodes: np.ndarray,
+    caps: np.ndarray,
+    costs: np.ndarray,
     eps: float,
-) -> Certificate:
-    """The best bound of steps 3-5 (forms (a), (b) where they apply) for one node set ``S``.
+    G: np.ndarray | None = None,
+    H: np.ndarray | None = None,
+) -> tuple[float, np.ndarray, float, np.ndarray]:
+    """The bound of steps 1-5 with ``(theta, R)`` from the SDP, projected and recomputed.
 
     Parameters
     ----------
-    X : ``[T+1, n]`` the plan; ``Phi: [T+1, n, n]``, ``B: [T+1, p, n]``, ``rho: [T+1]``.
-    nodes : ``[T+1]`` bool, the set ``S``.
+    B : ``[k, p, n]``; caps ``c_t``, costs ``a_t`` : ``[k]`` (``theta_t = 0`` where
+        ``c_t < 0``, see step 3b); eps : sphere radius.
+    G : ``[k, n]``, H : ``[k, n, n]`` per-node envelope terms of form (a), or ``None``.
+
+    Returns
+    -------
+    ``(bound, theta: [k], lambda_min(K), d: [n])``.
+    """
+    caps = np.asarray(caps, dtype=float)
+    costs = np.asarray(costs, dtype=float)
+    usable = caps >= 0
+    theta = np.zeros(B.shape[0])
+    R = np.zeros_like(B)
+    if usable.any():
+        sub = np.flatnonzero(usable)
+        th, Rs, _ = weighted_separation_sdp(
+            B[sub],
+            caps[sub],
+            costs[sub],
+            eps,
+            None if G is None else G[sub],
+            None if H is None else H[sub],
+        )
+        theta[sub] = np.clip(th, 0.0, 1.0)
+        R[sub] = project_multipliers(Rs, caps[sub] * theta[sub])
+    K = separation_matrix(B, R)
+    n = B.shape[2]
+    M = K / eps - (0.0 if H is None else np.einsum("t,tij->ij", theta, H))
+    Gt = np.zeros(n) if G is None else theta @ G
+    uncertainty = float(theta @ costs)
+    if np.any(Gt):
+        sb = sphere_quadratic_bound(M, Gt, eps)
+        value, d = sb.value, sb.d
+    else:
+        w, V = np.linalg.eigh(0.5 * (M + M.T))
+        value, d = float(w[0]) * eps**2, eps * V[:, 0]
+    return value - uncertainty, theta, float(np.linalg.eigvalsh(K)[0]), d
+
+
+def plan_bounds(
+    model: Model, sensor: Sensor, X: np.ndarray, U: np.ndarray, eps: float
+) -> list[Certificate]:
+    """The certificates of forms (a) and (b), each where it applies, for the plan ``X, U``.
 
     Raises
     ------
     ValueError
         When neither form applies to the model and sensor.
     """
-    idx = np.flatnonzero(nodes)
-    n = X.shape[1]
-    if idx.size == 0:
-        return Certificate(0.0, 0.0, eps, nodes, "none", 0.0, 0.0, np.zeros(n))
-    uncertainty = float(2.0 * np.sum(sensor.size(X[idx])))
+    C = _output_matrix(model, X)
+    A, _ = linearize(model, X, U)
+    Phi = transition_products(A)
+    B = C @ Phi
+    rho = output_remainder_bound(model, X, U, eps)
+    Lam2 = 2.0 * np.asarray(sensor.size(X), dtype=float)
     found: list[Certificate] = []
-    ell = output_lipschitz(sensor, _output_matrix(model, X), X, B, rho, eps)
+    ell = output_lipschitz(sensor, C, X, B, rho, eps)
     if ell is not None:
-        K = separation_matrix(B[idx], separation_multipliers(B[idx]))
-        w, V = np.linalg.eigh(K)
-        kappa = 1.0 - float(np.max(ell[idx]))
-        if kappa >= 0:
-            bound = kappa * (w[0] * eps - float(np.sum(rho[idx]))) - uncertainty
-            found.append(
-                Certificate(
-                    max(bound, 0.0), bound, eps, nodes, "output", w[0], uncertainty, eps * V[:, 0]
-                )
-            )
-    if isinstance(sensor, QuadraticSensor) and isinstance(model, LinearModel):
-        G, H = envelope_terms(sensor, X[idx], Phi[idx])
-        K = separation_matrix(B[idx], separation_multipliers(B[idx], H, G, eps))
-        sb = sphere_quadratic_bound(K / eps - H, G, eps)
-        bound = sb.value - uncertainty
+        kappa = 1.0 - ell
+        costs = Lam2 + np.maximum(kappa, 0.0) * rho
+        bound, theta, sep, d = weighted_bound(B, kappa, costs, eps)
         found.append(
-            Certificate(
-                max(bound, 0.0),
-                bound,
-                eps,
-                nodes,
-                "quadratic",
-                float(np.linalg.eigvalsh(K)[0]),
-                uncertainty,
-                sb.d,
-            )
+            Certificate(max(bound, 0.0), bound, eps, theta, "output", sep, theta @ costs, d)
+        )
+    if isinstance(sensor, QuadraticSensor) and isinstance(model, LinearModel):
+        G, H = envelope_terms(sensor, X, Phi)
+        bound, theta, sep, d = weighted_bound(B, np.ones(X.shape[0]), Lam2, eps, G, H)
+        found.append(
+            Certificate(max(bound, 0.0), bound, eps, theta, "quadratic", sep, theta @ Lam2, d)
         )
     if not found:
         raise ValueError(
             f"certificate: no proven bound for {type(sensor).__name__} on {type(model).__name__}"
         )
-    return max(found, key=lambda c: c.bound)
+    return found
 
 
 def node_gaps(model: Model, sensor: Sensor, X: np.ndarray, U: np.ndarray, D: np.ndarray):
@@ -420,17 +434,11 @@ def node_gaps(model: Model, sensor: Sensor, X: np.ndarray, U: np.ndarray, D: np.
 
 
 def certified_D_lower(
-    model: Model,
-    sensor: Sensor,
-    X: np.ndarray,
-    U: np.ndarray,
-    eps: float,
-    refine: int = 2,
+    model: Model, sensor: Sensor, X: np.ndarray, U: np.ndarray, eps: float
 ) -> Certificate:
     """Certified lower bound on ``D_O`` (Eq:obs_metric) of the plan ``X: [T+1, n]``, ``U: [T, m]``.
 
-    Steps 1-5 of the module docstring, starting from every node and refining the node set
-    ``refine`` times from the active nodes at the worst direction found (both signs of ``d``).
+    Steps 1-5 of the module docstring, the better of forms (a) and (b) where each applies.
 
     Parameters
     ----------
@@ -446,26 +454,7 @@ def certified_D_lower(
         raise ValueError(f"epsilon must be positive and finite, got {eps}")
     X = np.asarray(X, dtype=float)
     U = np.asarray(U, dtype=float)
-    C = _output_matrix(model, X)
-    A, _ = linearize(model, X, U)
-    Phi = transition_products(A)
-    B = C @ Phi
-    rho = output_remainder_bound(model, X, U, eps)
-    nodes = np.ones(X.shape[0], dtype=bool)
-    best = node_bound(model, sensor, X, Phi, B, rho, nodes, eps)
-    tried = [nodes]
-    cert = best
-    for _ in range(refine):
-        gaps = node_gaps(model, sensor, X, U, np.stack([cert.d, -cert.d]))
-        worst = int(np.argmin(np.maximum(gaps, 0.0).sum(axis=0)))
-        nodes = gaps[:, worst] > 0
-        if not nodes.any() or any(np.array_equal(nodes, s) for s in tried):
-            break
-        tried.append(nodes)
-        cert = node_bound(model, sensor, X, Phi, B, rho, nodes, eps)
-        if cert.bound > best.bound:
-            best = cert
-    return best
+    return max(plan_bounds(model, sensor, X, U, eps), key=lambda c: c.bound)
 
 
 class CertificateSurrogate:
@@ -475,9 +464,9 @@ class CertificateSurrogate:
     separation SDP over every node (step 4: it depends on the dynamics only, so it is solved
     once) and ``kappa(X) = 1 - max_t (||g_y(x_t)|| + sigma_1(Q_y) sigma_max(B_t) eps)``,
     ``g_y(x) = 2 Q_y C x + b_y``. ``kappa`` is concave in ``X`` (minus a maximum of norms of
-    affine maps) and ``s eps > 0``, so ``Dhat`` is concave; by steps 1-5 (form (b), ``S`` = every
-    node, ``rho = 0``) it is ``<= D_O`` for every trajectory with ``kappa(X) >= 0``, and it is
-    ``<=`` :func:`certified_D_lower`, which also tries form (a) and other node sets.
+    affine maps) and ``s eps > 0``, so ``Dhat`` is concave; by steps 1-5 (form (b), ``theta = 1``,
+    ``rho = 0``) it is ``<= D_O`` for every trajectory with ``kappa(X) >= 0``, and it is
+    ``<=`` :func:`certified_D_lower`, whose SDP has it as a feasible point.
 
     Parameters
     ----------

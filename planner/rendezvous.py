@@ -350,10 +350,10 @@ class Rendezvous:
 
     def D_lower(self, X: np.ndarray, U: np.ndarray) -> float:
         """The valid bound reported for a plan: :func:`planner.certificate.certified_D_lower`
-        (every node, forms (a) and (b)) for ``bound_form = "certificate"``, else Eq:Obs_lb2."""
+        (weighted nodes, forms (a) and (b)) for ``bound_form = "certificate"``, else Eq:Obs_lb2."""
         sc = self.scenario
         if self._certificate is not None:
-            return certified_D_lower(self.model, self.sensor, X, U, sc.eps, refine=0).value
+            return certified_D_lower(self.model, self.sensor, X, U, sc.eps).value
         return D_lower(self.sensor, X, self._A, self.model.C, sc.eps, sc.bound_form, sc.lipschitz)
 
     def _task_cvx(self, X: cp.Expression, U: cp.Expression) -> tuple[cp.Expression, list]:

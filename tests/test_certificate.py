@@ -10,15 +10,18 @@ from scipy.optimize import minimize
 from planner.certificate import (
     CertificateSurrogate,
     certified_D_lower,
+    envelope_terms,
     output_remainder_bound,
+    project_multipliers,
     separation_matrix,
     separation_multipliers,
     sphere_quadratic_bound,
 )
+from planner.certificate_sdp import weighted_separation_sdp
 from planner.cw import ClohessyWiltshire
 from planner.dubins import DubinsCar
 from planner.observability import (
-    D_lower_of,
+    D_lower,
     linearize,
     optimized_D_O,
     transition_products,
@@ -59,7 +62,7 @@ def test_cw_certificate_never_exceeds_the_optimized_degree_of_observability() ->
     for k in range(6):
         X, U, sensor = _cw_case(rng, full_state=k % 3 == 2)
         for eps in ((0.3, 1.0), (1.0, 3.0), (0.3, 3.0))[k % 3]:
-            cert = certified_D_lower(CW, sensor, X, U, eps, refine=1)
+            cert = certified_D_lower(CW, sensor, X, U, eps)
             D_O, _ = optimized_D_O(
                 CW, sensor, X, U, eps, n_samples=400, starts=6, seed=k, extra=cert.d[None]
             )
@@ -68,7 +71,8 @@ def test_cw_certificate_never_exceeds_the_optimized_degree_of_observability() ->
             if cert.value > 0:
                 positive += 1
                 gaps.append(cert.value / D_O)
-            stacked_positive += D_lower_of(CW, sensor, X, U, eps, "stacked", "exact") > 0
+            A, C = linearize(CW, X, U)
+            stacked_positive += D_lower(sensor, X, A, C, eps, "stacked", "exact") > 0
     # Not vacuous: the bound is positive in a good share of the cases, within a measured factor
     # of D_O where it is, and well above the stacked bound of Eq:Obs_lb2 (positive nowhere).
     assert positive >= cases // 3, positive
@@ -87,7 +91,7 @@ def test_dubins_certificate_never_exceeds_the_optimized_degree_of_observability(
         U = np.stack([0.3 * np.sin(s + k), 0.3 * np.cos((k + 1) * s * 2 / 3)], axis=1)
         X = DUBINS.rollout(x0, U)
         for eps in (1e-3, 3e-3, 0.05):
-            cert = certified_D_lower(DUBINS, sensor, X, U, eps, refine=1)
+            cert = certified_D_lower(DUBINS, sensor, X, U, eps)
             D_O, _ = optimized_D_O(
                 DUBINS,
                 sensor,
@@ -150,6 +154,30 @@ def test_separation_sdp_is_the_infimum_of_the_sum_of_norms() -> None:
     assert lam == pytest.approx(best, rel=1e-3)
 
 
+def test_node_weights_only_raise_the_bound() -> None:
+    # The weighted SDP (step 1) contains theta = 1: its bound is at least the every-node one,
+    # and on these cases strictly higher somewhere (the weights are not idle).
+    rng = np.random.default_rng(5)
+    gains = []
+    for k in range(4):
+        X, U, sensor = _cw_case(rng, full_state=False)
+        eps = (0.5, 1.0, 2.0, 3.0)[k]
+        Phi = transition_products(np.broadcast_to(CW.A, (U.shape[0], 6, 6)))
+        B = CW.C @ Phi
+        G, H = envelope_terms(sensor, X, Phi)
+        costs = 2.0 * sensor.size(X)
+        ones = np.ones(X.shape[0])
+        _, R, _ = weighted_separation_sdp(B, ones, costs, eps, G, H, lower=ones)
+        K = separation_matrix(B, project_multipliers(R, ones))
+        M = K / eps - H.sum(axis=0)
+        every = sphere_quadratic_bound(M, G.sum(axis=0), eps).value - costs.sum()
+        cert = certified_D_lower(CW, sensor, X, U, eps)
+        assert cert.bound >= every - 1e-6 * max(1.0, abs(every)), (k, cert.bound, every)
+        assert np.all((cert.weights >= 0) & (cert.weights <= 1))
+        gains.append(cert.bound - every)
+    assert max(gains) > 0.1, gains
+
+
 def test_sphere_quadratic_bound_is_below_and_near_the_minimum() -> None:
     rng = np.random.default_rng(1)
     for _ in range(5):
@@ -172,7 +200,7 @@ def test_surrogate_is_concave_valid_and_below_the_certificate() -> None:
     expr = sur.cvx(cp.Constant(X))
     assert expr.is_concave()
     assert expr.value == pytest.approx(sur.value(X))
-    cert = certified_D_lower(CW, sensor, X, U, eps, refine=0)
+    cert = certified_D_lower(CW, sensor, X, U, eps)
     assert sur.kappa(X) > 0 and sur.value(X) <= cert.bound + 1e-9
     D_O, _ = optimized_D_O(CW, sensor, X, U, eps, n_samples=400, starts=4)
     assert max(sur.value(X), 0.0) <= D_O
