@@ -67,6 +67,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from convex.options import at_least_one, check_fields, open_unit
 from envelope.dataset import STATE_COLUMNS
 
 ERROR_DIM = 3
@@ -109,18 +110,9 @@ class EstimatorSettings:
     psi2_seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in (
-            "quantile_level",
-            "bound_level",
-            "bound_confidence",
-            "psi2_alpha",
-            "psi2_confidence",
-        ):
-            value = getattr(self, name)
-            if not 0.0 < value < 1.0:
-                raise ValueError(f"{name} must lie in (0, 1), got {value}")
-        if self.psi2_resamples < 1:
-            raise ValueError(f"psi2_resamples must be at least 1, got {self.psi2_resamples}")
+        levels = ("quantile_level", "bound_level", "bound_confidence", "psi2_alpha")
+        check_fields(self, (*levels, "psi2_confidence"), open_unit, "must lie in (0, 1)")
+        check_fields(self, ("psi2_resamples",), at_least_one, "must be at least 1")
 
     @property
     def bound_min_samples(self) -> int:

@@ -162,21 +162,6 @@ def D_lower(
     return max(value, 0.0) if clip else value
 
 
-def D_lower_of(
-    model: Model,
-    sensor: Sensor,
-    X: np.ndarray,
-    U: np.ndarray,
-    eps: float,
-    form: BoundForm = "stacked",
-    lipschitz: LipschitzMethod = "ball",
-    clip: bool = True,
-) -> float:
-    """:func:`D_lower` with the linearization of ``model`` along ``X: [T+1, n]``, ``U: [T, m]``."""
-    A, C = linearize(model, X, U)
-    return D_lower(sensor, X, A, C, eps, form, lipschitz, clip)
-
-
 def surrogate_cvx(
     sensor: Sensor,
     X: cp.Expression,

@@ -7,8 +7,9 @@ built.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+
+from convex.options import at_least_one, check_fields, positive, positive_number
 
 
 @dataclass(frozen=True)
@@ -85,14 +86,10 @@ class SCvxSettings:
             raise ValueError(f"need rho0 < rho1 < rho2, got {self.rho0}, {self.rho1}, {self.rho2}")
         if not (self.shrink > 1 and self.grow > 1):
             raise ValueError(f"shrink and grow must exceed 1, got {self.shrink}, {self.grow}")
-        for key in ("penalty", "tol_feasibility", "tol_cost", "tol_step"):
-            value = getattr(self, key)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{key} must be a positive number, got {value}")
-        if not self.extrapolate_max > 0:
-            raise ValueError(f"extrapolate_max must be positive, got {self.extrapolate_max}")
-        if self.max_iterations < 1:
-            raise ValueError(f"max_iterations must be at least 1, got {self.max_iterations}")
+        positives = ("penalty", "tol_feasibility", "tol_cost", "tol_step")
+        check_fields(self, positives, positive_number, "must be a positive number")
+        check_fields(self, ("extrapolate_max",), positive, "must be positive")
+        check_fields(self, ("max_iterations",), at_least_one, "must be at least 1")
         if self.solver_max_iterations is not None and self.solver_max_iterations < 1:
             raise ValueError("solver_max_iterations must be at least 1")
         if not self.solver:
