@@ -4,12 +4,18 @@
 - :class:`TrainConfig`: training (:mod:`perception.train`).
 - :class:`PnPConfig`: the pose solver and the outlier-rejection rule (:mod:`perception.pnp`).
 - :class:`DetectorConfig`: the zoom-in second pass of the detector (:mod:`perception.detector`).
+- :class:`MeasureConfig`: the measurement job over a state grid (``eatraj measure``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
+
+from render.grids import GridConfig
+from render.options import check_job_fields
+from render.scene import SceneConfig
 
 PNP_METHODS = ("sqpnp", "epnp")
 PNP_REFINEMENTS = ("weighted", "lm")
@@ -175,3 +181,31 @@ class DetectorConfig:
             raise ValueError(f"confidence: {self.confidence!r} is not one of {list(CONFIDENCES)}")
         if not self.view_angles_deg or not all(abs(a) <= 45.0 for a in self.view_angles_deg):
             raise ValueError("view_angles_deg must hold 1 or more angles within +-45 degrees")
+
+
+@dataclass(frozen=True)
+class MeasureConfig:
+    """Options of ``eatraj measure`` (TOML keys; see docs/perception.md).
+
+    ``model`` defaults to the shipped ``data/models/keypoint_cnn.safetensors``. ``workers``,
+    ``engine`` and ``scheduler`` choose how the work runs and are not part of the job's
+    identity (a job can be resumed with another engine or worker count).
+    """
+
+    model: Path | None = None
+    grid: GridConfig = field(default_factory=GridConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    samples_per_state: int = 10
+    root_seed: int = 1
+    shard_size: int = 64
+    keep_images: bool = False
+    image_compression: int = 1
+    range_edges_m: list[float] = field(default_factory=lambda: [8.0, 16.0, 24.0, 32.0, 40.0])
+    pnp: PnPConfig = field(default_factory=PnPConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    workers: int = 1
+    engine: Literal["local", "dask"] = "local"
+    scheduler: str | None = None
+
+    def __post_init__(self) -> None:
+        check_job_fields(self)

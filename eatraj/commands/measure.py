@@ -6,52 +6,20 @@ of conventions.md (``y0..y2, z0..z2, z_norm, ok, n_inliers, reproj_px``, plus gr
 running the same command again resumes it. Images are kept only with ``keep_images = true``.
 When the job is complete, ``summary.json`` (acceptance and error statistics, rejection reasons)
 and ``per_state.parquet`` (per-state acceptance rate and mean / max ``||z||`` of the accepted
-samples) are written next to the shards.
+samples) are written next to the shards. The options are
+:class:`perception.options.MeasureConfig`.
 """
 
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 from eatraj.config import to_dict
 from eatraj.job_options import add_command, grid_spec, job_config, measure_job, resolve_job
 from eatraj.outputs import RunWriter, package_version
-from perception.options import DetectorConfig, PnPConfig
+from perception.options import MeasureConfig
 from perception.shipped import DEFAULT_MODEL
-from render.grids import GridConfig
-from render.options import check_job_fields
-from render.scene import SceneConfig
-
-
-@dataclass(frozen=True)
-class MeasureConfig:
-    """Options of ``eatraj measure`` (TOML keys; see docs/perception.md).
-
-    ``model`` defaults to the shipped ``data/models/keypoint_cnn.safetensors``. ``workers``,
-    ``engine`` and ``scheduler`` choose how the work runs and are not part of the job's
-    identity (a job can be resumed with another engine or worker count).
-    """
-
-    model: Path | None = None
-    grid: GridConfig = field(default_factory=GridConfig)
-    scene: SceneConfig = field(default_factory=SceneConfig)
-    samples_per_state: int = 10
-    root_seed: int = 1
-    shard_size: int = 64
-    keep_images: bool = False
-    image_compression: int = 1
-    range_edges_m: list[float] = field(default_factory=lambda: [8.0, 16.0, 24.0, 32.0, 40.0])
-    pnp: PnPConfig = field(default_factory=PnPConfig)
-    detector: DetectorConfig = field(default_factory=DetectorConfig)
-    workers: int = 1
-    engine: Literal["local", "dask"] = "local"
-    scheduler: str | None = None
-
-    def __post_init__(self) -> None:
-        check_job_fields(self)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
