@@ -91,3 +91,30 @@ def test_build_end_to_end_and_resume(tmp_path: Path, capsys: pytest.CaptureFixtu
     config.write_text(TINY.replace("root_seed = 302", "root_seed = 303"))
     assert main(["perception", "build", "--config", str(config), "--out", str(out)]) == 1
     assert "holds another build" in capsys.readouterr().err
+
+
+def test_phase_options_round_trip_through_toml_and_the_run_dir_is_checked(tmp_path: Path) -> None:
+    import tomllib
+
+    from eatraj.config import build, to_dict, to_toml
+    from perception.curriculum import check_run_dir, check_seeds, write_json
+    from perception.eval_protocol import EvalConfig
+    from render.options import RenderConfig
+
+    for cfg in (RenderConfig(root_seed=7, samples_per_state=3), EvalConfig(root_seeds=[5, 6])):
+        assert build(type(cfg), tomllib.loads(to_toml(to_dict(cfg)))) == cfg
+    check_run_dir(tmp_path / "new", "abc")  # nothing there yet
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="holds other files"):
+        check_run_dir(tmp_path, "abc")
+    with pytest.raises(ValueError, match="is not a directory"):
+        check_run_dir(tmp_path / "notes.txt", "abc")
+    run = tmp_path / "run"
+    run.mkdir()
+    write_json(run / "build.json", {"config_hash": "abc"})
+    check_run_dir(run, "abc")
+    with pytest.raises(ValueError, match="holds another build"):
+        check_run_dir(run, "def")
+    check_seeds([301, 302], [9101])
+    with pytest.raises(ValueError, match="eval root seed 302"):
+        check_seeds([301, 302], [302, 9101])
