@@ -28,17 +28,9 @@ import numpy as np
 
 from convex.solve import SolvePathError, StatusPolicy, solve_path, solver_options
 from planner.rendezvous import Rendezvous, RendezvousScenario, default_envelope
+from planner.rendezvous_scenario import random_starts
 
 CANDIDATES = ("CLARABEL", "QOCO", "ECOS", "SCS", "PIQP", "OSQP")
-
-
-def random_starts(count: int, seed: int) -> np.ndarray:
-    """Initial states as in tests/test_rendezvous.py: range 12-30 m, speeds within 0.1 m/s."""
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0]))
-    direction = rng.standard_normal((count, 3))
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    position = direction * rng.uniform(12.0, 30.0, (count, 1))
-    return np.hstack([position, rng.uniform(-0.1, 0.1, (count, 3))])
 
 
 def capture(rz: Rendezvous, lam: float, x0: np.ndarray, which: str) -> list[dict]:

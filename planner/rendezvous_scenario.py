@@ -167,3 +167,15 @@ def scales(sc: RendezvousScenario) -> tuple[float, float, float]:
         L_v if sc.velocity_scale is None else sc.velocity_scale,
         L_u if sc.input_scale is None else sc.input_scale,
     )
+
+
+def random_starts(count: int, seed: int) -> np.ndarray:
+    """Seeded initial states outside the default 10 m sphere for robustness checks: ``[count, 6]``,
+    directions uniform on the sphere, ranges uniform in 12-30 m, velocity components uniform in
+    +-0.1 m/s, from ``SeedSequence([seed, 0])`` (tests/test_rendezvous.py,
+    benchmarks/bench_solvers.py)."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0]))
+    direction = rng.standard_normal((count, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    position = direction * rng.uniform(12.0, 30.0, (count, 1))
+    return np.hstack([position, rng.uniform(-0.1, 0.1, (count, 3))])

@@ -15,6 +15,15 @@ from report.document import RunDirectory
 from report.figures import draw_keepout_and_sun, plot_scvx_history, save_error_figures
 
 
+def _error_figures(
+    run: RunDirectory, time: np.ndarray, labels: list[str], colors: Any, results: list[Any]
+) -> None:
+    """``errors.png`` and ``covariance.png``: the Monte Carlo statistics of every plan over
+    ``time: [T+1]`` seconds (:func:`report.figures.save_error_figures`)."""
+    curves = list(zip(labels, colors, results, strict=True))
+    save_error_figures(run.path("errors.png"), run.path("covariance.png"), time, curves)
+
+
 def dubins_figures(run: RunDirectory, sc: Any, runs: Sequence[Any]) -> None:
     """``trajectories.png`` (over the sensor field ``Lambda``), ``errors.png``,
     ``covariance.png`` and ``btr_history.png`` of the Dubins sweep (Figs. dubin, BTR).
@@ -53,12 +62,7 @@ def dubins_figures(run: RunDirectory, sc: Any, runs: Sequence[Any]) -> None:
     fig.savefig(run.path("trajectories.png"), dpi=120, bbox_inches="tight")
     plt.close(fig)
 
-    save_error_figures(
-        run.path("errors.png"),
-        run.path("covariance.png"),
-        time,
-        [(lab, c, r.mc) for r, c, lab in zip(runs, colors, labels, strict=True)],
-    )
+    _error_figures(run, time, labels, colors, [r.mc for r in runs])
 
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
     for r, c, lab in zip(runs, colors, labels, strict=True):
@@ -105,12 +109,7 @@ def rendezvous_figures(run: RunDirectory, sc: Any, plans: Sequence[Any]) -> None
     fig.savefig(run.path("trajectories.png"), dpi=120, bbox_inches="tight")
     plt.close(fig)
 
-    save_error_figures(
-        run.path("errors.png"),
-        run.path("covariance.png"),
-        time,
-        [(lab, c, plan.mc) for plan, c, lab in zip(plans, colors, labels, strict=True)],
-    )
+    _error_figures(run, time, labels, colors, [plan.mc for plan in plans])
 
     histories = [
         (lab, c, plan.scvx.history) for plan, c, lab in zip(plans, colors, labels, strict=True)

@@ -57,6 +57,15 @@ def run_cli(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, s
     return rc, captured.out, [line for line in captured.err.splitlines() if line.strip()]
 
 
+def error_line(argv: list, capsys: pytest.CaptureFixture[str]) -> str:
+    """``main(argv)`` on a bad input: exit 1 and exactly one line on stderr, which is returned."""
+    capsys.readouterr()
+    assert main([str(a) for a in argv]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    return err[0]
+
+
 def render_tiny(out: Path, capsys: pytest.CaptureFixture[str]) -> Path:
     """Render the tiny dataset into ``out`` (its config next to it); returns ``out``."""
     config = out.parent / f"{out.name}.toml"

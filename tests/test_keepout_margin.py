@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _tiny_data import error_line
 from scipy.stats import binomtest
 
-from eatraj.cli import main
 from eatraj.config import ConfigError, build
 from eatraj.pipeline_config import SAFE_KEEPOUT_DELTA, PipelineConfig
 from planner.closed_loop import ClosedLoopConfig, EnvelopeMeasure, Flight, fly
@@ -157,10 +157,8 @@ def test_bad_delta_in_a_config_is_one_error_line_and_no_outputs(
     config = tmp_path / "bad.toml"
     config.write_text("[scenario]\nkeepout_delta = 1.5\n")
     out = tmp_path / "run"
-    capsys.readouterr()
-    assert main(["plan", "rendezvous", "--config", str(config), "--out", str(out)]) == 1
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "keepout_delta must lie in (0, 1)" in err[0], err
+    line = error_line(["plan", "rendezvous", "--config", config, "--out", out], capsys)
+    assert "keepout_delta must lie in (0, 1)" in line
     assert not out.exists() or not any(out.iterdir())
 
 

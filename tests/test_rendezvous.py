@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from envelope.envelope_file import QuadraticEnvelope, load_envelope
+from envelope.sun import sun_angle
 from planner.cw import MEAN_MOTION
 from planner.model import fd_jacobian
 from planner.observer import monte_carlo
@@ -17,9 +18,8 @@ from planner.rendezvous import (
     RendezvousScenario,
     default_envelope,
     keepout_constraint,
-    sun_angle,
 )
-from planner.rendezvous_scenario import RENDEZVOUS_SCVX, scales
+from planner.rendezvous_scenario import RENDEZVOUS_SCVX, random_starts, scales
 from planner.scvx_rules import StopReason
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -101,15 +101,6 @@ def test_summary_entry_has_the_issue_keys(sweep) -> None:
     assert set(entry["mc"]) == {"rollouts", "mean_integrated_error", "max_error", "final_cov_trace"}
     assert len(entry["history"]) == entry["iterations"]
     assert {"trust_region", "cost", "virtual_control", "violation"} <= set(entry["history"][0])
-
-
-def random_starts(count: int, seed: int) -> np.ndarray:
-    """Initial states outside the sphere: range 12-30 m, velocity components within 0.1 m/s."""
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0]))
-    direction = rng.standard_normal((count, 3))
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    position = direction * rng.uniform(12.0, 30.0, (count, 1))
-    return np.hstack([position, rng.uniform(-0.1, 0.1, (count, 3))])
 
 
 def check_random_starts(scenario: RendezvousScenario) -> None:
