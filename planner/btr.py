@@ -1,4 +1,4 @@
-"""Basic trust-region algorithm for estimation-aware deviations from a nominal (Algorithm 1).
+"""Basic trust-region algorithm for estimation-aware deviations from a nominal (alg:BTR).
 
 Problem 1 (Eq:obs_nom1)::
 
@@ -174,7 +174,8 @@ def btr(
     subproblem: TrustRegionSubproblem,
     bounds: Bounds,
 ) -> BTRResult:
-    """Algorithm 1 from the nominal ``Xbar: [T+1, n]``, ``Ubar: [T, m]`` for one ``gamma``.
+    """Algorithm 1 (alg:BTR) from the nominal ``Xbar: [T+1, n]``, ``Ubar: [T, m]`` for one
+    ``gamma``.
 
     Raises
     ------

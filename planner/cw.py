@@ -4,9 +4,9 @@ State ``x = [p, v]: [6]`` with ``p`` the Ego position relative to the target (x 
 y along-track, z cross-track), input ``u: [3]`` the Ego's acceleration (m/s^2), output
 ``y = p``. Continuous time::
 
-    ddx = 3 n^2 x + 2 n dy + ux
-    ddy = -2 n dx + uy
-    ddz = -n^2 z + uz
+    ddx = 3 n^2 x + 2 n dy + ux       (Eq:HCWx)
+    ddy = -2 n dx + uy                (Eq:HCWy)
+    ddz = -n^2 z + uz                 (Eq:HCWz)
 
 discretized exactly with a zero-order hold on ``u``: ``[[A, B], [0, I]] = expm([[Ac, Bc], [0, 0]] dt)``.
 Between the nodes the same formula with ``tau`` in ``(0, dt)`` gives the continuous-time ZOH

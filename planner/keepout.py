@@ -1,4 +1,4 @@
-"""The keep-out sphere ``||p(t)|| >= d`` at the nodes and between them (continuous time).
+"""The keep-out sphere ``||p(t)|| >= d`` (eq:constraint) at the nodes and between them.
 
 Node constraint (:func:`keepout_constraint`): ``g(x) = 1 - ||C x|| / d <= 0`` with
 ``C = [I 0]``, dimensionless so that its slack and penalty mean the same at any length scale.
@@ -49,10 +49,11 @@ def keepout_constraint(
     tighten: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     tighten_free: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> NodeConstraint:
-    """``g(x) = 1 - ||C x|| / d <= 0`` with ``C = [I 0]``, its Jacobian ``-C' p / (d ||p||)``,
-    an optional margin ``tighten(X, U) -> [T+1, 1]`` (dimensionless, ``delta / d``; the SCvx
-    ratchet keeps it from shrinking) and an optional ``tighten_free`` added to it and recomputed
-    at every reference (the chance margin of :mod:`planner.margin`)."""
+    """The keep-out eq:constraint as ``g(x) = 1 - ||C x|| / d <= 0`` with ``C = [I 0]``, its
+    Jacobian ``-C' p / (d ||p||)``, an optional margin ``tighten(X, U) -> [T+1, 1]``
+    (dimensionless, ``delta / d``; the SCvx ratchet keeps it from shrinking) and an optional
+    ``tighten_free`` added to it and recomputed at every reference (the chance margin of
+    :mod:`planner.margin`)."""
 
     def g(X: np.ndarray) -> np.ndarray:
         return (1.0 - np.linalg.norm(X[..., :3], axis=-1) / radius)[..., None]
