@@ -37,7 +37,7 @@ from eatraj.job_options import check_job_fields
 from envelope.options import EnvelopeOptions
 from perception.options import DetectorConfig, PnPConfig
 from perception.shipped import DEFAULT_MODEL
-from planner.closed_loop import ClosedLoopConfig
+from planner.closed_loop import ClosedLoopConfig, check_replan_interval
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
 from render.grids import GridConfig, states_from_grid
@@ -142,7 +142,9 @@ class EvaluateStageConfig:
     (``[evaluate.loop]``: estimator, gate, LQR, disturbances), ``loop_envelope_rollouts`` for
     (a), rendered in batches of ``chunk_size`` per node on a persistent pool; ``"replay"``: the
     truth follows the plan and only the observer runs (``envelope_rollouts`` for (a), the
-    measurement job in shards of ``shard_size`` for (b)). docs/closed-loop.md."""
+    measurement job in shards of ``shard_size`` for (b)). ``replan_interval`` (closed loop
+    only; absent: off): every that many nodes each roll-out re-solves its plan from its estimate
+    (:mod:`planner.replan`). docs/closed-loop.md."""
 
     mode: Literal["closed_loop", "replay"] = "closed_loop"
     envelope_rollouts: int = 10_000
@@ -152,8 +154,11 @@ class EvaluateStageConfig:
     shard_size: int = 150
     chunk_size: int = 25
     loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
+    replan_interval: int | None = None
 
     def __post_init__(self) -> None:
+        if self.replan_interval is not None:
+            check_replan_interval(self.replan_interval)
         if min(self.envelope_rollouts, self.loop_envelope_rollouts, self.perception_rollouts) < 2:
             raise ValueError(
                 "envelope_rollouts, loop_envelope_rollouts and perception_rollouts must be at "

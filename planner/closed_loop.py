@@ -19,6 +19,13 @@ those states (all roll-outs of all plans of a node as one batch, :func:`fly`) be
 goes on. The initial truth is ``x_0 = xbar_0 + e_0``, ``e_0 ~ N(0, P0)``, and
 ``xhat_0 = xbar_0``, ``P_0 = P0``. With no disturbance and a perfect sensor the truth is the plan.
 
+Replanning (optional, off by default): a policy (:mod:`planner.replan`) called every
+``replan_interval`` nodes between steps 1 and 2 re-solves the plan from each roll-out's estimate;
+each roll-out then has its own nominal ``xbar^r: [T+1, 6]``, ``ubar^r: [T, 3]`` (the plan until
+its first replan), which the LQR tracks with the gains of the original recursion (the remaining
+horizon's gains are their tail). The metrics still measure against the plan (its end, its
+delta-v) and add the cost per replan (:func:`replan_cost`).
+
 Keep-out between nodes: within each step the truth is also propagated to ``substeps - 1``
 interior instants ``t + j dt / substeps`` (exact ZOH over ``j dt / substeps`` with the same
 held acceleration), so a roll-out that dips into the sphere between two nodes is counted.
@@ -38,7 +45,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
@@ -59,6 +66,48 @@ Measure = Callable[[int, np.ndarray], np.ndarray]
 """``measure(t, X_true: [R, 6]) -> Y: [R, 3]`` (NaN row: missing)."""
 
 ESTIMATORS = ("kalman", "luenberger")
+
+
+class Replan(Protocol):
+    """A replanning policy (:class:`planner.replan.ReplanPolicy`): every ``interval`` nodes
+    ``(t, xhat: [R, 6], X: [R, T-t+1, 6], U: [R, T-t, 3])`` -> the nominals' new rest and one
+    record per roll-out (``seconds``, ``iterations``, ``converged``, ``adopted``)."""
+
+    interval: int
+
+    def __call__(
+        self, t: int, xhat: np.ndarray, X: np.ndarray, U: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]]]: ...
+
+
+def check_replan_interval(value: Any) -> int:
+    """``value`` as a replanning interval (a positive integer number of nodes), else one
+    ``ValueError`` line naming ``replan_interval``."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise ValueError(
+            f"replan_interval must be a positive integer number of nodes, got {value!r} "
+            "(leave it out for no replanning)"
+        )
+    return int(value)
+
+
+def replan_cost(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Cost per replan over ``records``: count, wall seconds and SCvx iterations (median, max),
+    the shares converged and adopted (JSON-ready; no records give the count only)."""
+    out: dict[str, Any] = {"replans": len(records)}
+    if not records:
+        return out
+    seconds = np.array([r["seconds"] for r in records])
+    iterations = np.array([r["iterations"] for r in records])
+    return out | {
+        "replan_seconds_median": float(np.median(seconds)),
+        "replan_seconds_max": float(seconds.max()),
+        "replan_seconds_total": float(seconds.sum()),
+        "replan_iterations_median": float(np.median(iterations)),
+        "replan_iterations_max": int(iterations.max()),
+        "replan_converged_share": float(np.mean([r["converged"] for r in records])),
+        "replan_adopted_share": float(np.mean([r["adopted"] for r in records])),
+    }
 
 
 @dataclass(frozen=True)
@@ -188,6 +237,12 @@ class Flight:
     shadow_ungated : also run a Kalman filter without the gate on the same measurements and
         commands (it does not steer): the max estimation error with and without gating on the
         same roll-outs (:meth:`metrics` ``ungated_*``). Only with the gated Kalman estimator.
+    replan : a replanning policy (:class:`Replan`) or ``None`` (the plan is tracked throughout).
+
+    Attributes
+    ----------
+    Xnom : ``[R, T+1, 6]``, Unom : ``[R, T, 3]`` the nominal each roll-out tracks.
+    replans : the policy's records (with ``t`` and ``rollout``).
     """
 
     def __init__(
@@ -202,6 +257,7 @@ class Flight:
         run_index: int,
         keepout_radius: float,
         shadow_ungated: bool = False,
+        replan: Replan | None = None,
     ) -> None:
         if rollouts < 1:
             raise ValueError(f"rollouts must be at least 1, got {rollouts}")
@@ -228,6 +284,10 @@ class Flight:
         self.U_cmd = np.empty((rollouts, T, 3))
         self.U_act = np.empty((rollouts, T, 3))
         self.min_range_step = np.empty((rollouts, T))  # min ||p|| over [t, t+1], sub-steps included
+        self.Xnom = np.broadcast_to(self.Xbar, (rollouts, T + 1, 6)).copy()
+        self.Unom = np.broadcast_to(self.Ubar, (rollouts, T, 3)).copy()
+        self.replan = replan
+        self.replans: list[dict[str, Any]] = []
         xhat0 = np.broadcast_to(self.Xbar[0], (rollouts, 6)).copy()
         if cfg.estimator == "kalman":
             self.est: KalmanEstimator | LuenbergerEstimator = KalmanEstimator(
@@ -266,8 +326,14 @@ class Flight:
             self.Xhat_ungated[:, t] = self.shadow.xhat
         if t == self.T:
             return
+        if self.replan is not None and t % self.replan.interval == 0 and 0 < t <= self.T - 2:
+            X, U, records = self.replan(t, self.est.xhat, self.Xnom[:, t:], self.Unom[:, t:])
+            self.Xnom[:, t:], self.Unom[:, t:] = X, U
+            self.replans.extend(records)
         m, dr = self.model, self.draws
-        u = lqr_control(self.Ubar[t], self.K_lqr[t], self.est.xhat, self.Xbar[t], self.cfg.u_max)
+        u = lqr_control(
+            self.Unom[:, t], self.K_lqr[t], self.est.xhat, self.Xnom[:, t], self.cfg.u_max
+        )
         u_act = apply_execution_error(self.cfg.disturbances, u, dr.g_mag[:, t], dr.g_dir[:, t])
         a = u_act + dr.w[:, t]
         x = self.X_true[:, t]
@@ -327,6 +393,8 @@ class Flight:
             "used": int(self.used.sum()),
             "inside_share": float(inside.sum() / present.sum()) if present.any() else float("nan"),
         }
+        if self.replan is not None:
+            out |= {"replan_interval": self.replan.interval} | replan_cost(self.replans)
         if self.shadow is not None:
             err_u = np.linalg.norm(self.Xhat_ungated - self.X_true, axis=-1)
             out["ungated_mean_estimation_error"], out["ungated_mean_estimation_error_se"] = (

@@ -84,7 +84,7 @@ from planner.observability import (
 )
 from planner.observer import MonteCarloResult, monte_carlo
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario, scales
-from planner.scvx import SCvx, SCvxResult
+from planner.scvx import SCvx, SCvxResult, free_start
 from planner.scvx_settings import SCvxSettings
 from planner.sensor_error import BALL, RadialError
 from planner.sensors import QuadraticSensor
@@ -255,6 +255,9 @@ class Rendezvous:
     settings : SCvx settings (default :data:`RENDEZVOUS_SCVX`).
     loop : the closed loop whose dispersion sizes the chance margin (``keepout_delta``;
         default :class:`planner.closed_loop.ClosedLoopConfig`).
+    free_start : the initial state is a datum that may lie within the keep-out margin (a replan
+        from an estimate, :mod:`planner.replan`): the keep-out is imposed from node 1 on
+        (:func:`planner.scvx.free_start`).
     sensor_error : the sensor's error model for the chance margin
         (:class:`planner.sensor_error.RadialError`; default the envelope's ball noise).
     """
@@ -265,6 +268,7 @@ class Rendezvous:
         envelope: QuadraticEnvelope,
         settings: SCvxSettings = RENDEZVOUS_SCVX,
         loop: ClosedLoopConfig | None = None,
+        free_start: bool = False,
         sensor_error: RadialError = BALL,
     ) -> None:
         if envelope.state_dim != 6:
@@ -288,6 +292,7 @@ class Rendezvous:
         self.settings = settings
         self.loop = ClosedLoopConfig() if loop is None else loop
         self.sensor_error = sensor_error
+        self.free_start = free_start
         self.solver = self._make_solver(self._cost_cvx)
         self._task_solver: SCvx | None = None
 
@@ -309,6 +314,8 @@ class Rendezvous:
         keepout = keepout_constraint(
             sc.keepout_radius, tighten if sc.keepout_between_nodes else None, chance
         )
+        if self.free_start:
+            keepout = free_start(keepout)
         return SCvx(
             self.model,
             self.T,

@@ -77,6 +77,7 @@ the failures before it are logged and kept in the history. When every solver fai
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -139,6 +140,30 @@ class NodeConstraint:
     tighten: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
     tighten_free: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
     concave: bool = False
+
+
+def free_start(con: NodeConstraint) -> NodeConstraint:
+    """``con`` imposed at nodes ``1..T`` only: node 0 is ``x_init``, a datum, not a decision (a
+    replan from an estimate that may lie within the constraint's margin, where the row of node 0
+    would keep a slack the subproblem cannot remove). Its row becomes ``-1`` with a zero Jacobian
+    and no margin; the node axis is the first axis of ``X: [T+1, n]``."""
+
+    def first_free(values: np.ndarray, fill: float) -> np.ndarray:
+        out = np.array(values, dtype=float)
+        out[0] = fill
+        return out
+
+    def wrap(fn: Callable[[np.ndarray, np.ndarray], np.ndarray] | None):
+        return None if fn is None else (lambda X, U: first_free(fn(X, U), 0.0))
+
+    return dataclasses.replace(
+        con,
+        g=lambda X: first_free(con.g(X), -1.0),
+        jac=lambda X: first_free(con.jac(X), 0.0),
+        tighten=wrap(con.tighten),
+        tighten_free=wrap(con.tighten_free),
+        name=f"{con.name} (from node 1)",
+    )
 
 
 @dataclass

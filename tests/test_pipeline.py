@@ -144,6 +144,7 @@ def test_bad_grid_stops_at_measure(tmp_path: Path, capsys: pytest.CaptureFixture
     [
         ('mode = "open_loop"\n', "evaluate.mode"),
         ('[evaluate.loop]\nestimator = "ekf"\n', "evaluate.loop.estimator"),
+        ("replan_interval = 0\n", "replan_interval"),
         (
             "[evaluate.loop.disturbances]\naccel_sigma = -1e-6\n",
             "evaluate.loop.disturbances: accel_sigma",
@@ -169,6 +170,23 @@ def test_bad_closed_loop_config_names_the_key(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("eatraj pipeline: error: ") and key in err[0]
     assert {s: (out / s / "stage.json").read_text() for s in STAGES} == kept
+
+
+def test_replanning_in_the_evaluate_stage(tiny_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    shutil.copytree(tiny_run, out)
+    kept = {s: (out / s / "stage.json").read_text() for s in ("measure", "envelope", "plan")}
+    line = "replan_interval = 5\nloop_envelope_rollouts = 2\nperception_rollouts = 2\n"
+    cfg = _config(tmp_path, {"perception_rollouts = 3\n": line})
+    assert main(["pipeline", "--config", str(cfg), "--out", str(out), "--from", "evaluate"]) == 0
+    assert {s: (out / s / "stage.json").read_text() for s in kept} == kept
+    summary = json.loads((out / "evaluate" / "stage.json").read_text())["summary"]
+    assert summary["replan_interval"] == 5
+    for plan in summary["plans"]:
+        for source in ("envelope", "perception"):
+            m = plan["closed_loop"][source]
+            assert m["replan_interval"] == 5 and m["replans"] == 2 * 2  # t = 5, 10; 2 roll-outs
+            assert m["replan_iterations_max"] >= 1 and 0 < m["replan_adopted_share"] <= 1
 
 
 def test_bad_config_names_the_key(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

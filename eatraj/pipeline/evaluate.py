@@ -30,6 +30,7 @@ and the share of accepted measurements inside the predicted set.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,7 +43,7 @@ from eatraj.outputs import RunWriter
 from eatraj.pipeline.context import Context, Sensor, job_name
 from eatraj.pipeline_config import EvaluateStageConfig
 from eatraj.stages import Stage
-from eatraj.trajectories import read_trajectories
+from planner.trajectories import read_trajectories
 from planner import evaluation
 
 SOURCES = ("envelope", "perception")
@@ -100,17 +101,20 @@ def _node_frame(
     )
 
 
-def _comparisons(lambdas: list[float], by_run: dict[str, list]) -> dict[str, list[dict]]:
-    """Each plan's mean error against the smallest ``lambda_obs``'s, per source."""
+def _against_baseline(
+    lambdas: list[float], by_source: dict[str, list], compare: Callable[[Any, Any], dict]
+) -> dict[str, list[dict]]:
+    """Each plan against the smallest ``lambda_obs``'s, per source: ``compare(plan's, base's)``
+    of the per-plan items of every source."""
     base = int(np.argmin(lambdas))
     return {
         source: [
             {"lambda_obs": lambdas[k], "baseline_lambda_obs": lambdas[base]}
-            | evaluation.compare_mean_errors(loops[k], loops[base])
+            | compare(items[k], items[base])
             for k in range(len(lambdas))
             if k != base
         ]
-        for source, loops in by_run.items()
+        for source, items in by_source.items()
     }
 
 
@@ -172,7 +176,7 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
     return {
         "mode": "replay",
         "plans": per_plan,
-        "comparison": _comparisons(lambdas, by_run),
+        "comparison": _against_baseline(lambdas, by_run, evaluation.compare_mean_errors),
         "inside": evaluation.inside_share(rows, Lambda_rows),
         "perception_job": f"evaluate/{name}",
         "job_seconds": job.seconds,
@@ -200,22 +204,20 @@ def _terminal(lam: float, source: str, flight: Any) -> pd.DataFrame:
     )
 
 
-def _loop_comparisons(
-    lambdas: list[float], metrics: dict[str, list[dict[str, Any]]]
-) -> dict[str, list[dict[str, Any]]]:
-    """Each plan against the smallest ``lambda_obs``: terminal position and mean estimation
-    error differences with their standard errors, per source."""
-    base = int(np.argmin(lambdas))
-    keys = ("terminal_position_error_m", "mean_estimation_error", "terminal_velocity_error_mps")
-    return {
-        source: [
-            {"lambda_obs": lambdas[k], "baseline_lambda_obs": lambdas[base]}
-            | {key: evaluation.compare_metric(ms[k], ms[base], key) for key in keys}
-            for k in range(len(lambdas))
-            if k != base
-        ]
-        for source, ms in metrics.items()
-    }
+LOOP_COMPARED = (
+    "terminal_position_error_m",
+    "mean_estimation_error",
+    "terminal_velocity_error_mps",
+)
+"""The closed-loop metrics compared against the smallest ``lambda_obs`` (with standard errors)."""
+
+
+def _compare_loop(metrics: dict[str, Any], base: dict[str, Any]) -> dict[str, Any]:
+    return {key: evaluation.compare_metric(metrics, base, key) for key in LOOP_COMPARED}
+
+
+def _compare_estimation(metrics: dict[str, Any], base: dict[str, Any]) -> dict[str, Any]:
+    return evaluation.compare_metric(metrics, base, "mean_estimation_error")
 
 
 def fly_rendered(ctx: Context, flights: list, nodes: int) -> tuple[pd.DataFrame, dict[str, Any]]:
@@ -251,33 +253,77 @@ def fly_rendered(ctx: Context, flights: list, nodes: int) -> tuple[pd.DataFrame,
     }
 
 
-def _run_closed_loop(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, Any]:
-    from planner.closed_loop import EnvelopeMeasure, Flight, fly, stacked
-    from planner.sensors import QuadraticSensor
-
+def _replanner(ctx: Context, env: Any, results: dict[str, Any]) -> Any:
+    """The remaining-horizon problems of ``[evaluate] replan_interval`` (:mod:`planner.replan`)
+    with the plan stage's scenario, SCvx settings, loop and sensor error model (the chance
+    margin's, when the scenario has ``keepout_delta``); ``None`` when replanning is off."""
     ev, scenario = ctx.cfg.evaluate, ctx.scenario
-    runs, lambdas, env, model = _plans(ctx, results)
-    sensor = QuadraticSensor.from_envelope(env)
+    if ev.replan_interval is None:
+        return None
+    from eatraj.pipeline.plan import sensor_error_of
+    from planner.replan import Replanner
+
+    options: dict[str, Any] = {"settings": ctx.cfg.plan.scvx, "loop": ev.loop}
+    if scenario.keepout_delta is not None:
+        dataset = ctx.out / results["measure"]["dataset"]
+        options["sensor_error"] = sensor_error_of(dataset, env, ev.loop.min_Lambda)
+    return Replanner(scenario, env, **options)
+
+
+def _flights(
+    ctx: Context,
+    runs: list,
+    lambdas: list[float],
+    model: Any,
+    sensor: Any,
+    rollouts: int,
+    replanner: Any,
+) -> list:
+    """One :class:`planner.closed_loop.Flight` of ``rollouts`` per plan (run index ``k``)."""
+    from planner.closed_loop import Flight
+
+    ev = ctx.cfg.evaluate
     loop = ev.loop
     shadow = loop.estimator == "kalman" and loop.gate_probability is not None
+    return [
+        Flight(
+            model,
+            r.X,
+            r.U,
+            sensor,
+            loop,
+            rollouts,
+            ev.seed,
+            k,
+            ctx.scenario.keepout_radius,
+            shadow,
+            None if replanner is None else replanner.policy(lam, ev.replan_interval),
+        )
+        for k, (r, lam) in enumerate(zip(runs, lambdas, strict=True))
+    ]
+
+
+def _fly_envelope(ctx: Context, flights: list, sensor: Any, nodes: int) -> None:
+    """Fly ``flights`` with measurements (a) from the envelope's sets at the true state."""
+    from planner.closed_loop import EnvelopeMeasure, fly, stacked
+
+    ev = ctx.cfg.evaluate
+    R = ev.loop_envelope_rollouts
+    measure = [EnvelopeMeasure(sensor, R, nodes, ev.seed, k) for k in range(len(flights))]
+    fly(flights, stacked(measure, [R] * len(flights)))
+
+
+def _per_plan(
+    runs: list,
+    lambdas: list[float],
+    flown: dict[str, list],
+    metrics: dict[str, list],
+    rows,
+    Lambda_rows,
+) -> tuple[list[dict[str, Any]], list[pd.DataFrame], list[pd.DataFrame]]:
+    """The summary's entry of every plan, and its series and terminal frames per source."""
     nodes = len(runs[0].X)
-
-    def flights(rollouts: int) -> list[Flight]:
-        return [
-            Flight(
-                model, r.X, r.U, sensor, loop, rollouts, ev.seed, k, scenario.keepout_radius, shadow
-            )
-            for k, r in enumerate(runs)
-        ]
-
-    R_a, R_b = ev.loop_envelope_rollouts, ev.perception_rollouts
-    flown = {"envelope": flights(R_a), "perception": flights(R_b)}
-    measure_a = [EnvelopeMeasure(sensor, R_a, nodes, ev.seed, k) for k in range(len(runs))]
-    fly(flown["envelope"], stacked(measure_a, [R_a] * len(runs)))
-    rows, timing = fly_rendered(ctx, flown["perception"], nodes)
-    Lambda_rows = env(rows[[f"x{i}" for i in range(6)]].to_numpy(float))
     plan_of_row = rows["state_index"].to_numpy(int) // nodes
-    metrics = {s: [f.metrics() for f in fs] for s, fs in flown.items()}
     series, terminal, per_plan = [], [], []
     for k, run in enumerate(runs):
         entry: dict[str, Any] = {"lambda_obs": lambdas[k]}
@@ -290,31 +336,42 @@ def _run_closed_loop(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> 
         in_plan = plan_of_row == k
         entry["inside"] = evaluation.inside_share(rows[in_plan], Lambda_rows[in_plan])
         per_plan.append(entry)
-    base = int(np.argmin(lambdas))
-    comparison = {
-        source: [
-            {"lambda_obs": lambdas[k], "baseline_lambda_obs": lambdas[base]}
-            | evaluation.compare_metric(
-                metrics[source][k], metrics[source][base], "mean_estimation_error"
-            )
-            for k in range(len(lambdas))
-            if k != base
-        ]
-        for source in SOURCES
+    return per_plan, series, terminal
+
+
+def _run_closed_loop(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, Any]:
+    from planner.sensors import QuadraticSensor
+
+    ev = ctx.cfg.evaluate
+    runs, lambdas, env, model = _plans(ctx, results)
+    sensor = QuadraticSensor.from_envelope(env)
+    replanner = _replanner(ctx, env, results)
+    nodes = len(runs[0].X)
+    flown = {
+        source: _flights(ctx, runs, lambdas, model, sensor, R, replanner)
+        for source, R in zip(
+            SOURCES, (ev.loop_envelope_rollouts, ev.perception_rollouts), strict=True
+        )
     }
+    _fly_envelope(ctx, flown["envelope"], sensor, nodes)
+    rows, timing = fly_rendered(ctx, flown["perception"], nodes)
+    Lambda_rows = env(rows[[f"x{i}" for i in range(6)]].to_numpy(float))
+    metrics = {s: [f.metrics() for f in fs] for s, fs in flown.items()}
+    per_plan, series, terminal = _per_plan(runs, lambdas, flown, metrics, rows, Lambda_rows)
     with RunWriter(stage_dir) as writer:
         pd.concat(series).to_parquet(writer.path("series.parquet"), index=False)
         pd.concat(terminal).to_parquet(writer.path("terminal.parquet"), index=False)
-        frame = _node_frame(rows, lambdas, nodes, scenario.dt, Lambda_rows)
+        frame = _node_frame(rows, lambdas, nodes, ctx.scenario.dt, Lambda_rows)
         frame.to_parquet(writer.path("measurements.parquet"), index=False)
     return {
         "mode": "closed_loop",
         "plans": per_plan,
-        "comparison": comparison,
-        "closed_loop_comparison": _loop_comparisons(lambdas, metrics),
+        "comparison": _against_baseline(lambdas, metrics, _compare_estimation),
+        "closed_loop_comparison": _against_baseline(lambdas, metrics, _compare_loop),
         "inside": evaluation.inside_share(rows, Lambda_rows),
-        "estimator": loop.estimator,
-        "gate_probability": loop.gate_probability,
+        "estimator": ev.loop.estimator,
+        "gate_probability": ev.loop.gate_probability,
+        "replan_interval": ev.replan_interval,
         **timing,
     }
 
