@@ -33,12 +33,12 @@ import numpy as np
 from eatraj.pipeline.context import Context
 from eatraj.pipeline.evaluate import fly_rendered
 from eatraj.pipeline_config import PipelineConfig
-from eatraj.trajectories import read_trajectories
 from envelope.envelope_file import load_envelope
 from planner import evaluation
 from planner.closed_loop import Flight, fly
 from planner.cw import ClohessyWiltshire
 from planner.sensors import QuadraticSensor
+from planner.trajectories import read_trajectories
 
 
 def _flights(ctx: Context, runs: list, sensor: QuadraticSensor, rollouts: int) -> list[Flight]:

@@ -23,12 +23,12 @@ from pathlib import Path
 import numpy as np
 
 from eatraj.pipeline_config import PipelineConfig
-from planner.trajectories import read_trajectories
 from envelope.envelope_file import load_envelope
 from planner.closed_loop import ClosedLoopConfig, EnvelopeMeasure, Flight, fly, replan_cost
 from planner.cw import ClohessyWiltshire
 from planner.replan import Replanner
 from planner.sensors import QuadraticSensor
+from planner.trajectories import read_trajectories
 
 
 def per_rollout(f: Flight) -> dict[str, np.ndarray]:

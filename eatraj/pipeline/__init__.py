@@ -13,7 +13,7 @@ tests). Adding a stage is one module ``eatraj/pipeline/<name>.py`` and one entry
 2. ``envelope``: :func:`envelope.fit_dataset.fit_dataset` on that dataset with the
    ``[envelope]`` options; ``envelope/envelope.json`` and its diagnostics (held-out coverage).
 3. ``plan``: one SCvx rendezvous plan (:mod:`planner.rendezvous`) per ``lambda_obs`` with the
-   learned envelope; ``plan/trajectories.parquet`` (:mod:`eatraj.trajectories`) and
+   learned envelope; ``plan/trajectories.parquet`` (:mod:`planner.trajectories`) and
    ``plan/plans.json``.
 4. ``evaluate``: the observer along every plan driven (a) by measurements drawn from the
    envelope's output sets and (b) by the perception pipeline in the loop (the measurement job

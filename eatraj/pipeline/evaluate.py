@@ -43,8 +43,8 @@ from eatraj.outputs import RunWriter
 from eatraj.pipeline.context import Context, Sensor, job_name
 from eatraj.pipeline_config import EvaluateStageConfig
 from eatraj.stages import Stage
-from planner.trajectories import read_trajectories
 from planner import evaluation
+from planner.trajectories import read_trajectories
 
 SOURCES = ("envelope", "perception")
 """(a) measurements from the envelope's output sets, (b) perception in the loop."""

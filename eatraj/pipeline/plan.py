@@ -10,7 +10,7 @@ measure stage's samples (the accepted errors ``z`` at the grid states, ``Lambda`
 learned envelope there, cells of the grid's range and Sun-angle levels; docs/rendezvous.md
 "Safe keep-out").
 
-Writes ``plan/trajectories.parquet`` (:mod:`eatraj.trajectories`, label column ``lambda_obs``)
+Writes ``plan/trajectories.parquet`` (:mod:`planner.trajectories`, label column ``lambda_obs``)
 and ``plan/plans.json`` (the planner's summaries with the SCvx histories); its summary holds one
 entry per plan with the fuel ``sum_t ||u_t||``, the delta-v, the largest range and whether the
 plan leaves the measured ranges (where the envelope is an extrapolation), and with a margin its
@@ -28,10 +28,10 @@ import numpy as np
 from eatraj.outputs import RunWriter
 from eatraj.pipeline.context import Context
 from eatraj.stages import Stage
-from eatraj.trajectories import write_trajectories
 from planner.closed_loop import ClosedLoopConfig
 from planner.rendezvous_scenario import RendezvousScenario
 from planner.scvx_settings import SCvxSettings
+from planner.trajectories import write_trajectories
 
 
 @dataclass(frozen=True)

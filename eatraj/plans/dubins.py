@@ -2,7 +2,7 @@
 
 Runs the LQ-tracking nominal, Algorithm 1 (alg:BTR) for each ``gamma`` (0, the nominal, always
 included) and the observer Monte Carlo of each plan; writes ``summary.json``,
-``trajectories.parquet`` (:mod:`eatraj.trajectories`: ``run, gamma, t, x0..x5, u0..u1``, ``t``
+``trajectories.parquet`` (:mod:`planner.trajectories`: ``run, gamma, t, x0..x5, u0..u1``, ``t``
 in seconds) and four figures into ``--out``.
 """
 
@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 from eatraj.limits import MAX_GAMMA
 from eatraj.plans import add_plan_arguments, check_plan, resolve_plan
-from eatraj.trajectories import write_trajectories
 from planner.dubins_scenario import DubinsScenario
+from planner.trajectories import write_trajectories
 
 
 @dataclass(frozen=True)

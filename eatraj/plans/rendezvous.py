@@ -3,7 +3,7 @@
 Plans one SCvx trajectory per ``lambda_obs`` of Eq:sat_obs (Clohessy-Wiltshire dynamics
 Eq:HCWx-Eq:HCWz, keep-out eq:constraint) on the same compiled subproblem, evaluates each with
 the observer Monte Carlo, and writes ``summary.json``, ``trajectories.parquet``
-(:mod:`eatraj.trajectories`, ``t`` in seconds), ``monte_carlo.parquet`` and four figures into
+(:mod:`planner.trajectories`, ``t`` in seconds), ``monte_carlo.parquet`` and four figures into
 ``--out`` (see docs/rendezvous.md).
 """
 
@@ -17,9 +17,9 @@ import numpy as np
 
 from eatraj.limits import MAX_LAMBDA_OBS
 from eatraj.plans import add_plan_arguments, check_plan, resolve_plan
-from eatraj.trajectories import write_trajectories
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
+from planner.trajectories import write_trajectories
 
 DEFAULT_ENVELOPE = Path(__file__).resolve().parents[2] / "data" / "envelope_default.json"
 """The shipped default envelope (Sun along ``-x``; see ``planner.rendezvous.default_envelope``)."""
