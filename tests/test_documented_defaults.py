@@ -123,6 +123,18 @@ def _pipeline() -> Any:
     return PipelineConfig()
 
 
+def _pipeline_values(table: str, *names: str) -> Callable[[], list[Any]]:
+    """The default pipeline config's values of ``names`` in its table ``table`` (dotted)."""
+
+    def values() -> list[Any]:
+        obj = _pipeline()
+        for part in table.split("."):
+            obj = getattr(obj, part)
+        return [getattr(obj, name) for name in names]
+
+    return values
+
+
 def _poles() -> list[float]:
     from planner.observer import default_poles
 
@@ -166,12 +178,9 @@ PROSE: list[tuple[str, str, Callable[[], list[Any]]]] = [
     (
         "docs/pipeline.md",
         r"\| `\[measure\]` \|[^\n]*\| (\d+), (\d+), (\d+), `(\[[^\]]*\])`; grid below \|",
-        lambda: [
-            _pipeline().measure.samples_per_state,
-            _pipeline().measure.root_seed,
-            _pipeline().measure.shard_size,
-            _pipeline().measure.range_edges_m,
-        ],
+        _pipeline_values(
+            "measure", "samples_per_state", "root_seed", "shard_size", "range_edges_m"
+        ),
     ),
     (
         "docs/pipeline.md",
@@ -180,14 +189,11 @@ PROSE: list[tuple[str, str, Callable[[], list[Any]]]] = [
         r"`alpha = ([\d.]+)`, `symmetry = (\[[^\]]*\])` \|",
         lambda: [
             _pipeline().envelope.estimators[0],
-            _pipeline().envelope.form,
-            _pipeline().envelope.holdout,
-            _pipeline().envelope.coords,
-            _pipeline().envelope.compare,
-            _pipeline().envelope.empty_states,
-            _pipeline().envelope.calibrate,
-            _pipeline().envelope.alpha,
-            _pipeline().envelope.symmetry,
+            *_pipeline_values(
+                "envelope",
+                *("form", "holdout", "coords", "compare", "empty_states", "calibrate", "alpha"),
+                "symmetry",
+            )(),
         ],
     ),
     (
@@ -209,18 +215,11 @@ PROSE: list[tuple[str, str, Callable[[], list[Any]]]] = [
     (
         "docs/pipeline.md",
         r"\| `\[evaluate\]` \|[^\n]*\| `(\"\w+\")`, (\d+), (\d+), (\d+), (\d+), (\d+), (\d+) \|",
-        lambda: [
-            getattr(_pipeline().evaluate, k)
-            for k in (
-                "mode",
-                "envelope_rollouts",
-                "loop_envelope_rollouts",
-                "perception_rollouts",
-                "seed",
-                "shard_size",
-                "chunk_size",
-            )
-        ],
+        _pipeline_values(
+            "evaluate",
+            *("mode", "envelope_rollouts", "loop_envelope_rollouts", "perception_rollouts"),
+            *("seed", "shard_size", "chunk_size"),
+        ),
     ),
     ("docs/pipeline.md", r"\| `\[report\]` \| `dpi` \| (\d+) \|", lambda: [_pipeline().report.dpi]),
     ("docs/planner.md", r"poles `([\d.]+) \.\. ([\d.]+)`", _poles),
