@@ -50,14 +50,15 @@ def _refused(
     assert message in err[0], err
 
 
-def _copy(tiny_run: Path, tmp_path: Path) -> Path:
-    out = tmp_path / "run"
-    shutil.copytree(tiny_run, out)
-    return out
+@pytest.fixture
+def out(tiny_run: Path, tmp_path: Path) -> Path:
+    """A copy of the tiny run, for a test to damage."""
+    copy = tmp_path / "run"
+    shutil.copytree(tiny_run, copy)
+    return copy
 
 
-def test_user_files_inside_and_outside_out_survive_a_rerun(tiny_run: Path, tmp_path: Path) -> None:
-    out = _copy(tiny_run, tmp_path)
+def test_user_files_inside_and_outside_out_survive_a_rerun(out: Path, tmp_path: Path) -> None:
     mine = {f"{stage}/my_notes.md": f"notes on {stage}" for stage in STAGES}
     mine |= {"report/drafts/figure.txt": "draft", "my_top_level.txt": "mine"}
     for rel, text in mine.items():
@@ -80,9 +81,8 @@ def test_user_files_inside_and_outside_out_survive_a_rerun(tiny_run: Path, tmp_p
 
 
 def test_a_linked_stage_directory_or_out_is_refused(
-    tiny_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+    out: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
-    out = _copy(tiny_run, tmp_path)
     elsewhere = tmp_path / "elsewhere"
     shutil.move(out / "report", elsewhere)
     (elsewhere / "precious.txt").write_text("keep me")
@@ -97,9 +97,8 @@ def test_a_linked_stage_directory_or_out_is_refused(
 
 
 def test_a_second_pipeline_into_the_same_out_is_refused(
-    tiny_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+    out: Path, capsys: pytest.CaptureFixture
 ) -> None:
-    out = _copy(tiny_run, tmp_path)
     before = _files(out)
     with directory_lock(out):  # what a running pipeline holds
         _refused(capsys, "is in use by another job", TINY, out)
@@ -107,8 +106,7 @@ def test_a_second_pipeline_into_the_same_out_is_refused(
     assert main(["pipeline", "--config", str(TINY), "--out", str(out)]) == 0  # lock released
 
 
-def test_two_concurrent_pipelines_one_refused_nothing_lost(tiny_run: Path, tmp_path: Path) -> None:
-    out = _copy(tiny_run, tmp_path)
+def test_two_concurrent_pipelines_one_refused_nothing_lost(tiny_run: Path, out: Path) -> None:
     (out / "report" / "my_notes.md").write_text("mine")
     argv = [sys.executable, "-m", "eatraj.cli", "pipeline", "--config", str(TINY)]
     argv += ["--out", str(out), "--from", "evaluate"]
@@ -130,9 +128,8 @@ def test_two_concurrent_pipelines_one_refused_nothing_lost(tiny_run: Path, tmp_p
 
 
 def test_summary_survives_a_failed_check(
-    tiny_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+    out: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
-    out = _copy(tiny_run, tmp_path)
     before = _files(out)
     cfg = tmp_path / "nomodel.toml"
     cfg.write_text(f'model = "{tmp_path / "missing.safetensors"}"\n' + TINY.read_text())
@@ -141,9 +138,8 @@ def test_summary_survives_a_failed_check(
 
 
 def test_a_damaged_measure_shard_is_re_measured(
-    tiny_run: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+    tiny_run: Path, out: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
-    out = _copy(tiny_run, tmp_path)
     (shard,) = list((out / "measure").glob("dataset-*/shard-00000.parquet"))
     good = shard.read_bytes()
     data = bytearray(good)
@@ -210,7 +206,7 @@ def stage(ctx):
 
 
 def test_a_new_stage_is_one_module_and_one_list_entry(
-    tiny_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    out: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """docs/pipeline.md, "Adding a stage": write ``eatraj/pipeline/<name>.py`` with
     ``stage(ctx)`` and add the name to ``STAGES``; nothing else changes."""
@@ -222,7 +218,6 @@ def test_a_new_stage_is_one_module_and_one_list_entry(
     monkeypatch.setattr(eatraj.pipeline, "__path__", [*eatraj.pipeline.__path__, str(package)])
     monkeypatch.setattr(eatraj.pipeline, "STAGES", [*STAGES[:-1], "hello", STAGES[-1]])
     monkeypatch.delitem(sys.modules, "eatraj.pipeline.hello", raising=False)
-    out = _copy(tiny_run, tmp_path)
     assert main(["pipeline", "--config", str(TINY), "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert list(summary["stages"]) == [*STAGES[:-1], "hello", STAGES[-1]]
