@@ -15,6 +15,10 @@ Anything else is a bug: it is reported as one line ``eatraj <command>: internal 
 <type>: <message>`` (exit 1); ``-v`` also logs its traceback.
 ``eatraj --allow-large COMMAND ...`` lifts the size limits of :mod:`render.limits` and
 :mod:`eatraj.limits` for the command (the same as ``EATRAJ_ALLOW_LARGE=1``).
+
+Start-up: :func:`main` imports only the module of the command it runs (every module only for the
+top-level help, no command or an unknown one), and each command imports its heavy dependencies
+(cvxpy, torch, pandas, matplotlib) where it uses them (benchmarks/bench_startup.py).
 """
 
 from __future__ import annotations
@@ -31,7 +35,6 @@ from pathlib import Path
 from typing import NoReturn
 
 from eatraj import commands
-from eatraj.job_options import dask_tls
 from eatraj.outputs import package_version
 from render.limits import ALLOW_LARGE_ENV
 
@@ -62,8 +65,22 @@ class Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: error: {message.splitlines()[0] if message else ''}")
 
 
-def build_parser() -> Parser:
-    """The top-level parser with every subcommand module's parsers registered."""
+def command_modules(argv: Sequence[str] | None = None) -> list[str]:
+    """The modules of :mod:`eatraj.commands` to register for ``argv``: the one that names the
+    command, or all of them (``argv`` None, a top-level ``-h``/``--help``, no or an unknown
+    command). Top-level options take no value, so the first other word is the command."""
+    names = sorted(info.name for info in pkgutil.iter_modules(commands.__path__))
+    for token in argv or ():
+        if token in ("-h", "--help"):
+            break
+        if not token.startswith("-"):
+            return [token] if token in names else names
+    return names
+
+
+def build_parser(argv: Sequence[str] | None = None) -> Parser:
+    """The top-level parser with the parsers of :func:`command_modules` registered (every
+    subcommand when ``argv`` is None)."""
     parser = Parser(
         prog="eatraj",
         description="Estimation-aware trajectory optimization with set-valued, state-dependent "
@@ -77,9 +94,8 @@ def build_parser() -> Parser:
         help=f"lift the size limits (rows, shards, camera, memory, roll-outs; {ALLOW_LARGE_ENV})",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
-        module = importlib.import_module(f"{commands.__name__}.{info.name}")
-        module.register(sub)
+    for name in command_modules(argv):
+        importlib.import_module(f"{commands.__name__}.{name}").register(sub)
     return parser
 
 
@@ -131,7 +147,8 @@ def _first_line(exc: BaseException) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``eatraj`` console script; returns the exit code."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     try:
         args = parser.parse_args(argv)
     except UsageError as exc:
@@ -147,6 +164,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     name = " ".join(part for part in (args.command, getattr(args, "subcommand", None)) if part)
     try:
         check_paths(args)
+        from eatraj.job_options import dask_tls  # the job commands' module: imported by them
+
         with _allow_large(args.allow_large), dask_tls(args):
             return int(args.func(args) or 0)
     except (ValueError, RuntimeError, OSError) as exc:

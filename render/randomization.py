@@ -24,7 +24,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtri
 
 from render.rotations import quaternion_matrix
 
@@ -177,4 +176,6 @@ class CameraNoise:
 @functools.cache
 def _normal_quantiles() -> np.ndarray:
     """The 65536 mid-quantiles of N(0, 1), ``[65536]`` float32."""
+    from scipy.special import ndtri  # here, once: importing scipy.special costs ~0.2 s
+
     return ndtri((np.arange(1 << 16) + 0.5) / (1 << 16)).astype(np.float32)

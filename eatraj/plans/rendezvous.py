@@ -66,11 +66,12 @@ def handle(args: argparse.Namespace) -> int:
     from eatraj.config import to_dict
     from eatraj.outputs import RunWriter, package_version
     from envelope.envelope_file import file_sha256, load_envelope
-    from planner.evaluation import monte_carlo_frame
-    from planner.rendezvous import Rendezvous
 
     log = logging.getLogger("eatraj.plan.rendezvous")
     cfg = resolve_plan(RendezvousPlanConfig, args, ("lambda_obs", "envelope", "rollouts", "seed"))
+    from planner.evaluation import monte_carlo_frame  # cvxpy, pandas: after the input checks
+    from planner.rendezvous import Rendezvous
+
     sc = cfg.scenario
     envelope = load_envelope(cfg.envelope, state_dim=6)
     rz = Rendezvous(sc, envelope, cfg.scvx)
