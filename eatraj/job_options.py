@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-from collections.abc import Callable, Iterator
+import types
+import typing
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -144,13 +146,46 @@ def measure_job(cfg: Any, spec: Any, out: Path, model: Path, **job: Any) -> Any:
     return run_measurement(spec, out, model, *parts, **run_options(cfg), **job)
 
 
-def add_schema_flags(parser: argparse.ArgumentParser, schema: type, helps: dict[str, str]) -> None:
-    """Add ``--<field>`` (dashes for underscores; default ``None``: not given) for each field
-    of the config ``schema`` named in ``helps``, typed as the field (``Path``, ``int``, ...)."""
-    import typing
+def default_text(value: Any) -> str:
+    """A default as ``--help`` states it: ``on``/``off``, a list space-separated, ``none``."""
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if isinstance(value, list):
+        return " ".join(str(v) for v in value) if value else "none"
+    return "none" if value is None else str(value)
 
-    hints = typing.get_type_hints(schema)
-    for name, text in helps.items():
-        kinds = [t for t in typing.get_args(hints[name]) or (hints[name],) if t is not type(None)]
-        flag = "--" + name.replace("_", "-")
-        parser.add_argument(flag, dest=name, type=kinds[0], default=None, help=text)
+
+def _flag_kind(hint: Any) -> dict[str, Any]:
+    """argparse keywords of an option type: ``Literal`` -> choices, ``bool`` -> ``--x`` /
+    ``--no-x``, ``list[T]`` -> one or more ``T``, ``T | None`` -> ``T``, else ``type``."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is typing.Literal:
+        return {"choices": list(args)}
+    if hint is bool:
+        return {"action": argparse.BooleanOptionalAction}
+    if origin is list:
+        return {"nargs": "+", "type": args[0]}
+    if origin in (typing.Union, types.UnionType):
+        return _flag_kind(next(a for a in args if a is not type(None)))
+    return {"type": hint}
+
+
+def add_schema_flags(
+    parser: argparse.ArgumentParser,
+    schema: type,
+    flags: Sequence[tuple[str, dict[str, Any], str]],
+    *,
+    show_defaults: bool = False,
+    names: Mapping[str, str] | None = None,
+) -> None:
+    """Add a flag for each ``(field, argparse keywords, help)`` of ``flags``: ``--<field>``
+    (dashes for underscores, or ``names[field]``), typed as the ``schema``'s field
+    (:func:`_flag_kind`; the keywords add to it, e.g. ``metavar``), default ``None`` (not
+    given); with ``show_defaults`` the help ends with the field's default."""
+    hints, defaults = typing.get_type_hints(schema), schema()
+    for name, kwargs, text in flags:
+        if show_defaults:
+            text = f"{text} (default: {default_text(getattr(defaults, name))})"
+        flag = (names or {}).get(name, "--" + name.replace("_", "-"))
+        kind = _flag_kind(hints[name]) | kwargs
+        parser.add_argument(flag, dest=name, default=None, help=text, **kind)

@@ -299,7 +299,8 @@ def test_btr_settings_in_the_planner_docs() -> None:
 
 def test_envelope_fit_help_states_the_dataclass_defaults(capsys: pytest.CaptureFixture) -> None:
     from eatraj.cli import main
-    from eatraj.commands.envelope import FIT_FLAGS, EnvelopeFitConfig, _default_text
+    from eatraj.commands.envelope import FIT_FLAGS, EnvelopeFitConfig
+    from eatraj.job_options import default_text
 
     try:
         assert main(["envelope", "fit", "--help"]) == 0
@@ -311,4 +312,4 @@ def test_envelope_fit_help_states_the_dataclass_defaults(capsys: pytest.CaptureF
         flag = "--estimator" if name == "estimators" else "--" + name.replace("_", "-")
         after = text[re.search(rf" {flag}[ ,]", text).start() :]
         stated = re.search(r"\(default: ([^)]*)\)", after).group(1)
-        assert stated == _default_text(getattr(defaults, name)), flag
+        assert stated == default_text(getattr(defaults, name)), flag

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from eatraj.config import resolve, to_dict
-from eatraj.job_options import add_command, add_group
+from eatraj.job_options import add_command, add_group, add_schema_flags
 from envelope.options import ESTIMATOR_NAMES, EnvelopeOptions
 
 
@@ -33,78 +33,41 @@ class EnvelopeFitConfig(EnvelopeOptions):
 FIT_FLAGS: tuple[tuple[str, dict[str, Any], str], ...] = (
     (
         "form",
-        {"choices": ["lp", "lsq"]},
+        {},
         "lp: total gap, diagonally dominant Q, HiGHS; lsq: squared gap, PSD cone (eq:envqp)",
     ),
     (
         "estimators",
-        {"nargs": "+", "metavar": "NAME"},
+        {"metavar": "NAME"},
         f"size estimator(s), first one -> envelope.json: {', '.join(ESTIMATOR_NAMES)}",
     ),
-    ("coords", {"nargs": "+", "metavar": "XK"}, "state coordinates in the quadratic"),
-    ("holdout", {"type": float}, "share of states held out"),
-    ("margin", {"type": float}, "metres added to every target"),
-    ("max_gap", {"type": float}, "cap on Lambda - L at every training state (metres)"),
-    (
-        "weight",
-        {"choices": ["uniform", "samples"]},
-        "per-state weight in the objective (samples: accepted sample count)",
-    ),
+    ("coords", {"metavar": "XK"}, "state coordinates in the quadratic"),
+    ("holdout", {}, "share of states held out"),
+    ("margin", {}, "metres added to every target"),
+    ("max_gap", {}, "cap on Lambda - L at every training state (metres)"),
+    ("weight", {}, "per-state weight in the objective (samples: accepted sample count)"),
     (
         "empty_states",
-        {"choices": ["error", "drop"]},
-        "grid states whose samples were all "
-        "rejected: an error or left out of the fit (counted in summary.json)",
+        {},
+        "grid states whose samples were all rejected: an error or left out of the fit (counted "
+        "in summary.json)",
     ),
-    (
-        "method",
-        {"choices": ["auto", "direct", "cg"]},
-        "direct solve or constraint generation (auto: cg above 2000 states)",
-    ),
-    ("compare", {"action": argparse.BooleanOptionalAction}, "also fit the other form and compare"),
-    ("figures", {"action": argparse.BooleanOptionalAction}, "write the figures"),
-    ("seed", {"type": int}, "seed of the holdout split"),
-    ("lsq_solver", {"choices": ["CLARABEL", "SCS"]}, "conic solver of the lsq form"),
-    ("quantile_level", {"type": float, "metavar": "Q"}, "level of the quantile estimator"),
-    ("bound_level", {"type": float, "metavar": "Q"}, "quantile level the bound estimator covers"),
-    ("bound_confidence", {"type": float, "metavar": "C"}, "probability with which the bound holds"),
-    (
-        "calibrate",
-        {"action": argparse.BooleanOptionalAction},
-        "split-conformal calibration: P(||z|| <= Lambda(x)) >= 1 - alpha",
-    ),
-    ("alpha", {"type": float}, "miscoverage level of the calibration"),
-    (
-        "calibration",
-        {"type": float, "metavar": "SHARE"},
-        "share of the training states that calibrate",
-    ),
-    (
-        "symmetry",
-        {"nargs": "+", "metavar": "AXIS"},
-        "declared mirror axes imposed on the fit: x, y, z",
-    ),
+    ("method", {}, "direct solve or constraint generation (auto: cg above 2000 states)"),
+    ("compare", {}, "also fit the other form and compare"),
+    ("figures", {}, "write the figures"),
+    ("seed", {}, "seed of the holdout split"),
+    ("lsq_solver", {}, "conic solver of the lsq form"),
+    ("quantile_level", {"metavar": "Q"}, "level of the quantile estimator"),
+    ("bound_level", {"metavar": "Q"}, "quantile level the bound estimator covers"),
+    ("bound_confidence", {"metavar": "C"}, "probability with which the bound holds"),
+    ("calibrate", {}, "split-conformal calibration: P(||z|| <= Lambda(x)) >= 1 - alpha"),
+    ("alpha", {}, "miscoverage level of the calibration"),
+    ("calibration", {"metavar": "SHARE"}, "share of the training states that calibrate"),
+    ("symmetry", {"metavar": "AXIS"}, "declared mirror axes imposed on the fit: x, y, z"),
 )
-"""``envelope fit``'s option flags: :class:`EnvelopeFitConfig` field, argparse keywords, help
-(the flag is the field with dashes; ``estimators`` is ``--estimator``; the help's default is the
-dataclass default)."""
-
-
-def _default_text(value: Any) -> str:
-    if isinstance(value, bool):
-        return "on" if value else "off"
-    if isinstance(value, list):
-        return " ".join(str(v) for v in value) if value else "none"
-    return "none" if value is None else str(value)
-
-
-def _add_fit_flags(fit: argparse.ArgumentParser) -> None:
-    defaults = EnvelopeFitConfig()
-    for name, kwargs, text in FIT_FLAGS:
-        flag = "--estimator" if name == "estimators" else "--" + name.replace("_", "-")
-        default = _default_text(getattr(defaults, name))
-        extra = {"default": None} if kwargs.get("action") else {}
-        fit.add_argument(flag, dest=name, help=f"{text} (default: {default})", **kwargs, **extra)
+"""``envelope fit``'s option flags: :class:`EnvelopeFitConfig` field, argparse keywords beyond
+those its type gives (:func:`eatraj.job_options.add_schema_flags`), help (the flag is the field
+with dashes; ``estimators`` is ``--estimator``; the help's default is the dataclass default)."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -127,7 +90,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     fit.add_argument(
         "--config", type=Path, metavar="FILE", help="TOML file with any of these options"
     )
-    _add_fit_flags(fit)
+    add_schema_flags(
+        fit, EnvelopeFitConfig, FIT_FLAGS, show_defaults=True, names={"estimators": "--estimator"}
+    )
     fit.set_defaults(func=run_fit)
     show = add_command(
         sub,

@@ -64,12 +64,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_schema_flags(
         train,
         TrainConfig,
-        {
-            "data": "render dataset directory",
-            "epochs": "training epochs",
-            "seed": "training seed",
-            "init": "start from this model's weights",
-        },
+        (
+            ("data", {}, "render dataset directory"),
+            ("epochs", {}, "training epochs"),
+            ("seed", {}, "training seed"),
+            ("init", {}, "start from this model's weights"),
+        ),
     )
     train.add_argument(
         "--selection-seed",
@@ -110,7 +110,7 @@ def _register_eval(sub: argparse._SubParsersAction) -> None:
         out="run directory",
         job=True,
     )
-    add_schema_flags(evaluate, EvalConfig, {"model": "weights file"})
+    add_schema_flags(evaluate, EvalConfig, [("model", {}, "weights file")])
     evaluate.add_argument(
         "--seed",
         type=int,
