@@ -1,10 +1,14 @@
-"""The options that choose where a job runs (``--workers``, ``--engine``, ``--scheduler``).
+"""How the commands are declared and how they run their jobs: one way for every command.
 
-They are shared by every command that runs render/measurement jobs. They never change the data,
-so they are kept out of the configuration that a job records and hashes
-(:data:`render.options.RUN_OPTIONS`). The commands are declared alike (:func:`add_command`,
-:func:`add_group`) and resolve and run their job alike (:func:`resolve_job`, :func:`grid_spec`,
-:func:`measure_job`).
+- Declaration: :func:`add_command` (a command with ``--config``, ``--out`` and the job options
+  where it has them), :func:`add_group` (a command of sub-commands), :func:`add_schema_flags`
+  (flags typed from the config schema's fields, with the defaults in the help if asked).
+- The options that choose where a job runs (``--workers``, ``--engine``, ``--scheduler``): they
+  never change the data, so they are kept out of the configuration that a job records and hashes
+  (:data:`render.options.RUN_OPTIONS`, :func:`job_config`).
+- Running: :func:`resolve_job` (the schema from ``--config`` with the flags over it),
+  :func:`grid_spec` (the job of a config's grid) and :func:`measure_job` (the measurement job of
+  a config's sensor on the engine it names).
 
 ``--tls-ca-file``, ``--tls-cert`` and ``--tls-key`` (PEM files) secure the connection to a
 remote Dask scheduler (``--scheduler tls://HOST:PORT``): :func:`dask_tls` applies them as
