@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from eatraj.config import resolve
-from render.options import RUN_OPTIONS, check_job_fields  # noqa: F401 (pipeline_config)
+from render.options import RUN_OPTIONS
 
 TLS_OPTIONS = {"tls_ca_file": "--tls-ca-file", "tls_cert": "--tls-cert", "tls_key": "--tls-key"}
 """argparse destinations of the TLS options and their flags."""

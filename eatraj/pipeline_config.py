@@ -33,7 +33,6 @@ from typing import Literal
 
 import numpy as np
 
-from eatraj.job_options import check_job_fields
 from envelope.options import EnvelopeOptions
 from perception.options import DetectorConfig, PnPConfig
 from perception.shipped import DEFAULT_MODEL
@@ -41,6 +40,7 @@ from planner.closed_loop import ClosedLoopConfig, check_replan_interval
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
 from render.grids import GridConfig, states_from_grid
+from render.options import check_job_fields
 from render.scene import SceneConfig
 
 
