@@ -32,6 +32,7 @@ from planner.sensors import QuadraticSensor
 def _load(path: str):
     spec = importlib.util.spec_from_file_location("certificate_before", path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up
     spec.loader.exec_module(module)
     return module
 

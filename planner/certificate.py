@@ -63,8 +63,9 @@ linear in them, so one SDP (:mod:`planner.certificate_sdp`, the S-lemma form of 
 them jointly to maximize the bound: the best of this family, which contains every node set
 ``S``. Validity does not rest on the solver: ``theta`` is clipped to ``[0, 1]`` (0 where
 ``kappa_t < 0``), every ``R_t`` is scaled to ``||R_t||_2 <= c_t theta_t`` (numpy), and the
-bound is recomputed from them by step 5. The certificate is ``D_cert = max(bound, 0)`` for the
-better of forms (a) and (b) where each applies.
+bound is recomputed from them by step 5. The certificate is ``D_cert = max(bound, 0)`` of form
+(a) where it applies (a quadratic sensor on a linear model; also the every-node form (b) of the
+surrogate, which costs no SDP), else of form (b).
 
 Concave surrogate for planning (:class:`CertificateSurrogate`, linear time-invariant models,
 output-only quadratic envelope): form (b) with ``theta = 1`` and ``c_t = kappa(X) = 1 - max_t
@@ -250,7 +251,8 @@ class Certificate:
     bound : the unclipped bound.
     eps : sphere radius.
     weights : ``[T+1]`` the node weights ``theta`` (step 1).
-    form : ``"quadratic"`` (step 3a) or ``"output"`` (3b).
+    form : ``"quadratic"`` (step 3a), ``"output"`` (3b) or ``"output-every"`` (3b, every
+        ``theta_t = 1``, the surrogate's bound).
     separation : ``lambda_min(K)`` of the multipliers used (in form ``output``, the bound on
         ``inf sum_t kappa_t theta_t ||B_t d||`` over the unit sphere, step 4).
     uncertainty : ``a' theta`` (step 5: ``2 sum_t theta_t Lambda_t``, plus ``kappa_t rho_t``
@@ -388,42 +390,48 @@ def weighted_bound(
     return value - uncertainty, theta, float(np.linalg.eigvalsh(K)[0]), d
 
 
-def plan_bounds(
-    model: Model, sensor: Sensor, X: np.ndarray, U: np.ndarray, eps: float
-) -> list[Certificate]:
-    """The certificates of forms (a) and (b), each where it applies, for the plan ``X, U``.
+def plan_bound(
+    model: Model, sensor: Sensor, X: np.ndarray, U: np.ndarray, eps: float, form: str
+) -> Certificate:
+    """The certificate of one form for the plan: ``"quadratic"`` (a) or ``"output"`` (b), both
+    with weights from the SDP, or ``"output-every"``, form (b) with every ``theta_t = 1`` and
+    ``R_t = kappa_min R0_t`` from the cached dynamics-only multipliers ``R0`` (no further SDP;
+    the bound the planner's surrogate maximizes).
 
     Raises
     ------
     ValueError
-        When neither form applies to the model and sensor.
+        When the form does not apply to the model and sensor.
     """
     C = _output_matrix(model, X)
     A, _ = linearize(model, X, U)
     Phi = transition_products(A)
     B = C @ Phi
-    rho = output_remainder_bound(model, X, U, eps)
     Lam2 = 2.0 * np.asarray(sensor.size(X), dtype=float)
-    found: list[Certificate] = []
-    ell = output_lipschitz(sensor, C, X, B, rho, eps)
-    if ell is not None:
-        kappa = 1.0 - ell
-        costs = Lam2 + np.maximum(kappa, 0.0) * rho
-        bound, theta, sep, d = weighted_bound(B, kappa, costs, eps)
-        found.append(
-            Certificate(max(bound, 0.0), bound, eps, theta, "output", sep, theta @ costs, d)
-        )
-    if isinstance(sensor, QuadraticSensor) and isinstance(model, LinearModel):
-        G, H = envelope_terms(sensor, X, Phi)
-        bound, theta, sep, d = weighted_bound(B, np.ones(X.shape[0]), Lam2, eps, G, H)
-        found.append(
-            Certificate(max(bound, 0.0), bound, eps, theta, "quadratic", sep, theta @ Lam2, d)
-        )
-    if not found:
-        raise ValueError(
-            f"certificate: no proven bound for {type(sensor).__name__} on {type(model).__name__}"
-        )
-    return found
+    if form == "quadratic" and isinstance(sensor, QuadraticSensor):
+        if isinstance(model, LinearModel):
+            G, H = envelope_terms(sensor, X, Phi)
+            bound, theta, sep, d = weighted_bound(B, np.ones(X.shape[0]), Lam2, eps, G, H)
+            return Certificate(max(bound, 0.0), bound, eps, theta, form, sep, theta @ Lam2, d)
+    if form in ("output", "output-every"):
+        rho = output_remainder_bound(model, X, U, eps)
+        ell = output_lipschitz(sensor, C, X, B, rho, eps)
+        if ell is not None:
+            kappa = 1.0 - ell
+            costs = Lam2 + np.maximum(kappa, 0.0) * rho
+            if form == "output":
+                bound, theta, sep, d = weighted_bound(B, kappa, costs, eps)
+            else:  # theta = 1, R_t = kappa_min R0_t (||R_t|| <= kappa_min <= kappa_t)
+                theta = np.ones(X.shape[0])
+                k_min = float(np.min(kappa))
+                w, V = np.linalg.eigh(separation_matrix(B, separation_multipliers(B)))
+                sep, d = float(w[0]), eps * V[:, 0]
+                bound = (k_min * sep * eps if k_min >= 0 else -np.inf) - float(np.sum(costs))
+            return Certificate(max(bound, 0.0), bound, eps, theta, form, sep, theta @ costs, d)
+    raise ValueError(
+        f"certificate: no proven bound of form {form!r} for {type(sensor).__name__} on "
+        f"{type(model).__name__}"
+    )
 
 
 def node_gaps(model: Model, sensor: Sensor, X: np.ndarray, U: np.ndarray, D: np.ndarray):
@@ -438,7 +446,10 @@ def certified_D_lower(
 ) -> Certificate:
     """Certified lower bound on ``D_O`` (Eq:obs_metric) of the plan ``X: [T+1, n]``, ``U: [T, m]``.
 
-    Steps 1-5 of the module docstring, the better of forms (a) and (b) where each applies.
+    Steps 1-5 of the module docstring. For a quadratic sensor on a linear model: the better of
+    form (a) (exact changes of ``Lambda``; one SDP) and, where the envelope is output-only, the
+    every-node form (b) (the surrogate's bound, from cached multipliers), so that the surrogate
+    never exceeds the reported bound. Otherwise form (b) with weights.
 
     Parameters
     ----------
@@ -454,7 +465,12 @@ def certified_D_lower(
         raise ValueError(f"epsilon must be positive and finite, got {eps}")
     X = np.asarray(X, dtype=float)
     U = np.asarray(U, dtype=float)
-    return max(plan_bounds(model, sensor, X, U, eps), key=lambda c: c.bound)
+    if not (isinstance(sensor, QuadraticSensor) and isinstance(model, LinearModel)):
+        return plan_bound(model, sensor, X, U, eps, "output")
+    found = [plan_bound(model, sensor, X, U, eps, "quadratic")]
+    if output_envelope(sensor, _output_matrix(model, X)) is not None:
+        found.append(plan_bound(model, sensor, X, U, eps, "output-every"))
+    return max(found, key=lambda c: c.bound)
 
 
 class CertificateSurrogate:
