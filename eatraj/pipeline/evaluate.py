@@ -10,6 +10,8 @@ roll-outs of all plans rendered at node ``t`` as one batch on a persistent pool
 (:class:`eatraj.closed_loop.RenderedMeasure`). Both sources use the same disturbance streams
 per plan (run index ``k``). With the gated Kalman filter an ungated one runs alongside on the
 same measurements and commands (it does not steer), for the max error with and without gating.
+With ``replan_interval`` (off by default) every roll-out of both sources re-solves its plan from
+its estimate every that many nodes (:mod:`planner.replan`; the cost per replan in its metrics).
 Writes ``evaluate/series.parquet`` (per plan, source and node: error mean / max, covariance
 trace, NEES, distance to the keep-out sphere), ``evaluate/terminal.parquet`` (every roll-out's
 terminal deviation from the plan's end), ``evaluate/measurements.parquet`` (every rendered
