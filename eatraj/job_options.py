@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import types
 import typing
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -77,11 +78,6 @@ def dask_tls(args: argparse.Namespace) -> Iterator[None]:
         yield
 
 
-def job_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    """The job options given on the command line, as config overrides."""
-    return {key: getattr(args, key) for key in RUN_OPTIONS}
-
-
 def job_config(config: dict[str, Any]) -> dict[str, Any]:
     """A resolved config dictionary without the options that only choose how the job runs."""
     return {k: v for k, v in config.items() if k not in RUN_OPTIONS}
@@ -119,9 +115,19 @@ def add_group(
     return parser.add_subparsers(dest="subcommand", metavar=metavar, required=True)
 
 
+def flag_overrides(args: argparse.Namespace, schema: type) -> dict[str, Any]:
+    """The command-line values of ``schema``'s fields: every flag whose destination is a field
+    (``None``: not given)."""
+    return {
+        f.name: getattr(args, f.name) for f in dataclasses.fields(schema) if hasattr(args, f.name)
+    }
+
+
 def resolve_job(schema: type, args: argparse.Namespace, **flags: Any) -> Any:
-    """``schema`` resolved from ``args.config`` with ``flags`` and the job options over it."""
-    return resolve(schema, args.config, {**flags, **job_overrides(args)})
+    """``schema`` resolved from ``args.config`` with the command line over it: the flags of its
+    fields (:func:`flag_overrides`) and ``flags`` (those named otherwise, e.g. ``--seed`` for
+    ``root_seeds``)."""
+    return resolve(schema, args.config, flag_overrides(args, schema) | flags)
 
 
 def run_options(cfg: Any) -> dict[str, Any]:

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from eatraj.config import resolve, to_dict
-from eatraj.job_options import add_command, add_group, add_schema_flags
+from eatraj.config import to_dict
+from eatraj.job_options import add_command, add_group, add_schema_flags, resolve_job
 from envelope.options import ESTIMATOR_NAMES, EnvelopeOptions
 
 
@@ -104,11 +104,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     show.add_argument("file", type=Path, help="envelope JSON file")
 
 
-def _overrides(args: argparse.Namespace) -> dict[str, Any]:
-    names = [f for f in EnvelopeFitConfig.__dataclass_fields__ if hasattr(args, f)]
-    return {name: getattr(args, name) for name in names}
-
-
 def _print_table(fit: Any, out: Path) -> None:
     """Coverage, gap and time per estimator, and where ``envelope.json`` went."""
     print(
@@ -140,7 +135,7 @@ def run_fit(args: argparse.Namespace) -> int:
     from eatraj.outputs import RunWriter, check_out_dir, package_version
     from envelope.fit_dataset import fit_dataset
 
-    cfg = resolve(EnvelopeFitConfig, args.config, _overrides(args))
+    cfg = resolve_job(EnvelopeFitConfig, args)
     if cfg.data is None:
         raise ValueError("no dataset: give --data DIR (or data in the config file)")
     if cfg.out is None:

@@ -44,7 +44,7 @@ def handler(args: argparse.Namespace) -> int:
     from perception.evaluate import per_state, scene_metrics
     from render.job import read_rows
 
-    cfg = resolve_job(MeasureConfig, args, model=args.model)
+    cfg = resolve_job(MeasureConfig, args)
     model = cfg.model or DEFAULT_MODEL
     result = measure_job(
         cfg,

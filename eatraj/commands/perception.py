@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from eatraj.config import config_hash, resolve, to_dict
+from eatraj.config import config_hash, to_dict
 from eatraj.job_options import (
     add_command,
     add_group,
@@ -134,8 +134,7 @@ def train_handler(args: argparse.Namespace) -> int:
     from perception.train import train
     from perception.weights import ModelInfo, save_weights
 
-    overrides = {"data": args.data, "epochs": args.epochs, "seed": args.seed, "init": args.init}
-    cfg = resolve(TrainConfig, args.config, overrides)
+    cfg = resolve_job(TrainConfig, args)
     if cfg.data is None:
         raise ValueError("no training data: give --data DIR (or data = ... in the config)")
     data = load_render_dataset(cfg.data)
@@ -315,7 +314,7 @@ def eval_handler(args: argparse.Namespace) -> int:
     from perception.figures import errors_figure
     from perception.weights import load_weights
 
-    cfg = resolve_job(EvalConfig, args, model=args.model, root_seeds=args.seed)
+    cfg = resolve_job(EvalConfig, args, root_seeds=args.seed)
     model = cfg.model or DEFAULT_MODEL
     _, info = load_weights(model)
     check_eval_seeds(cfg.root_seeds, info, args.validation)

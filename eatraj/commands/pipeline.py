@@ -15,7 +15,7 @@ import argparse
 from pathlib import Path
 
 from eatraj import pipeline
-from eatraj.job_options import add_job_arguments, job_overrides
+from eatraj.job_options import add_job_arguments, resolve_job
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -44,12 +44,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def handler(args: argparse.Namespace) -> int:
     """Resolve the config, run the chain, print where the report is."""
-    from eatraj.config import resolve
     from eatraj.pipeline.chain import run_pipeline
     from eatraj.pipeline_config import PipelineConfig
 
-    overrides = job_overrides(args)
-    cfg = resolve(PipelineConfig, args.config, overrides)
+    cfg = resolve_job(PipelineConfig, args)
     summary = run_pipeline(cfg, args.out, args.from_stage)
     for name, stage in summary["stages"].items():
         state = "skipped" if stage["skipped"] else f"{stage['seconds']:.1f} s"
