@@ -10,7 +10,9 @@ relative position errors for well-lit and poorly lit states and by range, with s
 95 % intervals), ``record.json`` (the same numbers in the layout of ``data/models/*.eval.json``),
 ``errors.png`` and the measurement rows in ``measurements/seed-S/``. ``--validation`` measures on
 selection seeds instead and labels the result so. ``record-selection`` adds selection seeds to a
-model file. See docs/perception.md.
+model file. The test protocol (options, fresh seeds, size, targets) is
+:mod:`perception.eval_protocol`, what a model file records :mod:`perception.provenance`. See
+docs/perception.md.
 """
 
 from __future__ import annotations
