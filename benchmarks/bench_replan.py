@@ -71,20 +71,25 @@ def evaluate_seed(args, runs, model, sensor, cfg, replanner, seed: int, interval
     return out
 
 
+def cost_line(label: str, records: list[dict]) -> str:
+    c = replan_cost(records)
+    return (
+        f"  cost per replan, {label} ({c['replans']}): wall median "
+        f"{c['replan_seconds_median']:.3f} s, max {c['replan_seconds_max']:.3f} s; SCvx iterations "
+        f"median {c['replan_iterations_median']:.0f}, max {c['replan_iterations_max']}; converged "
+        f"{c['replan_converged_share']:.3f}, adopted {c['replan_adopted_share']:.3f}"
+    )
+
+
 def report(runs, results: dict, seed: int) -> None:
     base = results[None][0]
     for N, (fs, seconds) in results.items():
         records = [r for f in fs for r in f.replans]
         print(f"seed {seed}, replan_interval {N}: {seconds:.1f} s wall")
         if records:
-            c = replan_cost(records)
-            print(
-                f"  cost per replan ({c['replans']}): wall median {c['replan_seconds_median']:.3f}"
-                f" s, max {c['replan_seconds_max']:.3f} s; SCvx iterations median "
-                f"{c['replan_iterations_median']:.0f}, max {c['replan_iterations_max']}; "
-                f"converged {c['replan_converged_share']:.3f}, adopted "
-                f"{c['replan_adopted_share']:.3f}"
-            )
+            print(cost_line("all plans", records))
+            for (_, run), f in zip(runs, fs, strict=True):
+                print(cost_line(f"lambda_obs {run.labels['lambda_obs']:g}", f.replans))
         for (_, run), f, f0 in zip(runs, fs, base, strict=True):
             m, m0 = per_rollout(f), per_rollout(f0)
             line = f"  lambda_obs {run.labels['lambda_obs']:g}:"
