@@ -70,9 +70,9 @@ surrogate, which costs no SDP), else of form (b).
 Concave surrogate for planning (:class:`CertificateSurrogate`, linear time-invariant models,
 output-only quadratic envelope): form (b) with ``theta = 1`` and ``c_t = kappa(X) = 1 - max_t
 (||g_y(x_t)|| + sigma_1(Q_y) sigma_max(B_t) eps)``, ``Dhat(X) = kappa(X) lambda_min(K) eps - 2
-sum_t Lambda(x_t)``: concave in the trajectory, its multipliers depend on the dynamics alone, and
-for ``kappa(X) >= 0`` it is a feasible point of the SDP of form (b) (``theta = 1``, ``R_t``
-scaled by ``kappa(X) <= kappa_t``), so ``Dhat(X) <= D_cert <= D_O``.
+sum_t Lambda(x_t)``: concave in the trajectory, its multipliers depend on the dynamics alone
+(``R_t = kappa(X) R0_t``, ``||R_t|| <= kappa(X) <= kappa_t``), and for ``kappa(X) >= 0`` it is
+the every-node form (b), one of the candidates of ``D_cert``: ``Dhat(X) <= D_cert <= D_O``.
 """
 
 from __future__ import annotations
