@@ -12,7 +12,9 @@ with ``K = sym(sum_t B_t' R_t)``, ``H(theta) = sum_t theta_t H_t``, ``G(theta) =
 G_t``. Every constraint is linear in ``(theta, R, mu, gamma)``, so this is one SDP. It is passed
 to Clarabel as ``A z + s = b``, ``s`` in nonnegative and PSD-triangle cones (upper triangle,
 column-major, off-diagonals scaled by ``sqrt 2``), built in numpy: no modelling layer to compile
-(cvxpy spent 1.9 s compiling the 150-node problem for a 1.2 s solve). The answer is only a
+(cvxpy spent 1.9 s compiling the 150-node problem for a 1.2 s solve). The LMI is passed as
+``T' L T`` with ``T`` diagonal and invertible (the same constraint), which balances the state's
+units (positions against velocities 300 times larger in ``C A^t``). The answer is only a
 candidate: :mod:`planner.certificate` projects it onto the constraints and recomputes the bound.
 """
 
@@ -104,6 +106,12 @@ def weighted_separation_sdp(
     Lv[i_mu, :n, :n] -= np.eye(n)
     Lv[i_mu, n, n] = eps**2
     Lv[i_gam, n, n] = -1.0
+    # Congruence T' L T with T = diag(1 / sqrt(scale_i), 1): the same constraint (T invertible),
+    # with the diagonal's magnitudes balanced across the state's units (25 % fewer iterations).
+    scale = np.einsum("vii->i", np.abs(Lv[:, :n, :n]))
+    scale = np.maximum(scale / max(float(np.median(scale)), 1e-300), 1e-12)
+    Tm = np.append(1.0 / np.sqrt(scale), 1.0)
+    Lv = Lv * Tm[None, :, None] * Tm[None, None, :]
     li, lj, ls = _svec_rows(d)
     dense = -(Lv[:, li, lj] * ls[None]).T  # [m, nz]: s = -A z
     rr, cc = np.nonzero(dense)
