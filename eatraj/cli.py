@@ -19,6 +19,13 @@ Anything else is a bug: it is reported as one line ``eatraj <command>: internal 
 Start-up: :func:`main` imports only the module of the command it runs (every module only for the
 top-level help, no command or an unknown one), and each command imports its heavy dependencies
 (cvxpy, torch, pandas, matplotlib) where it uses them (benchmarks/bench_startup.py).
+
+BLAS threads: the command's own process runs numpy's and scipy's OpenBLAS on one thread
+(``OPENBLAS_NUM_THREADS=1`` unless the environment sets it), as the job workers do
+(:data:`render.engines.THREAD_ENV`). The problems here are small (6 x 6 to a few hundred columns);
+with two threads each of the two OpenBLAS copies spins on a shared 2-core machine, which made a
+9 x 9 ``scipy.linalg.expm`` 10-500x slower and the rendezvous plan ~1.7x the CPU time
+(BENCHMARKS.md, "Dependency bisect (issue 22)").
 """
 
 from __future__ import annotations
@@ -34,9 +41,13 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import NoReturn
 
-from eatraj import commands
-from eatraj.outputs import package_version
-from render.limits import ALLOW_LARGE_ENV
+BLAS_THREADS_ENV = "OPENBLAS_NUM_THREADS"
+"""Read by OpenBLAS when numpy or scipy first loads it: set before the imports below."""
+os.environ.setdefault(BLAS_THREADS_ENV, "1")
+
+from eatraj import commands  # noqa: E402
+from eatraj.outputs import package_version  # noqa: E402
+from render.limits import ALLOW_LARGE_ENV  # noqa: E402
 
 FILE_OPTIONS = {
     "config": "--config",
