@@ -73,7 +73,9 @@ def margin_sentence(plans: list[dict[str, Any]]) -> str:
         for p in plans
         if p is not base
     ]
-    smaller = all(p["chance_margin_final"] < base["chance_margin_final"] for p in plans)
+    smaller = all(
+        p["chance_margin_final"] < base["chance_margin_final"] for p in plans if p is not base
+    )
     verdict = "need smaller margins" if smaller else "do not all need smaller margins"
     return (
         f"Margin at the last node: lambda_obs = {base['lambda_obs']:g}: "
