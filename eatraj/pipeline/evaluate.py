@@ -32,7 +32,6 @@ and the share of accepted measurements inside the predicted set.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,10 +45,8 @@ from eatraj.pipeline.context import Context, Sensor, job_name
 from eatraj.pipeline_config import EvaluateStageConfig
 from eatraj.stages import Stage
 from planner import evaluation
+from planner import evaluation_tables as tables
 from planner.trajectories import read_trajectories
-
-SOURCES = ("envelope", "perception")
-"""(a) measurements from the envelope's output sets, (b) perception in the loop."""
 
 
 @dataclass(frozen=True)
@@ -58,66 +55,6 @@ class EvaluateKey:
 
     sensor: Sensor
     evaluate: EvaluateStageConfig
-
-
-def _check_envelope_on_plans(env: Any, lambdas: list[float], Xs: list[np.ndarray]) -> None:
-    for lam, X in zip(lambdas, Xs, strict=True):
-        sizes = env(X)
-        if np.min(sizes) < 0:
-            t = int(np.argmin(sizes))
-            raise ValueError(
-                f"the envelope is negative ({sizes[t]:.3g} m) at node {t} of the lambda_obs = "
-                f"{lam:g} plan; it is not a set size there (let the measure grid cover the plans)"
-            )
-
-
-def _series(lam: float, source: str, t: np.ndarray, loop: evaluation.ReplayErrors) -> pd.DataFrame:
-    """Error and covariance over time ``t: [T+1]`` of one plan and source."""
-    return pd.DataFrame(
-        {
-            "lambda_obs": lam,
-            "source": source,
-            "t": t,
-            "err_mean": loop.stats.err_mean,
-            "err_max": loop.stats.err_max,
-            "cov_trace": loop.stats.cov_trace,
-        }
-    )
-
-
-def _node_frame(
-    rows: pd.DataFrame, lambdas: list[float], nodes: int, dt: float, Lambda_rows: np.ndarray
-) -> pd.DataFrame:
-    """Every perception measurement with its plan, time and ``Lambda`` at its true state."""
-    s = rows["state_index"].to_numpy(int)
-    return pd.DataFrame(
-        {
-            "lambda_obs": np.asarray(lambdas)[s // nodes],
-            "t": (s % nodes) * dt,
-            "ok": rows["ok"].to_numpy(bool),
-            "z_norm": rows["z_norm"].to_numpy(float),
-            "Lambda": Lambda_rows,
-            "range_m": rows["range_m"].to_numpy(float),
-            "sun_angle_rad": rows["sun_angle_rad"].to_numpy(float),
-        }
-    )
-
-
-def _against_baseline(
-    lambdas: list[float], by_source: dict[str, list], compare: Callable[[Any, Any], dict]
-) -> dict[str, list[dict]]:
-    """Each plan against the smallest ``lambda_obs``'s, per source: ``compare(plan's, base's)``
-    of the per-plan items of every source."""
-    base = int(np.argmin(lambdas))
-    return {
-        source: [
-            {"lambda_obs": lambdas[k], "baseline_lambda_obs": lambdas[base]}
-            | compare(items[k], items[base])
-            for k in range(len(lambdas))
-            if k != base
-        ]
-        for source, items in by_source.items()
-    }
 
 
 def _perception_job(ctx: Context, stage_dir: Path, states: np.ndarray) -> tuple[str, Any]:
@@ -140,7 +77,7 @@ def _plans(ctx: Context, results: dict[str, Any]) -> tuple[list, list[float], An
     runs = read_trajectories(ctx.out / "plan" / "trajectories.parquet")
     lambdas = [r.labels["lambda_obs"] for r in runs]
     env = load_envelope(ctx.out / results["envelope"]["envelope_file"], state_dim=6)
-    _check_envelope_on_plans(env, lambdas, [r.X for r in runs])
+    tables.check_envelope_on_plans(env, lambdas, [r.X for r in runs])
     return runs, lambdas, env, ClohessyWiltshire(scenario.dt, scenario.mean_motion)
 
 
@@ -158,68 +95,32 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
     Lambda_rows = env(rows[[f"x{i}" for i in range(6)]].to_numpy(float))
     plan_of_row = rows["state_index"].to_numpy(int) // nodes
     sensor_a = QuadraticSensor.from_envelope(env)
-    by_run: dict[str, list] = {source: [] for source in SOURCES}
+    by_run: dict[str, list] = {source: [] for source in tables.SOURCES}
     series, per_plan = [], []
     for k, run in enumerate(runs):
         Y_a = sample_measurements(model, sensor_a, run.X, ev.envelope_rollouts, ev.seed, k)
         entry: dict[str, Any] = {"lambda_obs": lambdas[k]}
-        for source, Y in zip(SOURCES, (Y_a, Y_b[k]), strict=True):
+        for source, Y in zip(tables.SOURCES, (Y_a, Y_b[k]), strict=True):
             loop = evaluation.observe(model, run.X, run.U, Y)
             by_run[source].append(loop)
             entry[source] = loop.scalars()
-            series.append(_series(lambdas[k], source, run.t, loop))
+            series.append(tables.replay_series(lambdas[k], source, run.t, loop))
         in_plan = plan_of_row == k
         entry["inside"] = evaluation.inside_share(rows[in_plan], Lambda_rows[in_plan])
         per_plan.append(entry)
     with RunWriter(stage_dir) as writer:
         pd.concat(series).to_parquet(writer.path("series.parquet"), index=False)
-        frame = _node_frame(rows, lambdas, nodes, scenario.dt, Lambda_rows)
+        frame = tables.measurement_frame(rows, lambdas, nodes, scenario.dt, Lambda_rows)
         frame.to_parquet(writer.path("measurements.parquet"), index=False)
     return {
         "mode": "replay",
         "plans": per_plan,
-        "comparison": _against_baseline(lambdas, by_run, evaluation.compare_mean_errors),
+        "comparison": tables.against_baseline(lambdas, by_run, evaluation.compare_mean_errors),
         "inside": evaluation.inside_share(rows, Lambda_rows),
         "perception_job": f"evaluate/{name}",
         "job_seconds": job.seconds,
         "worker_seconds": job.worker_seconds,
     }
-
-
-def _closed_loop_series(lam: float, source: str, t: np.ndarray, flight: Any) -> pd.DataFrame:
-    """Per-node curves of one flown plan and source (replay's columns plus the loop's)."""
-    curves = flight.series()
-    E = flight.Xhat - flight.X_true
-    cov_trace = np.sum(np.var(E, axis=0, ddof=1 if flight.R > 1 else 0), axis=-1)
-    return pd.DataFrame(
-        {"lambda_obs": lam, "source": source, "t": t, "cov_trace": cov_trace} | curves
-    )
-
-
-def _terminal(lam: float, source: str, flight: Any) -> pd.DataFrame:
-    """Terminal deviation ``x_T - xbar_T`` of every roll-out (position and velocity)."""
-    D = flight.X_true[:, -1] - flight.Xbar[-1]
-    cols = ("dx", "dy", "dz", "dvx", "dvy", "dvz")
-    return pd.DataFrame(
-        {"lambda_obs": lam, "source": source, "rollout": np.arange(flight.R)}
-        | {c: D[:, i] for i, c in enumerate(cols)}
-    )
-
-
-LOOP_COMPARED = (
-    "terminal_position_error_m",
-    "mean_estimation_error",
-    "terminal_velocity_error_mps",
-)
-"""The closed-loop metrics compared against the smallest ``lambda_obs`` (with standard errors)."""
-
-
-def _compare_loop(metrics: dict[str, Any], base: dict[str, Any]) -> dict[str, Any]:
-    return {key: evaluation.compare_metric(metrics, base, key) for key in LOOP_COMPARED}
-
-
-def _compare_estimation(metrics: dict[str, Any], base: dict[str, Any]) -> dict[str, Any]:
-    return evaluation.compare_metric(metrics, base, "mean_estimation_error")
 
 
 def fly_rendered(ctx: Context, flights: list, nodes: int) -> tuple[pd.DataFrame, dict[str, Any]]:
@@ -315,32 +216,6 @@ def _fly_envelope(ctx: Context, flights: list, sensor: Any, nodes: int) -> None:
     fly(flights, stacked(measure, [R] * len(flights)))
 
 
-def _per_plan(
-    runs: list,
-    lambdas: list[float],
-    flown: dict[str, list],
-    metrics: dict[str, list],
-    rows,
-    Lambda_rows,
-) -> tuple[list[dict[str, Any]], list[pd.DataFrame], list[pd.DataFrame]]:
-    """The summary's entry of every plan, and its series and terminal frames per source."""
-    nodes = len(runs[0].X)
-    plan_of_row = rows["state_index"].to_numpy(int) // nodes
-    series, terminal, per_plan = [], [], []
-    for k, run in enumerate(runs):
-        entry: dict[str, Any] = {"lambda_obs": lambdas[k]}
-        for source in SOURCES:
-            f = flown[source][k]
-            entry[source] = evaluation.loop_scalars(f, metrics[source][k])
-            series.append(_closed_loop_series(lambdas[k], source, run.t, f))
-            terminal.append(_terminal(lambdas[k], source, f))
-        entry["closed_loop"] = {source: metrics[source][k] for source in SOURCES}
-        in_plan = plan_of_row == k
-        entry["inside"] = evaluation.inside_share(rows[in_plan], Lambda_rows[in_plan])
-        per_plan.append(entry)
-    return per_plan, series, terminal
-
-
 def _run_closed_loop(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, Any]:
     from planner.sensors import QuadraticSensor
 
@@ -352,24 +227,27 @@ def _run_closed_loop(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> 
     flown = {
         source: _flights(ctx, runs, lambdas, model, sensor, R, replanner)
         for source, R in zip(
-            SOURCES, (ev.loop_envelope_rollouts, ev.perception_rollouts), strict=True
+            tables.SOURCES, (ev.loop_envelope_rollouts, ev.perception_rollouts), strict=True
         )
     }
     _fly_envelope(ctx, flown["envelope"], sensor, nodes)
     rows, timing = fly_rendered(ctx, flown["perception"], nodes)
     Lambda_rows = env(rows[[f"x{i}" for i in range(6)]].to_numpy(float))
     metrics = {s: [f.metrics() for f in fs] for s, fs in flown.items()}
-    per_plan, series, terminal = _per_plan(runs, lambdas, flown, metrics, rows, Lambda_rows)
+    times = [r.t for r in runs]
+    per_plan, series, terminal = tables.closed_loop_entries(
+        times, lambdas, flown, metrics, rows, Lambda_rows
+    )
     with RunWriter(stage_dir) as writer:
         pd.concat(series).to_parquet(writer.path("series.parquet"), index=False)
         pd.concat(terminal).to_parquet(writer.path("terminal.parquet"), index=False)
-        frame = _node_frame(rows, lambdas, nodes, ctx.scenario.dt, Lambda_rows)
+        frame = tables.measurement_frame(rows, lambdas, nodes, ctx.scenario.dt, Lambda_rows)
         frame.to_parquet(writer.path("measurements.parquet"), index=False)
     return {
         "mode": "closed_loop",
         "plans": per_plan,
-        "comparison": _against_baseline(lambdas, metrics, _compare_estimation),
-        "closed_loop_comparison": _against_baseline(lambdas, metrics, _compare_loop),
+        "comparison": tables.against_baseline(lambdas, metrics, tables.compare_estimation),
+        "closed_loop_comparison": tables.against_baseline(lambdas, metrics, tables.compare_loop),
         "inside": evaluation.inside_share(rows, Lambda_rows),
         "estimator": ev.loop.estimator,
         "gate_probability": ev.loop.gate_probability,
