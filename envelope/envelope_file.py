@@ -203,3 +203,28 @@ def load_envelope(path: Path, state_dim: int | None = None) -> QuadraticEnvelope
 def file_sha256(path: Path) -> str:
     """SHA-256 hex digest of a file's bytes (for provenance and summary.json)."""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _row_text(values: Any) -> str:
+    return "[" + "  ".join(f"{v + 0.0: .4e}" for v in values) + "]"
+
+
+def describe(env: QuadraticEnvelope, name: Any) -> str:
+    """The envelope ``env`` (read from ``name``) as text: ``Q``, its eigenvalues, ``b``, ``c``,
+    the fit and provenance blocks (``eatraj envelope show``)."""
+    eig = np.linalg.eigvalsh(env.Q)
+    lines = [
+        f"envelope {name}",
+        f"  Lambda(x) = x' Q x + b' x + c   ({env.units}, frame {env.frame}, state_dim "
+        f"{env.state_dim}, estimator {env.estimator})",
+        "  Q =",
+        *(f"    {_row_text(row)}" for row in env.Q),
+        f"  eigenvalues of Q: {_row_text(eig)}",
+        f"  b = {_row_text(env.b)}",
+        f"  c = {env.c:.6g}",
+    ]
+    for title, data in (("fit", env.fit), ("provenance", env.provenance)):
+        if data:
+            lines.append(f"  {title}:")
+            lines += [f"    {k}: {v}" for k, v in data.items()]
+    return "\n".join(lines)

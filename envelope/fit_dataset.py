@@ -87,6 +87,32 @@ class DatasetFit:
             "estimators": self.estimators,
         }
 
+    def table(self) -> str:
+        """Coverage, gap and time per estimator, one line each (with its calibration line for a
+        calibrated estimator): what ``eatraj envelope fit`` prints."""
+        lines = [
+            f"{'estimator':<12} {'cov train':>9} {'cov hold':>9} {'samples hold':>12} "
+            f"{'mean gap':>9} {'seconds':>8}"
+        ]
+        for name, res in self.estimators.items():
+            d = res["diagnostics"]
+            hold_cov = "-" if d["coverage_holdout"] is None else f"{d['coverage_holdout']:.3f}"
+            samp = d["sample_coverage_holdout"]
+            samp_txt = "-" if samp is None else f"{samp:.3f}"
+            lines.append(
+                f"{name:<12} {d['coverage_train']:>9.3f} {hold_cov:>9} {samp_txt:>12} "
+                f"{d['mean_gap_train']:>9.4f} {d['seconds']:>8.3f}"
+            )
+            if "calibrated_holdout" in d:
+                c, r = d["calibration"], d["calibrated_holdout"]
+                lo, hi = r["coverage_ci"]
+                lines.append(
+                    f"  calibrated: {c['kind']} {c['value']:.4f} on {c['n']} states; held-out "
+                    f"samples inside {r['sample_coverage']:.4f} [{lo:.4f}, {hi:.4f}] against "
+                    f"{r['promise']:g}; mean Lambda / q_{r['promise']:g} {r['mean_ratio']:.3f}"
+                )
+        return "\n".join(lines)
+
     def write(self, run: ResultWriter, config: dict[str, Any], version: str) -> None:
         """Write the envelope files, ``summary.json``, ``states.parquet`` and the figures."""
         from envelope.figures import plot_envelope

@@ -5,7 +5,8 @@ model's training data nor its selection used (:func:`check_eval_seeds`; the mode
 both); it must hold at least ``min_well_lit`` well-lit samples (Sun angle below ``lit_deg``,
 :func:`check_test_size`, counted before anything is rendered), and the well-lit group is judged
 against :data:`EVAL_TARGETS` (:func:`eval_targets`). A validation set (``--validation``) may use
-selection seeds and gets no verdict. See docs/perception.md.
+selection seeds and gets no verdict. :func:`eval_line` is the one-line result of an eval summary.
+See docs/perception.md.
 """
 
 from __future__ import annotations
@@ -152,3 +153,32 @@ def eval_targets(well_lit: dict[str, Any], validation: bool) -> dict[str, Any]:
         and ci[1] <= EVAL_TARGETS["well_lit_rel_median_ci_high_max"]
     )
     return EVAL_TARGETS | {"met": None if validation else bool(met)}
+
+
+def _pct(group: dict[str, Any], key: str = "rel_median") -> str:
+    """``1.66% [1.58, 1.75]``: a group's median (or acceptance) with its interval, in %."""
+    value, ci = group.get(key), group.get(f"{key}_ci")
+    if value is None:
+        return "n/a"
+    text = f"{100 * value:.2f}%"
+    return text + (f" [{100 * ci[0]:.2f}, {100 * ci[1]:.2f}]" if ci else "")
+
+
+def eval_line(summary: dict[str, Any], n_rows: int, out: Path) -> str:
+    """The one-line result of ``perception eval``: well-lit error and acceptance, poorly lit
+    error and its ratio, the targets' verdict."""
+    lit, dark = summary["well_lit"], summary["poorly_lit"]
+    dep = summary["state_dependence"]["poorly_vs_well_lit"]
+    ratio, ratio_ci = dep.get("rel_median_ratio"), dep.get("rel_median_ratio_ci")
+    ratio_text = "n/a" if ratio is None else f"{ratio:.2f}x"
+    if ratio is not None and ratio_ci:
+        ratio_text += f" [{ratio_ci[0]:.2f}, {ratio_ci[1]:.2f}]"
+    met = summary["targets"]["met"]
+    seeds = summary["eval_set"]["root_seeds"]
+    return (
+        f"{summary['protocol']} set ({n_rows} samples, seeds {seeds}): "
+        f"well lit median ||z||/range {_pct(lit)}, acceptance {_pct(lit, 'acceptance')}; poorly "
+        f"lit {_pct(dark)} ({ratio_text}); targets "
+        f"{'n/a (validation)' if met is None else 'met' if met else 'not met'} "
+        f"-> {Path(out) / 'summary.json'}"
+    )

@@ -104,32 +104,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     show.add_argument("file", type=Path, help="envelope JSON file")
 
 
-def _print_table(fit: Any, out: Path) -> None:
-    """Coverage, gap and time per estimator, and where ``envelope.json`` went."""
-    print(
-        f"{'estimator':<12} {'cov train':>9} {'cov hold':>9} {'samples hold':>12} "
-        f"{'mean gap':>9} {'seconds':>8}"
-    )
-    for name, res in fit.estimators.items():
-        d = res["diagnostics"]
-        hold_cov = "-" if d["coverage_holdout"] is None else f"{d['coverage_holdout']:.3f}"
-        samp = d["sample_coverage_holdout"]
-        samp_txt = "-" if samp is None else f"{samp:.3f}"
-        print(
-            f"{name:<12} {d['coverage_train']:>9.3f} {hold_cov:>9} {samp_txt:>12} "
-            f"{d['mean_gap_train']:>9.4f} {d['seconds']:>8.3f}"
-        )
-        if "calibrated_holdout" in d:
-            c, r = d["calibration"], d["calibrated_holdout"]
-            lo, hi = r["coverage_ci"]
-            print(
-                f"  calibrated: {c['kind']} {c['value']:.4f} on {c['n']} states; held-out "
-                f"samples inside {r['sample_coverage']:.4f} [{lo:.4f}, {hi:.4f}] against "
-                f"{r['promise']:g}; mean Lambda / q_{r['promise']:g} {r['mean_ratio']:.3f}"
-            )
-    print(f"wrote {out / 'envelope.json'} (estimator {fit.primary})")
-
-
 def run_fit(args: argparse.Namespace) -> int:
     """Handler of ``eatraj envelope fit``: check ``--data`` and ``--out``, fit, write."""
     from eatraj.outputs import RunWriter, check_out_dir, package_version
@@ -145,35 +119,14 @@ def run_fit(args: argparse.Namespace) -> int:
     fit = fit_dataset(Path(cfg.data), cfg, version)
     with RunWriter(Path(cfg.out)) as run:
         fit.write(run, to_dict(cfg), version)
-    _print_table(fit, Path(cfg.out))
+    print(fit.table())
+    print(f"wrote {Path(cfg.out) / 'envelope.json'} (estimator {fit.primary})")
     return 0
-
-
-def _fmt_row(values: Any) -> str:
-    return "[" + "  ".join(f"{v + 0.0: .4e}" for v in values) + "]"
 
 
 def run_show(args: argparse.Namespace) -> int:
     """Handler of ``eatraj envelope show``."""
-    import numpy as np
+    from envelope.envelope_file import describe, load_envelope
 
-    from envelope.envelope_file import load_envelope
-
-    env = load_envelope(args.file)
-    eig = np.linalg.eigvalsh(env.Q)
-    lines = [
-        f"envelope {args.file}",
-        f"  Lambda(x) = x' Q x + b' x + c   ({env.units}, frame {env.frame}, state_dim "
-        f"{env.state_dim}, estimator {env.estimator})",
-        "  Q =",
-        *(f"    {_fmt_row(row)}" for row in env.Q),
-        f"  eigenvalues of Q: {_fmt_row(eig)}",
-        f"  b = {_fmt_row(env.b)}",
-        f"  c = {env.c:.6g}",
-    ]
-    for title, data in (("fit", env.fit), ("provenance", env.provenance)):
-        if data:
-            lines.append(f"  {title}:")
-            lines += [f"    {k}: {v}" for k, v in data.items()]
-    print("\n".join(lines))
+    print(describe(load_envelope(args.file), args.file))
     return 0

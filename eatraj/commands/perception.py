@@ -37,7 +37,7 @@ from eatraj.job_options import (
 )
 from eatraj.outputs import RunWriter, package_version
 from eatraj.perception_build import register_build
-from perception.eval_protocol import EvalConfig
+from perception.eval_protocol import EvalConfig, eval_line
 from perception.options import TrainConfig
 from perception.shipped import DEFAULT_MODEL
 
@@ -261,35 +261,6 @@ def _seed_dir(out: Path, seed: int) -> Path:
     return Path(out) / "measurements" / f"seed-{seed}"
 
 
-def _pct(group: dict[str, Any], key: str = "rel_median") -> str:
-    """``1.66% [1.58, 1.75]``: a group's median (or acceptance) with its interval, in %."""
-    value, ci = group.get(key), group.get(f"{key}_ci")
-    if value is None:
-        return "n/a"
-    text = f"{100 * value:.2f}%"
-    return text + (f" [{100 * ci[0]:.2f}, {100 * ci[1]:.2f}]" if ci else "")
-
-
-def _eval_line(summary: dict[str, Any], n_rows: int, out: Path) -> str:
-    """The one-line result of ``perception eval``: well-lit error and acceptance, poorly lit
-    error and its ratio, the targets' verdict."""
-    lit, dark = summary["well_lit"], summary["poorly_lit"]
-    dep = summary["state_dependence"]["poorly_vs_well_lit"]
-    ratio, ratio_ci = dep.get("rel_median_ratio"), dep.get("rel_median_ratio_ci")
-    ratio_text = "n/a" if ratio is None else f"{ratio:.2f}x"
-    if ratio is not None and ratio_ci:
-        ratio_text += f" [{ratio_ci[0]:.2f}, {ratio_ci[1]:.2f}]"
-    met = summary["targets"]["met"]
-    seeds = summary["eval_set"]["root_seeds"]
-    return (
-        f"{summary['protocol']} set ({n_rows} samples, seeds {seeds}): "
-        f"well lit median ||z||/range {_pct(lit)}, acceptance {_pct(lit, 'acceptance')}; poorly "
-        f"lit {_pct(dark)} ({ratio_text}); targets "
-        f"{'n/a (validation)' if met is None else 'met' if met else 'not met'} "
-        f"-> {Path(out) / 'summary.json'}"
-    )
-
-
 def _measure_seeds(cfg: EvalConfig, model: Path, out: Path) -> tuple[dict[int, Any], Any]:
     """The measurement job of every root seed (``out/measurements/seed-S``): their results and
     the pooled rows (column ``root_seed`` added)."""
@@ -338,7 +309,7 @@ def eval_handler(args: argparse.Namespace) -> int:
         errors_figure(rows, (cfg.lit_deg, cfg.dark_deg), run.path("errors.png"))
         run.write_json("summary.json", summary)
         run.write_json("record.json", _eval_record(args, cfg, model, len(rows), metrics))
-    print(_eval_line(summary, len(rows), args.out))
+    print(eval_line(summary, len(rows), args.out))
     return 0
 
 
