@@ -5,6 +5,7 @@ Usage::
 
     python benchmarks/keepout_margin_table.py plans SEED ROLLOUTS
     python benchmarks/keepout_margin_table.py pipeline RUN_DIR [RUN_DIR ...]
+    python benchmarks/keepout_margin_table.py time RUN_DIR
 
 ``plans``: the default scenario with ``data/envelope_default.json``, ``lambda_obs = 0, 1, 2, 3``,
 ``keepout_delta`` none and 0.01; each plan flown by :func:`planner.closed_loop.fly` with the
@@ -13,13 +14,17 @@ roll-outs, disturbance and measurement streams ``SEED`` with ``run_index = k`` f
 weight). ``pipeline``: the rows of pipeline runs (``plan/plans.json`` and ``plan/stage.json`` for the
 margin's dispersion and bias parts, ``evaluate/stage.json``), both sources. Each row: final range, margin at the last node, planned / used delta-v, terminal
 position error (mean and standard error), violations, share with its 95 % Clopper-Pearson
-interval, deepest violation.
+interval, deepest violation. ``time``: the pipeline's four default plans with the run's
+learned envelope and sensor error model (``plan/stage.json``), with and without the margin,
+alternating twice in one process (wall seconds and SCvx iterations).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +69,29 @@ def plans(seed: int, rollouts: int) -> None:
             print(row(f"{delta} (a) envelope", p.summary(), f.metrics()), flush=True)
 
 
+def timing(run: str) -> None:
+    """The ``time`` rows (module docstring)."""
+    from eatraj.pipeline_config import PipelineConfig
+    from planner.sensor_error import RadialError
+
+    env = load_envelope(Path(run, "envelope", "envelope.json"), 6)
+    stage = json.loads(Path(run, "plan", "stage.json").read_text())["summary"]
+    error = RadialError(**stage["sensor_error"])
+    cfg = PipelineConfig()
+    for rep in range(2):
+        for delta in (cfg.scenario.keepout_delta, None):
+            t0 = time.perf_counter()
+            scenario = dataclasses.replace(cfg.scenario, keepout_delta=delta)
+            rz = Rendezvous(
+                scenario, env, cfg.plan.scvx, loop=cfg.evaluate.loop, sensor_error=error
+            )
+            iters = [rz.plan(lam).summary()["iterations"] for lam in cfg.plan.lambda_obs]
+            print(
+                f"{rep} keepout_delta {delta}: {time.perf_counter() - t0:.1f} s, {iters}",
+                flush=True,
+            )
+
+
 def pipeline(runs: list[str]) -> None:
     """The ``pipeline`` table (module docstring)."""
     for run in runs:
@@ -83,5 +111,9 @@ if __name__ == "__main__":
         plans(int(sys.argv[2]), int(sys.argv[3]))
     elif len(sys.argv) >= 3 and sys.argv[1] == "pipeline":
         pipeline(sys.argv[2:])
+    elif len(sys.argv) == 3 and sys.argv[1] == "time":
+        timing(sys.argv[2])
     else:
-        sys.exit("usage: keepout_margin_table.py plans SEED ROLLOUTS | pipeline RUN_DIR ...")
+        sys.exit(
+            "usage: keepout_margin_table.py plans SEED ROLLOUTS | pipeline RUN_DIR ... | time RUN_DIR"
+        )
