@@ -5,10 +5,10 @@
   (flags typed from the config schema's fields, with the defaults in the help if asked).
 - The options that choose where a job runs (``--workers``, ``--engine``, ``--scheduler``): they
   never change the data, so they are kept out of the configuration that a job records and hashes
-  (:data:`render.options.RUN_OPTIONS`, :func:`job_config`).
-- Running: :func:`resolve_job` (the schema from ``--config`` with the flags over it),
-  :func:`grid_spec` (the job of a config's grid) and :func:`measure_job` (the measurement job of
-  a config's sensor on the engine it names).
+  (:data:`render.options.RUN_OPTIONS`, :func:`render.options.job_config`).
+- Running: :func:`resolve_job` (the schema from ``--config`` with the flags over it); the job of
+  a config's grid is :func:`render.job.grid_spec`, the measurement job of a config's sensor on
+  the engine it names :func:`perception.measure.measure_job`.
 
 ``--tls-ca-file``, ``--tls-cert`` and ``--tls-key`` (PEM files) secure the connection to a
 remote Dask scheduler (``--scheduler tls://HOST:PORT``): :func:`dask_tls` applies them as
@@ -29,7 +29,6 @@ from pathlib import Path
 from typing import Any
 
 from eatraj.config import resolve
-from render.options import RUN_OPTIONS
 
 TLS_OPTIONS = {"tls_ca_file": "--tls-ca-file", "tls_cert": "--tls-cert", "tls_key": "--tls-key"}
 """argparse destinations of the TLS options and their flags."""
@@ -78,11 +77,6 @@ def dask_tls(args: argparse.Namespace) -> Iterator[None]:
         yield
 
 
-def job_config(config: dict[str, Any]) -> dict[str, Any]:
-    """A resolved config dictionary without the options that only choose how the job runs."""
-    return {k: v for k, v in config.items() if k not in RUN_OPTIONS}
-
-
 def add_command(
     subparsers: argparse._SubParsersAction,
     name: str,
@@ -128,32 +122,6 @@ def resolve_job(schema: type, args: argparse.Namespace, **flags: Any) -> Any:
     fields (:func:`flag_overrides`) and ``flags`` (those named otherwise, e.g. ``--seed`` for
     ``root_seeds``)."""
     return resolve(schema, args.config, flag_overrides(args, schema) | flags)
-
-
-def run_options(cfg: Any) -> dict[str, Any]:
-    """``engine``, ``workers`` and ``scheduler`` of a config: the engine keywords of
-    :func:`render.job.run_job`."""
-    return {key: getattr(cfg, key) for key in RUN_OPTIONS}
-
-
-def grid_spec(cfg: Any, root_seed: int | None = None) -> Any:
-    """The :class:`render.job.JobSpec` of a job config: its grid's states, samples per state,
-    ``root_seed`` (default the config's) and shard size."""
-    from render.grids import states_from_grid
-    from render.job import JobSpec
-
-    seed = cfg.root_seed if root_seed is None else root_seed
-    return JobSpec(states_from_grid(cfg.grid), cfg.samples_per_state, seed, cfg.shard_size)
-
-
-def measure_job(cfg: Any, spec: Any, out: Path, model: Path, **job: Any) -> Any:
-    """Run (or resume) the measurement job of ``cfg``'s sensor (``scene``, ``pnp``,
-    ``detector``) and ``model`` on ``spec`` into ``out``, on the engine ``cfg`` names
-    (:func:`perception.measure.run_measurement`; ``job``: its other keywords)."""
-    from perception.measure import run_measurement
-
-    parts = (cfg.scene, cfg.pnp, cfg.detector)
-    return run_measurement(spec, out, model, *parts, **run_options(cfg), **job)
 
 
 def default_text(value: Any) -> str:

@@ -180,3 +180,13 @@ def run_measurement(
         keep_images,
     )
     return run_job(task, spec, out, **job)
+
+
+def measure_job(cfg: Any, spec: JobSpec, out: Path, model: Path, **job: Any) -> JobResult:
+    """Run (or resume) the measurement job of ``cfg``'s sensor (``scene``, ``pnp``,
+    ``detector``) and ``model`` on ``spec`` into ``out``, on the engine ``cfg`` names
+    (:func:`run_measurement`; ``job``: its other keywords)."""
+    from render.options import run_options
+
+    parts = (cfg.scene, cfg.pnp, cfg.detector)
+    return run_measurement(spec, out, model, *parts, **run_options(cfg), **job)

@@ -128,6 +128,15 @@ class JobSpec:
         }
 
 
+def grid_spec(cfg: Any, root_seed: int | None = None) -> JobSpec:
+    """The :class:`JobSpec` of a job config: its grid's states, samples per state,
+    ``root_seed`` (default the config's) and shard size."""
+    from render.grids import states_from_grid
+
+    seed = cfg.root_seed if root_seed is None else root_seed
+    return JobSpec(states_from_grid(cfg.grid), cfg.samples_per_state, seed, cfg.shard_size)
+
+
 @dataclass(frozen=True)
 class ShardWork:
     """Items ``[start, stop)`` of a job; ``states`` are rows ``first_state, ...`` of its states."""

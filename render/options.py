@@ -18,6 +18,17 @@ RUN_OPTIONS = ("workers", "engine", "scheduler")
 """Config keys that only choose how a job runs."""
 
 
+def run_options(cfg: Any) -> dict[str, Any]:
+    """``engine``, ``workers`` and ``scheduler`` of a config: the engine keywords of
+    :func:`render.job.run_job`."""
+    return {key: getattr(cfg, key) for key in RUN_OPTIONS}
+
+
+def job_config(config: dict[str, Any]) -> dict[str, Any]:
+    """A resolved config dictionary without the options that only choose how the job runs."""
+    return {k: v for k, v in config.items() if k not in RUN_OPTIONS}
+
+
 def check_job_fields(config: Any) -> None:
     """Validate the job fields a config has (``samples_per_state``, ``shard_size``,
     ``root_seed``, and where present ``workers``, ``image_compression``, ``range_edges_m``).

@@ -195,8 +195,8 @@ def test_bad_input_names_the_key(kwargs: dict, key: str) -> None:
 
 def _rendered_flight(engine: str, workers: int) -> tuple[np.ndarray, np.ndarray]:
     """Two 4-node plans x 2 roll-outs flown with the rendered sensor on ``engine``."""
-    from eatraj.closed_loop import RENDERED_COLUMNS, RenderedMeasure
     from perception.measure import MeasureTask
+    from perception.rendered_sensor import RENDERED_COLUMNS, RenderedMeasure
     from perception.shipped import DEFAULT_MODEL
     from render.batch import BatchRunner
 

@@ -16,10 +16,11 @@ import argparse
 from pathlib import Path
 
 from eatraj.config import to_dict
-from eatraj.job_options import add_command, grid_spec, job_config, measure_job, resolve_job
+from eatraj.job_options import add_command, resolve_job
 from eatraj.outputs import RunWriter, package_version
 from perception.options import MeasureConfig
 from perception.shipped import DEFAULT_MODEL
+from render.options import job_config
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -42,7 +43,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def handler(args: argparse.Namespace) -> int:
     """Resolve the config, check the model, run (or resume) the job, summarise it."""
     from perception.evaluate import per_state, scene_metrics
-    from render.job import read_rows
+    from perception.measure import measure_job
+    from render.job import grid_spec, read_rows
 
     cfg = resolve_job(MeasureConfig, args)
     model = cfg.model or DEFAULT_MODEL

@@ -27,14 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from eatraj.config import config_hash, to_dict
-from eatraj.job_options import (
-    add_command,
-    add_group,
-    add_schema_flags,
-    job_config,
-    measure_job,
-    resolve_job,
-)
+from eatraj.job_options import add_command, add_group, add_schema_flags, resolve_job
 from eatraj.outputs import RunWriter, package_version
 from eatraj.perception_build import register_build
 from perception.eval_protocol import EvalConfig, eval_line
@@ -266,8 +259,9 @@ def _measure_seeds(cfg: EvalConfig, model: Path, out: Path) -> tuple[dict[int, A
     the pooled rows (column ``root_seed`` added)."""
     import pandas as pd
 
-    from eatraj.job_options import grid_spec
-    from render.job import read_rows
+    from perception.measure import measure_job
+    from render.job import grid_spec, read_rows
+    from render.options import job_config
 
     base = {k: v for k, v in job_config(to_dict(cfg)).items() if k != "root_seeds"}
     results, frames = {}, []

@@ -8,8 +8,8 @@ from __future__ import annotations
 import argparse
 
 from eatraj.config import to_dict
-from eatraj.job_options import add_command, grid_spec, job_config, resolve_job, run_options
-from render.options import RenderConfig
+from eatraj.job_options import add_command, resolve_job
+from render.options import RenderConfig, job_config, run_options
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -30,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def handler(args: argparse.Namespace) -> int:
     """Resolve the config, build the job and run (or resume) it."""
-    from render.job import run_job
+    from render.job import grid_spec, run_job
     from render.task import RenderTask
 
     cfg = resolve_job(RenderConfig, args)

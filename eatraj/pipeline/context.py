@@ -16,7 +16,6 @@ from typing import Any
 import numpy as np
 
 from eatraj.config import config_hash
-from eatraj.job_options import measure_job
 from eatraj.pipeline_config import PipelineConfig
 from perception.options import DetectorConfig, PnPConfig
 from planner.rendezvous_scenario import RendezvousScenario
@@ -93,6 +92,7 @@ class Context:
     ) -> Any:
         """The perception measurement job (render, CNN, PnP) on ``states: [N, 6]`` into ``out``;
         returns the job's :class:`render.job.JobResult`."""
+        from perception.measure import measure_job
         from render.job import JobSpec
 
         self.jobs.append(Path(out))

@@ -7,7 +7,7 @@ on the measurements, the tracking LQR on the estimate) with (a) measurements uni
 envelope's output sets at the true state (``loop_envelope_rollouts``) and (b) the rendered
 sensor at the true state (``perception_rollouts``): the loop runs step-synchronously, all
 roll-outs of all plans rendered at node ``t`` as one batch on a persistent pool
-(:class:`eatraj.closed_loop.RenderedMeasure`). Both sources use the same disturbance streams
+(:class:`perception.rendered_sensor.RenderedMeasure`). Both sources use the same disturbance streams
 per plan (run index ``k``). With the gated Kalman filter an ungated one runs alongside on the
 same measurements and commands (it does not steer), for the max error with and without gating.
 With ``replan_interval`` (off by default) every roll-out of both sources re-solves its plan from
@@ -39,7 +39,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from eatraj import closed_loop
 from eatraj.outputs import RunWriter
 from eatraj.pipeline.context import Context, Sensor, job_name
 from eatraj.pipeline_config import EvaluateStageConfig
@@ -128,6 +127,7 @@ def fly_rendered(ctx: Context, flights: list, nodes: int) -> tuple[pd.DataFrame,
     import time
 
     from perception.measure import MeasureTask
+    from perception.rendered_sensor import RENDERED_COLUMNS, RenderedMeasure
     from planner.closed_loop import fly
     from render.batch import BatchRunner
 
@@ -136,13 +136,11 @@ def fly_rendered(ctx: Context, flights: list, nodes: int) -> tuple[pd.DataFrame,
     task.check_states(np.concatenate([f.Xbar for f in flights]))
     start, cpu_start = time.perf_counter(), time.process_time()
     runner = BatchRunner(
-        task, cfg.engine, cfg.workers, cfg.scheduler, ev.chunk_size, closed_loop.RENDERED_COLUMNS
+        task, cfg.engine, cfg.workers, cfg.scheduler, ev.chunk_size, RENDERED_COLUMNS
     )
     with runner:
         opened = time.perf_counter()
-        sensor = closed_loop.RenderedMeasure(
-            runner, len(flights), ev.perception_rollouts, nodes, ev.seed
-        )
+        sensor = RenderedMeasure(runner, len(flights), ev.perception_rollouts, nodes, ev.seed)
         fly(flights, sensor)
     seconds = time.perf_counter() - start
     return sensor.rows(), {

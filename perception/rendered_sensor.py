@@ -1,4 +1,4 @@
-"""The rendered sensor of the closed loop: wiring between the render job engines and the loop.
+"""The rendered sensor of the closed loop: the render job engines as the loop's sensor (b).
 
 Closed loop (the pipeline's default, ``[evaluate] mode = "closed_loop"``): every plan is flown
 by :mod:`planner.closed_loop` (truth with disturbances, Kalman filter with innovation gating,
