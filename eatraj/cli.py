@@ -45,8 +45,7 @@ BLAS_THREADS_ENV = "OPENBLAS_NUM_THREADS"
 """Read by OpenBLAS when numpy or scipy first loads it: set before the imports below."""
 os.environ.setdefault(BLAS_THREADS_ENV, "1")
 
-from eatraj import commands  # noqa: E402
-from eatraj.outputs import package_version  # noqa: E402
+from eatraj import commands, package_version  # noqa: E402
 from render.limits import ALLOW_LARGE_ENV  # noqa: E402
 
 FILE_OPTIONS = {

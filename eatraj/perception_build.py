@@ -18,9 +18,9 @@ import json
 from pathlib import Path
 from typing import Any
 
+from eatraj import package_version
 from eatraj.config import build, config_hash, read_toml, resolve, to_dict, to_toml
 from eatraj.job_options import add_command
-from eatraj.outputs import RunWriter, package_version
 from perception.build import BuildConfig, merge, with_scene
 from perception.curriculum import (
     Curriculum,
@@ -30,6 +30,7 @@ from perception.curriculum import (
     run_curriculum,
     write_json,
 )
+from render.outputs import RunWriter
 
 BUILD_FORMAT = "eatraj-build/1"
 

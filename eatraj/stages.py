@@ -30,7 +30,7 @@ from typing import Any
 
 from eatraj import stage_outputs
 from eatraj.config import config_hash
-from eatraj.outputs import dumps_json
+from render.outputs import dumps_json
 
 MARKER = "stage.json"
 

@@ -40,7 +40,7 @@ FIT_INFO_KEYS = (
 
 
 class ResultWriter(Protocol):
-    """Where results go (e.g. :class:`eatraj.outputs.RunWriter`): staged paths and JSON."""
+    """Where results go (e.g. :class:`render.outputs.RunWriter`): staged paths and JSON."""
 
     def path(self, name: str) -> Path: ...
 

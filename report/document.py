@@ -16,7 +16,7 @@ from typing import Any, Protocol
 
 
 class RunDirectory(Protocol):
-    """Where a report and its figures go (e.g. :class:`eatraj.outputs.RunWriter`, which moves
+    """Where a report and its figures go (e.g. :class:`render.outputs.RunWriter`, which moves
     the files into place when its block ends)."""
 
     def path(self, name: str) -> Path:

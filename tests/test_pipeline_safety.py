@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 
 from eatraj.cli import main
-from eatraj.outputs import RunWriter, remove_dead_staging
 from eatraj.pipeline import STAGES
 from render.manifest import directory_lock
+from render.outputs import RunWriter, remove_dead_staging
 
 TINY = Path(__file__).resolve().parents[1] / "data" / "configs" / "pipeline_tiny.toml"
 
@@ -162,7 +162,7 @@ def test_a_killed_writers_staging_folder_is_cleaned_by_the_next(tmp_path: Path) 
     code = (
         "import os, signal, sys\n"
         "from pathlib import Path\n"
-        "from eatraj.outputs import RunWriter\n"
+        "from render.outputs import RunWriter\n"
         "with RunWriter(Path(sys.argv[1])) as run:\n"
         "    run.write_text('half.txt', 'partial')\n"
         "    os.kill(os.getpid(), signal.SIGKILL)\n"
@@ -190,8 +190,8 @@ def test_a_killed_writers_staging_folder_is_cleaned_by_the_next(tmp_path: Path) 
 
 HELLO = '''"""Pipeline stage ``hello``: counts the plans (a test of how a stage is added)."""
 
-from eatraj.outputs import RunWriter
 from eatraj.stages import Stage
+from render.outputs import RunWriter
 
 
 def stage(ctx):

@@ -11,10 +11,10 @@ import pytest
 
 from eatraj.cli import main
 from eatraj.config import ConfigError, config_hash, resolve
-from eatraj.outputs import RunWriter
 from envelope.envelope_file import QuadraticEnvelope, envelope_from_dict, load_envelope
 from planner.cw import ClohessyWiltshire
 from planner.model import Model, fd_jacobian
+from render.outputs import RunWriter
 
 
 @dataclass(frozen=True)

@@ -106,8 +106,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run_fit(args: argparse.Namespace) -> int:
     """Handler of ``eatraj envelope fit``: check ``--data`` and ``--out``, fit, write."""
-    from eatraj.outputs import RunWriter, check_out_dir, package_version
+    from eatraj import package_version
     from envelope.fit_dataset import fit_dataset
+    from render.outputs import RunWriter, check_out_dir
 
     cfg = resolve_job(EnvelopeFitConfig, args)
     if cfg.data is None:

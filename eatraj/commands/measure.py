@@ -15,12 +15,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from eatraj import package_version
 from eatraj.config import to_dict
 from eatraj.job_options import add_command, resolve_job
-from eatraj.outputs import RunWriter, package_version
 from perception.options import MeasureConfig
 from perception.shipped import DEFAULT_MODEL
 from render.options import job_config
+from render.outputs import RunWriter
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

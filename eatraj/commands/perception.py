@@ -26,13 +26,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+from eatraj import package_version
 from eatraj.config import config_hash, to_dict
 from eatraj.job_options import add_command, add_group, add_schema_flags, resolve_job
-from eatraj.outputs import RunWriter, package_version
 from eatraj.perception_build import register_build
 from perception.eval_protocol import EvalConfig, eval_line
 from perception.options import TrainConfig
 from perception.shipped import DEFAULT_MODEL
+from render.outputs import RunWriter
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -12,13 +12,13 @@ import importlib
 from pathlib import Path
 from typing import Any
 
-from eatraj import pipeline
+from eatraj import package_version, pipeline
 from eatraj.config import to_dict
-from eatraj.outputs import RunWriter, package_version
 from eatraj.pipeline.context import Context
 from eatraj.pipeline_config import PipelineConfig
 from eatraj.stages import Stage, check_stage_dirs, run_chain
 from render.manifest import directory_lock
+from render.outputs import RunWriter
 from report.pipeline import headline
 
 

@@ -11,10 +11,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from eatraj import package_version
 from eatraj.config import to_dict
-from eatraj.outputs import RunWriter, package_version
 from eatraj.pipeline.context import Context
 from eatraj.stages import Stage
+from render.outputs import RunWriter
 
 DIAGNOSTICS = (
     "coverage_train",

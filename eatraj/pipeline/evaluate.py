@@ -39,13 +39,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from eatraj.outputs import RunWriter
 from eatraj.pipeline.context import Context, Sensor, job_name
 from eatraj.pipeline_config import EvaluateStageConfig
 from eatraj.stages import Stage
 from planner import evaluation
 from planner import evaluation_tables as tables
 from planner.trajectories import read_trajectories
+from render.outputs import RunWriter
 
 
 @dataclass(frozen=True)

@@ -25,13 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from eatraj.outputs import RunWriter
 from eatraj.pipeline.context import Context
 from eatraj.stages import Stage
 from planner.closed_loop import ClosedLoopConfig
 from planner.rendezvous_scenario import RendezvousScenario
 from planner.scvx_settings import SCvxSettings
 from planner.trajectories import write_trajectories
+from render.outputs import RunWriter
 
 
 @dataclass(frozen=True)

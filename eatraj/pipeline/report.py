@@ -11,9 +11,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from eatraj.outputs import RunWriter
 from eatraj.pipeline.context import Context
 from eatraj.stages import MARKER, Stage
+from render.outputs import RunWriter
 from report.pipeline import write_report
 
 

@@ -56,7 +56,7 @@ def resolve_plan(config_cls: type, args: argparse.Namespace, keys: tuple[str, ..
     """The scenario's config: ``args.config`` with the flags ``keys`` over it; ``--out`` is
     checked first (a file there, or no write access, is refused before any planning)."""
     from eatraj.config import resolve
-    from eatraj.outputs import check_out_dir
+    from render.outputs import check_out_dir
 
     keys = (*keys, "figures")
     cfg = resolve(config_cls, args.config, {key: getattr(args, key) for key in keys})

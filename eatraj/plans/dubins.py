@@ -52,8 +52,9 @@ def handle(args: argparse.Namespace) -> int:
     """Resolve the config, run the sweep, write the run directory."""
     import logging
 
+    from eatraj import package_version
     from eatraj.config import to_dict
-    from eatraj.outputs import RunWriter, package_version
+    from render.outputs import RunWriter
 
     cfg = resolve_plan(DubinsPlanConfig, args, ("gamma", "rollouts", "seed"))
     log = logging.getLogger("eatraj.plan.dubins")

@@ -63,9 +63,10 @@ def handle(args: argparse.Namespace) -> int:
     """Resolve the config, plan and evaluate every ``lambda_obs``, write the run directory."""
     import logging
 
+    from eatraj import package_version
     from eatraj.config import to_dict
-    from eatraj.outputs import RunWriter, package_version
     from envelope.envelope_file import file_sha256, load_envelope
+    from render.outputs import RunWriter
 
     log = logging.getLogger("eatraj.plan.rendezvous")
     cfg = resolve_plan(RendezvousPlanConfig, args, ("lambda_obs", "envelope", "rollouts", "seed"))

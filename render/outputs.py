@@ -1,4 +1,5 @@
-"""Run directories: all-or-nothing writing of a command's results.
+"""Run directories: all-or-nothing writing of a command's results (next to the dataset
+directories of :mod:`render.manifest`).
 
 A command opens a :class:`RunWriter` on its ``--out`` directory and writes every result file
 through it. Files go to a hidden staging directory inside ``--out``, ``.staging-<pid>-<random>``;
@@ -18,21 +19,12 @@ import re
 import shutil
 import tempfile
 from collections.abc import Mapping
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from render.manifest import pid_alive
-
-
-def package_version() -> str:
-    """Installed version of the ``eatraj`` distribution."""
-    try:
-        return metadata.version("eatraj")
-    except metadata.PackageNotFoundError:
-        return "0+unknown"
 
 
 def _json_default(value: Any) -> Any:
