@@ -21,12 +21,11 @@ import sys
 import time
 from pathlib import Path
 
-import pandas as pd
-
 import planner.certificate as current
 from envelope.envelope_file import load_envelope
 from planner.cw import ClohessyWiltshire
 from planner.sensors import QuadraticSensor
+from planner.trajectories import read_trajectories
 
 
 def _load(path: str):
@@ -50,15 +49,13 @@ def _time(fn, reps: int = 3) -> tuple[float, object]:
 def main(run_dir: str, envelope: str, dt: str, eps: str, old: str | None = None) -> None:
     model = ClohessyWiltshire(float(dt))
     sensor = QuadraticSensor.from_envelope(load_envelope(Path(envelope)))
-    df = pd.read_parquet(Path(run_dir) / "trajectories.parquet")
+    runs = read_trajectories(Path(run_dir) / "trajectories.parquet")
     e = float(eps)
     modules = [("now", current, {})] + ([("before", _load(old), {"refine": 0})] if old else [])
     print("| run | code | surrogate set-up s | D_lower s | D_lower | surrogate |")
     print("| --- | --- | --- | --- | --- | --- |")
-    for run in sorted(df.run.unique()):
-        sub = df[df.run == run]
-        X = sub[[f"x{i}" for i in range(6)]].to_numpy()
-        U = sub[["u0", "u1", "u2"]].to_numpy()[:-1]
+    for run, traj in enumerate(runs):
+        X, U = traj.X, traj.U
         T = U.shape[0]
         for name, mod, kw in modules:
             t_sur, sur = _time(lambda m=mod, T=T: m.CertificateSurrogate(model, sensor, T, e))

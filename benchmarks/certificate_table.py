@@ -20,28 +20,26 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from envelope.envelope_file import load_envelope
 from planner.certificate import CertificateSurrogate, certified_D_lower
 from planner.cw import ClohessyWiltshire
 from planner.observability import D_lower, optimized_D_O
 from planner.sensors import QuadraticSensor
+from planner.trajectories import read_trajectories
 
 
 def main(run_dir: str, envelope: str, dt: str, eps_list: str) -> None:
     model = ClohessyWiltshire(float(dt))
     sensor = QuadraticSensor.from_envelope(load_envelope(Path(envelope)))
-    df = pd.read_parquet(Path(run_dir) / "trajectories.parquet")
+    runs = read_trajectories(Path(run_dir) / "trajectories.parquet")
     print(
         "| run | eps | D_O | D_lower (cert.) | form, sum theta | surrogate | stacked Eq:Obs_lb2 |"
         " separation | sum theta 2 Lambda | cert. s |"
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for run in sorted(df.run.unique()):
-        sub = df[df.run == run]
-        X = sub[[f"x{i}" for i in range(6)]].to_numpy()
-        U = sub[["u0", "u1", "u2"]].to_numpy()[:-1]
+    for run, traj in enumerate(runs):
+        X, U = traj.X, traj.U
         T = U.shape[0]
         A = np.broadcast_to(model.A, (T, 6, 6))
         for eps in (float(e) for e in eps_list.split(",")):
