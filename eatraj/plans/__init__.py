@@ -1,9 +1,9 @@
 """Scenarios of ``eatraj plan``: each module here defines ``register(subparsers)``.
 
-The scenarios share their command line (:func:`add_plan_arguments`: the swept weight,
+The scenarios share their command line (:func:`add_plan_command`: the swept weight,
 ``--rollouts``, ``--seed``, ``--config``, ``--out``), its checks (:func:`check_plan`) and its
-resolution (:func:`resolve_plan`: the TOML file, the flags over it, ``--out`` checked before any
-planning). Each scenario's config nests the planner's own dataclasses as TOML tables
+resolution (:func:`resolve_plan`: the TOML file, the flags of the config's fields over it, as
+for every command, ``--out`` checked before any planning). Each scenario's config nests the planner's own dataclasses as TOML tables
 (``[scenario]``, ...), which validate themselves.
 """
 
@@ -11,16 +11,32 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
+from eatraj.job_options import add_command, resolve_job
 
-def add_plan_arguments(
-    parser: argparse.ArgumentParser, sweep: str, sweep_help: str, handler: Callable
-) -> None:
-    """Add the flags every scenario has: ``--<sweep>`` (the swept weights, e.g. ``gamma``),
-    ``--rollouts``, ``--seed``, ``--no-figures``, ``--config`` and ``--out``; ``handler`` runs
-    the command."""
+
+def add_plan_command(
+    subparsers: argparse._SubParsersAction,
+    name: str,
+    handler: Callable[[argparse.Namespace], int],
+    summary: str,
+    description: str,
+    sweep: str,
+    sweep_help: str,
+) -> argparse.ArgumentParser:
+    """Add the scenario command ``name`` running ``handler`` (:func:`eatraj.job_options.add_command`
+    with ``--config`` and ``--out``) with the flags every scenario has: ``--<sweep>`` (the swept
+    weights, e.g. ``gamma``), ``--rollouts``, ``--seed`` and ``--no-figures``."""
+    parser = add_command(
+        subparsers,
+        name,
+        handler,
+        summary,
+        description,
+        config="TOML file with these options",
+        out="run directory",
+    )
     flag = "--" + sweep.replace("_", "-")
     parser.add_argument(flag, dest=sweep, type=float, nargs="+", default=None, help=sweep_help)
     parser.add_argument("--rollouts", type=int, default=None, help="Monte Carlo roll-outs per plan")
@@ -32,9 +48,7 @@ def add_plan_arguments(
         default=None,
         help="write no PNG figures (the TOML key figures = false)",
     )
-    parser.add_argument("--config", type=Path, default=None, help="TOML file with these options")
-    parser.add_argument("--out", type=Path, required=True, help="run directory")
-    parser.set_defaults(func=handler)
+    return parser
 
 
 def check_plan(sweep: str, values: list[float], limit: float, rollouts: int, seed: int) -> None:
@@ -52,13 +66,12 @@ def check_plan(sweep: str, values: list[float], limit: float, rollouts: int, see
         raise ValueError(f"seed must be >= 0, got {seed}")
 
 
-def resolve_plan(config_cls: type, args: argparse.Namespace, keys: tuple[str, ...]) -> Any:
-    """The scenario's config: ``args.config`` with the flags ``keys`` over it; ``--out`` is
-    checked first (a file there, or no write access, is refused before any planning)."""
-    from eatraj.config import resolve
+def resolve_plan(config_cls: type, args: argparse.Namespace) -> Any:
+    """The scenario's config: ``args.config`` with the flags of its fields over it
+    (:func:`eatraj.job_options.resolve_job`); ``--out`` is checked before any planning (a file
+    there, or no write access, is refused)."""
     from render.outputs import check_out_dir
 
-    keys = (*keys, "figures")
-    cfg = resolve(config_cls, args.config, {key: getattr(args, key) for key in keys})
+    cfg = resolve_job(config_cls, args)
     check_out_dir(args.out)
     return cfg

@@ -12,7 +12,7 @@ import argparse
 from dataclasses import dataclass, field
 
 from eatraj.limits import MAX_GAMMA
-from eatraj.plans import add_plan_arguments, check_plan, resolve_plan
+from eatraj.plans import add_plan_command, check_plan, resolve_plan
 from planner.dubins_scenario import DubinsScenario
 from planner.trajectories import write_trajectories
 
@@ -38,14 +38,17 @@ class DubinsPlanConfig:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``dubins`` scenario parser."""
-    p = subparsers.add_parser(
+    add_plan_command(
+        subparsers,
         "dubins",
-        help="Dubins car: nominal vs estimation-aware trajectories (BTR) and observer MC",
-        description="Plan the LQ-tracking nominal from (1, 1) to (0, 0) and estimation-aware "
-        "deviations for each exploration bound gamma with the light source at (1, 0), then "
-        "evaluate each plan with a Luenberger-observer Monte Carlo.",
+        handle,
+        "Dubins car: nominal vs estimation-aware trajectories (BTR) and observer MC",
+        "Plan the LQ-tracking nominal from (1, 1) to (0, 0) and estimation-aware deviations for "
+        "each exploration bound gamma with the light source at (1, 0), then evaluate each plan "
+        "with a Luenberger-observer Monte Carlo.",
+        "gamma",
+        "exploration bounds",
     )
-    add_plan_arguments(p, "gamma", "exploration bounds", handle)
 
 
 def handle(args: argparse.Namespace) -> int:
@@ -56,7 +59,7 @@ def handle(args: argparse.Namespace) -> int:
     from eatraj.config import to_dict
     from render.outputs import RunWriter
 
-    cfg = resolve_plan(DubinsPlanConfig, args, ("gamma", "rollouts", "seed"))
+    cfg = resolve_plan(DubinsPlanConfig, args)
     log = logging.getLogger("eatraj.plan.dubins")
 
     from planner.dubins_plan import sweep

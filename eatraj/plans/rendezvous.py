@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from eatraj.limits import MAX_LAMBDA_OBS
-from eatraj.plans import add_plan_arguments, check_plan, resolve_plan
+from eatraj.plans import add_plan_command, check_plan, resolve_plan
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
 from planner.trajectories import write_trajectories
@@ -47,15 +47,18 @@ class RendezvousPlanConfig:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``rendezvous`` scenario parser."""
-    p = subparsers.add_parser(
+    p = add_plan_command(
+        subparsers,
         "rendezvous",
-        help="spacecraft rendezvous: estimation-aware SCvx with a keep-out sphere, observer MC",
-        description="Plan Clohessy-Wiltshire rendezvous trajectories from [7, 20, 10] m to the "
-        "10 m keep-out sphere of the target with SCvx, one per observability weight "
-        "lambda_obs, with the sensor-size envelope of an envelope file (default: Sun along -x), "
-        "then evaluate each plan with a Luenberger-observer Monte Carlo.",
+        handle,
+        "spacecraft rendezvous: estimation-aware SCvx with a keep-out sphere, observer MC",
+        "Plan Clohessy-Wiltshire rendezvous trajectories from [7, 20, 10] m to the 10 m keep-out "
+        "sphere of the target with SCvx, one per observability weight lambda_obs, with the "
+        "sensor-size envelope of an envelope file (default: Sun along -x), then evaluate each "
+        "plan with a Luenberger-observer Monte Carlo.",
+        "lambda_obs",
+        "observability weights",
     )
-    add_plan_arguments(p, "lambda_obs", "observability weights", handle)
     p.add_argument("--envelope", type=Path, default=None, help="envelope JSON file")
 
 
@@ -69,7 +72,7 @@ def handle(args: argparse.Namespace) -> int:
     from render.outputs import RunWriter
 
     log = logging.getLogger("eatraj.plan.rendezvous")
-    cfg = resolve_plan(RendezvousPlanConfig, args, ("lambda_obs", "envelope", "rollouts", "seed"))
+    cfg = resolve_plan(RendezvousPlanConfig, args)
     from planner.evaluation import monte_carlo_frame  # cvxpy, pandas: after the input checks
     from planner.rendezvous import Rendezvous
 
