@@ -5,8 +5,9 @@ model's training data nor its selection used (:func:`check_eval_seeds`; the mode
 both); it must hold at least ``min_well_lit`` well-lit samples (Sun angle below ``lit_deg``,
 :func:`check_test_size`, counted before anything is rendered), and the well-lit group is judged
 against :data:`EVAL_TARGETS` (:func:`eval_targets`). A validation set (``--validation``) may use
-selection seeds and gets no verdict. :func:`eval_line` is the one-line result of an eval summary.
-See docs/perception.md.
+selection seeds and gets no verdict. :func:`eval_summary` and :func:`eval_record` lay out an
+eval run's ``summary.json`` and ``record.json`` (its jobs in :func:`seed_dir`), :func:`eval_line`
+is its one-line result. See docs/perception.md.
 """
 
 from __future__ import annotations
@@ -182,3 +183,79 @@ def eval_line(summary: dict[str, Any], n_rows: int, out: Path) -> str:
         f"{'n/a (validation)' if met is None else 'met' if met else 'not met'} "
         f"-> {Path(out) / 'summary.json'}"
     )
+
+
+def seed_dir(out: Path, seed: int) -> Path:
+    """The measurement job directory of root seed ``seed`` in the eval run ``out``."""
+    return Path(out) / "measurements" / f"seed-{seed}"
+
+
+def eval_record(
+    cfg: EvalConfig,
+    config: dict[str, Any],
+    model: Path,
+    n_rows: int,
+    metrics: dict[str, Any],
+    command: str,
+    validation: bool,
+) -> dict[str, Any]:
+    """``record.json``: the metrics and targets with what produced them, without paths or
+    timings (the layout of ``data/models/*.eval.json``; same command, same bytes). ``config`` is
+    ``cfg`` as a JSON-ready dictionary, ``command`` the command that reproduces the record."""
+    from perception.measure import file_sha256
+
+    return {
+        "protocol": "validation" if validation else "test",
+        **metrics,
+        "targets": eval_targets(metrics["well_lit"], validation),
+        "source": {
+            "command": command,
+            "eval_root_seeds": list(cfg.root_seeds),
+            "rows": n_rows,
+            "n_boot": cfg.n_boot,
+            "level": cfg.level,
+            "model_sha256": file_sha256(model),
+            "scene_sun": config["scene"]["sun"],
+            "pnp": config["pnp"],
+            "detector": config["detector"],
+        },
+    }
+
+
+def eval_summary(
+    cfg: EvalConfig,
+    config: dict[str, Any],
+    version: str,
+    model: Path,
+    info: Any,
+    results: dict[int, Any],
+    out: Path,
+    validation: bool,
+) -> dict[str, Any]:
+    """``summary.json`` of ``perception eval`` without the metrics: the version, the options
+    (``config``: ``cfg`` as a JSON-ready dictionary), the model and its provenance (``info``),
+    and the eval set (``results``: root seed -> :class:`render.job.JobResult` of its job under
+    ``out``)."""
+    from perception.provenance import model_provenance
+
+    return {
+        "version": version,
+        "protocol": "validation" if validation else "test",
+        "config": config,
+        "model": str(model),
+        "model_provenance": model_provenance(info),
+        "eval_set": {
+            "root_seeds": list(cfg.root_seeds),
+            "rows": sum(r.n_rows for r in results.values()),
+            "expected_well_lit": expected_well_lit(cfg)[0],
+            "seeds": {
+                str(s): {
+                    "dir": str(seed_dir(out, s)),
+                    "rows": r.n_rows,
+                    "manifest_hash": r.manifest.get("job_hash"),
+                    "seconds": r.seconds,
+                }
+                for s, r in results.items()
+            },
+        },
+    }

@@ -30,7 +30,7 @@ from eatraj import package_version
 from eatraj.config import config_hash, to_dict
 from eatraj.job_options import add_command, add_group, add_schema_flags, resolve_job
 from eatraj.perception_build import register_build
-from perception.eval_protocol import EvalConfig, eval_line
+from perception.eval_protocol import EvalConfig, eval_line, eval_record, eval_summary, seed_dir
 from perception.options import TrainConfig
 from perception.shipped import DEFAULT_MODEL
 from render.outputs import RunWriter
@@ -195,66 +195,6 @@ def _eval_command(args: argparse.Namespace) -> str:
     return shlex.join([*argv, "--out", "DIR"])
 
 
-def _eval_record(
-    args: argparse.Namespace, cfg: EvalConfig, model: Path, n_rows: int, metrics: dict
-) -> dict[str, Any]:
-    """``record.json``: the metrics and targets with what produced them, without paths or
-    timings (the layout of ``data/models/*.eval.json``; same command, same bytes)."""
-    from perception.eval_protocol import eval_targets
-    from perception.measure import file_sha256
-
-    return {
-        "protocol": "validation" if args.validation else "test",
-        **metrics,
-        "targets": eval_targets(metrics["well_lit"], args.validation),
-        "source": {
-            "command": _eval_command(args),
-            "eval_root_seeds": list(cfg.root_seeds),
-            "rows": n_rows,
-            "n_boot": cfg.n_boot,
-            "level": cfg.level,
-            "model_sha256": file_sha256(model),
-            "scene_sun": to_dict(cfg.scene.sun),
-            "pnp": to_dict(cfg.pnp),
-            "detector": to_dict(cfg.detector),
-        },
-    }
-
-
-def _eval_summary(
-    args: argparse.Namespace, cfg: EvalConfig, model: Path, info: Any, results: dict[int, Any]
-) -> dict[str, Any]:
-    """``summary.json`` of ``perception eval`` without the metrics: model and eval set."""
-    from perception.eval_protocol import expected_well_lit
-    from perception.provenance import model_provenance
-
-    return {
-        "version": package_version(),
-        "protocol": "validation" if args.validation else "test",
-        "config": to_dict(cfg),
-        "model": str(model),
-        "model_provenance": model_provenance(info),
-        "eval_set": {
-            "root_seeds": list(cfg.root_seeds),
-            "rows": sum(r.n_rows for r in results.values()),
-            "expected_well_lit": expected_well_lit(cfg)[0],
-            "seeds": {
-                str(s): {
-                    "dir": str(_seed_dir(args.out, s)),
-                    "rows": r.n_rows,
-                    "manifest_hash": r.manifest.get("job_hash"),
-                    "seconds": r.seconds,
-                }
-                for s, r in results.items()
-            },
-        },
-    }
-
-
-def _seed_dir(out: Path, seed: int) -> Path:
-    return Path(out) / "measurements" / f"seed-{seed}"
-
-
 def _measure_seeds(cfg: EvalConfig, model: Path, out: Path) -> tuple[dict[int, Any], Any]:
     """The measurement job of every root seed (``out/measurements/seed-S``): their results and
     the pooled rows (column ``root_seed`` added)."""
@@ -269,8 +209,8 @@ def _measure_seeds(cfg: EvalConfig, model: Path, out: Path) -> tuple[dict[int, A
     for seed in cfg.root_seeds:
         spec = grid_spec(cfg, seed)
         config = base | {"root_seed": seed}
-        results[seed] = measure_job(cfg, spec, _seed_dir(out, seed), model, config=config)
-        frames.append(read_rows(_seed_dir(out, seed)).assign(root_seed=seed))
+        results[seed] = measure_job(cfg, spec, seed_dir(out, seed), model, config=config)
+        frames.append(read_rows(seed_dir(out, seed)).assign(root_seed=seed))
     return results, pd.concat(frames, ignore_index=True)
 
 
@@ -299,11 +239,16 @@ def eval_handler(args: argparse.Namespace) -> int:
         level=cfg.level,
     )
     targets = {"targets": eval_targets(metrics["well_lit"], args.validation)}
-    summary = _eval_summary(args, cfg, model, info, results) | metrics | targets
+    config = to_dict(cfg)
+    version = package_version()
+    run_set = eval_summary(cfg, config, version, model, info, results, args.out, args.validation)
+    summary = run_set | metrics | targets
+    command = _eval_command(args)
     with RunWriter(args.out) as run:
         errors_figure(rows, (cfg.lit_deg, cfg.dark_deg), run.path("errors.png"))
         run.write_json("summary.json", summary)
-        run.write_json("record.json", _eval_record(args, cfg, model, len(rows), metrics))
+        record = eval_record(cfg, config, model, len(rows), metrics, command, args.validation)
+        run.write_json("record.json", record)
     print(eval_line(summary, len(rows), args.out))
     return 0
 
