@@ -404,3 +404,31 @@ def train(
         _save_checkpoint(ckpt, net, opt, epoch + 1, history, config_digest)
     net.eval()
     return net.cpu(), history
+
+
+def training_summary(
+    config: dict[str, Any],
+    version: str,
+    net: KeypointNet,
+    data: KeypointData,
+    history: list[dict[str, Any]],
+    provenance: dict[str, Any],
+    seconds: float,
+) -> dict[str, Any]:
+    """``summary.json`` of a training run: the options (``config``, a JSON-ready dictionary),
+    the network's size, the dataset (as ``provenance`` records it), every epoch's ``history``
+    with the last held-out keypoint errors, and the ``seconds`` of this run."""
+    return {
+        "version": version,
+        "config": config,
+        "architecture": ARCHITECTURE,
+        "parameters": sum(p.numel() for p in net.parameters()),
+        "dataset": provenance["dataset"],
+        "dataset_manifest_hash": data.manifest_hash,
+        "dataset_rows": len(data.images),
+        "epochs": len(history),
+        "holdout_median_px": history[-1]["holdout_median_px"],
+        "holdout_p90_px": history[-1]["holdout_p90_px"],
+        "history": history,
+        "seconds_this_run": seconds,
+    }

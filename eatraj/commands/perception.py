@@ -127,7 +127,7 @@ def train_handler(args: argparse.Namespace) -> int:
     from perception.figures import training_figure
     from perception.network import ARCHITECTURE
     from perception.provenance import training_provenance
-    from perception.train import train
+    from perception.train import train, training_summary
     from perception.weights import ModelInfo, save_weights
 
     cfg = resolve_job(TrainConfig, args)
@@ -155,23 +155,11 @@ def train_handler(args: argparse.Namespace) -> int:
     with RunWriter(args.out) as run:
         save_weights(run.path("model.safetensors"), net, info)
         training_figure(history, run.path("training.png"))
-        run.write_json(
-            "summary.json",
-            {
-                "version": package_version(),
-                "config": to_dict(cfg),
-                "architecture": ARCHITECTURE,
-                "parameters": sum(p.numel() for p in net.parameters()),
-                "dataset": provenance["dataset"],
-                "dataset_manifest_hash": data.manifest_hash,
-                "dataset_rows": len(data.images),
-                "epochs": len(history),
-                "holdout_median_px": history[-1]["holdout_median_px"],
-                "holdout_p90_px": history[-1]["holdout_p90_px"],
-                "history": history,
-                "seconds_this_run": time.perf_counter() - start,
-            },
+        seconds = time.perf_counter() - start
+        summary = training_summary(
+            to_dict(cfg), package_version(), net, data, history, provenance, seconds
         )
+        run.write_json("summary.json", summary)
     last = history[-1]
     print(
         f"trained {len(history)} epochs: held-out keypoint error median "
