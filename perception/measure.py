@@ -190,3 +190,32 @@ def measure_job(cfg: Any, spec: JobSpec, out: Path, model: Path, **job: Any) -> 
 
     parts = (cfg.scene, cfg.pnp, cfg.detector)
     return run_measurement(spec, out, model, *parts, **run_options(cfg), **job)
+
+
+def measurement_summary(
+    config: dict[str, Any],
+    version: str,
+    model: Path,
+    result: JobResult,
+    states: pd.DataFrame,
+    metrics: dict[str, Any],
+) -> dict[str, Any]:
+    """``summary.json`` of a measurement dataset: the options (``config``, a JSON-ready
+    dictionary), the model, the job's size, hash and time, the acceptance over the per-state
+    statistics ``states`` (:func:`perception.evaluate.per_state`) and the error ``metrics``
+    (:func:`perception.evaluate.scene_metrics`)."""
+    return {
+        "version": version,
+        "config": config,
+        "model": str(model),
+        "rows": result.n_rows,
+        "states": int(len(states)),
+        "manifest_hash": result.manifest.get("job_hash"),
+        "seconds": result.seconds,
+        "acceptance_per_state": {
+            "min": float(states["acceptance"].min()),
+            "median": float(states["acceptance"].median()),
+            "states_all_rejected": int((states["acceptance"] == 0).sum()),
+        },
+        **metrics,
+    }

@@ -44,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def handler(args: argparse.Namespace) -> int:
     """Resolve the config, check the model, run (or resume) the job, summarise it."""
     from perception.evaluate import per_state, scene_metrics
-    from perception.measure import measure_job
+    from perception.measure import measure_job, measurement_summary
     from render.job import grid_spec, read_rows
 
     cfg = resolve_job(MeasureConfig, args)
@@ -63,24 +63,10 @@ def handler(args: argparse.Namespace) -> int:
     states = per_state(rows)
     with RunWriter(args.out) as run:
         states.reset_index().to_parquet(run.path("per_state.parquet"), index=False)
-        run.write_json(
-            "summary.json",
-            {
-                "version": package_version(),
-                "config": to_dict(cfg),
-                "model": str(model),
-                "rows": result.n_rows,
-                "states": int(len(states)),
-                "manifest_hash": result.manifest.get("job_hash"),
-                "seconds": result.seconds,
-                "acceptance_per_state": {
-                    "min": float(states["acceptance"].min()),
-                    "median": float(states["acceptance"].median()),
-                    "states_all_rejected": int((states["acceptance"] == 0).sum()),
-                },
-                **metrics,
-            },
+        summary = measurement_summary(
+            to_dict(cfg), package_version(), model, result, states, metrics
         )
+        run.write_json("summary.json", summary)
     print(
         f"{result.n_rows} samples over {len(states)} states ({result.shards_written} shards "
         f"written now), acceptance {metrics['all']['acceptance']:.3f} -> {args.out}"
