@@ -2,14 +2,17 @@
 
 The plans, envelope and scenario of a default pipeline run directory (``--run``; its
 ``plan/trajectories.parquet`` and ``envelope/envelope.json``) are flown in closed loop
-(:mod:`planner.closed_loop`, the default ``[evaluate.loop]``) with envelope measurements (a), for
+(:mod:`planner.closed_loop`, the default ``[evaluate.loop]``; with the plan stage's
+``keepout_delta``, the replans' chance margin has its calibrated sensor error model from the
+run's measure dataset and starts from the loop's predicted state at the replanning node,
+:func:`planner.margin.loop_start`) with envelope measurements (a), for
 the ``lambda_obs`` of ``--lambdas``, without replanning and with replanning every ``N`` nodes for
 each ``N`` of ``--intervals``. Every configuration of a seed shares the disturbance and
 measurement draws (common random numbers), so each effect is a paired difference per roll-out
 with its standard error. ``N`` is chosen on ``--validation-seed`` (the smallest mean terminal
 position error over the plans) and reported on ``--test-seed``. Usage::
 
-    .venv/bin/python benchmarks/bench_replan.py --run data/runs/h16/default
+    .venv/bin/python benchmarks/bench_replan.py --run data/runs/h24b/seed2
 """
 
 from __future__ import annotations
@@ -22,9 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from eatraj.pipeline.plan import sensor_error_of
 from eatraj.pipeline_config import PipelineConfig
 from envelope.envelope_file import load_envelope
-from planner.closed_loop import ClosedLoopConfig, EnvelopeMeasure, Flight, fly, replan_cost
+from planner.closed_loop import EnvelopeMeasure, Flight, fly, replan_cost
 from planner.cw import ClohessyWiltshire
 from planner.replan import Replanner
 from planner.sensors import QuadraticSensor
@@ -117,11 +121,19 @@ def main() -> None:
     runs = [(k, r) for k, r in enumerate(every) if r.labels["lambda_obs"] in args.lambdas]
     model = ClohessyWiltshire(scenario.dt, scenario.mean_motion)
     sensor = QuadraticSensor.from_envelope(env)
-    loop = ClosedLoopConfig()
-    replanner = Replanner(scenario, env, settings=cfg.plan.scvx, loop=loop)
+    loop = cfg.evaluate.loop
+    options: dict = {"settings": cfg.plan.scvx, "loop": loop}
+    if scenario.keepout_delta is not None:  # the plan stage's calibrated error model
+        measure = json.loads((args.run / "measure" / "stage.json").read_text())["summary"]
+        error = sensor_error_of(args.run / measure["dataset"], env, loop.min_Lambda)
+        if error.summary() != plan_summary["sensor_error"]:
+            raise SystemExit(f"sensor error {error.summary()} is not the plan stage's")
+        options["sensor_error"] = error
+    replanner = Replanner(scenario, env, **options)
     print(
-        f"run {args.run}, scenario keepout_delta {scenario.keepout_delta}, {args.rollouts} "
-        f"roll-outs per plan, envelope measurements (a)"
+        f"run {args.run}, scenario keepout_delta {scenario.keepout_delta}, sensor error "
+        f"{plan_summary.get('sensor_error')}, {args.rollouts} roll-outs per plan, envelope "
+        f"measurements (a)"
     )
     start = time.perf_counter()
     nodes = sorted({t for N in args.intervals for t in range(N, scenario.nodes - 2, N)})

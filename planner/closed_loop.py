@@ -70,13 +70,14 @@ ESTIMATORS = ("kalman", "luenberger")
 
 class Replan(Protocol):
     """A replanning policy (:class:`planner.replan.ReplanPolicy`): every ``interval`` nodes
-    ``(t, xhat: [R, 6], X: [R, T-t+1, 6], U: [R, T-t, 3])`` -> the nominals' new rest and one
-    record per roll-out (``seconds``, ``iterations``, ``converged``, ``adopted``)."""
+    ``(t, xhat: [R, 6], Xnom: [R, T+1, 6], Unom: [R, T, 3])`` (the nominals flown so far and
+    their rest) -> the nominals' new rest ``[R, T-t+1, 6]``, ``[R, T-t, 3]`` and one record per
+    roll-out (``seconds``, ``iterations``, ``converged``, ``adopted``)."""
 
     interval: int
 
     def __call__(
-        self, t: int, xhat: np.ndarray, X: np.ndarray, U: np.ndarray
+        self, t: int, xhat: np.ndarray, Xnom: np.ndarray, Unom: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]]]: ...
 
 
@@ -327,7 +328,7 @@ class Flight:
         if t == self.T:
             return
         if self.replan is not None and t % self.replan.interval == 0 and 0 < t <= self.T - 2:
-            X, U, records = self.replan(t, self.est.xhat, self.Xnom[:, t:], self.Unom[:, t:])
+            X, U, records = self.replan(t, self.est.xhat, self.Xnom, self.Unom)
             self.Xnom[:, t:], self.Unom[:, t:] = X, U
             self.replans.extend(records)
         m, dr = self.model, self.draws

@@ -52,6 +52,24 @@ the nodes of its two steps, ``max(s_{t-1}, s_t, s_{t+1})``, so that a step's int
 the larger of its end points' dispersions; SCvx adds the nominal inter-sample margin of
 :mod:`planner.keepout`.
 
+Replans (:mod:`planner.replan`). A replan at node ``t`` re-solves the nodes ``t..T`` (renumbered
+``0..T-t``) from the estimate ``xhat_t`` after the correction with ``y_t``. Its margin continues
+this recursion rather than restarting it from ``P0`` (:class:`LoopStart`, :func:`loop_start`):
+node 0 starts from the state after the correction at ``t`` predicted along the nominal the
+roll-out has flown (``J = cov [dx_t, e_t]``, the filter's ``P_t``, the mean of the biases
+``b_s``, ``s <= t``) and is not corrected again; the LQR gains are the tail of the ``T``-step
+recursion (:mod:`planner.replan`) and Boole's allocation stays ``delta / (T + 1)`` per node.
+The prediction rather than the estimate's conditioning or the roll-out's own filter
+covariance ``P_t^r``: conditioned on ``xhat_t``, the truth's deviation from the new nominal
+(which starts at ``xhat_t``) is exactly ``-e_t``, covariance ``[[E, -E], [-E, E]]``, ``E =
+cov(e_t)``; for a consistent filter (its error orthogonal to its estimate) the prediction's
+``J`` is that plus ``blockdiag(V, 0)``, ``V = cov(xhat_t - xbar_t)``, so its margin is the
+larger (conservative) and time consistent: a replan that learns nothing (``xhat_t = xbar_t``)
+has the plan's margin on the nodes ``t..T`` and returns the rest of the plan (test), where the
+conditioned margin would shrink by ``V``'s part at every replan, new information or not.
+``P_t^r`` is the filter's belief under its ball model ``r_t``: it has neither the sensor's
+calibrated noise (``J``'s error block has) nor the tracking deviation.
+
 Approximations, and when they are conservative:
 
 * Boole over all ``T + 1`` nodes ignores the strong correlation of ``dp_t`` from node to node;
@@ -72,7 +90,8 @@ Approximations, and when they are conservative:
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.stats import norm
@@ -110,26 +129,44 @@ def _normals(X: np.ndarray) -> np.ndarray:
     return P / np.maximum(np.linalg.norm(P, axis=-1, keepdims=True), 1e-300)
 
 
-def closed_loop_response(
+@dataclass(frozen=True)
+class LoopStart:
+    """The recursion's state at a replanning node ``t``, after the correction with ``y_t``: the
+    start of the margin of a replan from ``xhat_t`` (:mod:`planner.replan`; module docstring,
+    "Replans").
+
+    Attributes
+    ----------
+    J : ``[2n, 2n]`` the covariance of ``[dx_t, e_t]`` (deviation from the nominal, posterior
+        estimation error).
+    P : ``[n, n]`` the filter's own covariance (its gains from ``t`` on).
+    mean : ``[2n]`` the mean of ``[dx_t, e_t]`` per unit ``beta`` of the quasi-static bias
+        (``sum_{s <= t} D_{t,s} n_s Lambda_s``).
+    nodes : ``T + 1`` of the whole plan (Boole's per-node allocation ``delta / (T + 1)``).
+    """
+
+    J: np.ndarray
+    P: np.ndarray
+    mean: np.ndarray
+    nodes: int
+
+
+def _recursion(
     model: ClohessyWiltshire,
     sensor: Sensor,
     X: np.ndarray,
     U: np.ndarray,
     cfg: ClosedLoopConfig,
-    error: RadialError = BALL,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Dispersion and bias response of the true position about the plan.
+    error: RadialError,
+    start: LoopStart | None,
+) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """The recursions of the module docstring along ``X: [T+1, 6]``, ``U: [T, 3]``: per node
+    ``t``, after its correction, ``(t, J, P, D, mean)`` with ``J: [2n, 2n]`` the covariance of
+    ``[dx_t, e_t]``, ``P: [n, n]`` the filter's, ``D: [2n, 3 (T+1)]`` the response to the
+    biases ``b_s`` of its nodes and ``mean: [2n]`` that to ``b_s = n_s Lambda_s`` of every node
+    so far (``start``'s nodes included).
 
-    ``X: [T+1, 6]``, ``U: [T, 3]``; the recursions of the module docstring (Kalman estimator)
-    with the measurement noise ``cov(eps_t)`` of ``error`` (:mod:`planner.sensor_error`) and the
-    filter's own ``r_t`` for its gains.
-
-    Returns
-    -------
-    Sigma : ``[T+1, 3, 3]`` (m^2), the covariance of ``p_t - pbar_t``.
-    G : ``[T+1, T+1]``, ``G[t, s] = n_t' (d p_t / d b_s) n_s``: the normal displacement at node
-        ``t`` per metre of radial measurement bias at node ``s`` (zero for ``s > t``).
-    """
+    From ``start`` node 0 is the replanning node: its correction is ``start``'s, not redone."""
     if cfg.estimator != "kalman":
         raise ValueError("keepout_delta needs the Kalman estimator (estimator = 'kalman')")
     T, n = U.shape[0], model.n
@@ -142,35 +179,109 @@ def closed_loop_response(
     r = ball_covariance(Lam)  # the filter's model, [T+1]
     normals = _normals(X)
     R_eps = error.covariance(Lam, normals)  # the sensor's noise, [T+1, 3, 3]
-    P0 = dist.P0_array
-    P = P0.copy()  # filter's predicted covariance
-    J = np.block([[P0, -P0], [-P0, P0]])  # cov [dx, e^-]
+    if start is None:
+        P0 = dist.P0_array
+        P = P0.copy()  # filter's predicted covariance
+        J = np.block([[P0, -P0], [-P0, P0]])  # cov [dx, e^-]
+        mean = np.zeros(2 * n)
+    else:
+        J, P, mean = start.J.copy(), start.P.copy(), start.mean.copy()
     D = np.zeros((2 * n, 3 * (T + 1)))  # d [dx, e^-] / d [b_0 .. b_T]
     Id = np.eye(n)
     Gv = np.vstack([B, -B])
-    Sigma = np.empty((T + 1, 3, 3))
-    G = np.empty((T + 1, T + 1))
     for t in range(T + 1):
-        S = C @ P @ C.T + r[t] * np.eye(C.shape[0])
-        L = np.linalg.solve(S, C @ P).T  # [n, p]
-        IKC = Id - L @ C
-        M = np.block([[Id, np.zeros((n, n))], [np.zeros((n, n)), IKC]])
-        J = M @ J @ M.T
-        J[n:, n:] += L @ R_eps[t] @ L.T
-        D = M @ D
-        D[n:, 3 * t : 3 * t + 3] += L
-        P = IKC @ P @ IKC.T + r[t] * (L @ L.T)
-        Sigma[t] = J[:3, :3]
-        G[t] = np.einsum("i,isj,sj->s", normals[t], D[:3].reshape(3, T + 1, 3), normals)
+        if start is None or t > 0:
+            S = C @ P @ C.T + r[t] * np.eye(C.shape[0])
+            L = np.linalg.solve(S, C @ P).T  # [n, p]
+            IKC = Id - L @ C
+            M = np.block([[Id, np.zeros((n, n))], [np.zeros((n, n)), IKC]])
+            J = M @ J @ M.T
+            J[n:, n:] += L @ R_eps[t] @ L.T
+            D = M @ D
+            D[n:, 3 * t : 3 * t + 3] += L
+            mean = M @ mean
+            mean[n:] += L @ (normals[t] * Lam[t])
+            P = IKC @ P @ IKC.T + r[t] * (L @ L.T)
+        yield t, J, P, D, mean
         if t == T:
             break
         BK = B @ K[t]
         F = np.block([[A - BK, -BK], [np.zeros((n, n)), A]])
         J = F @ J @ F.T + Gv @ W_eta[t] @ Gv.T
         D = F @ D
+        mean = F @ mean
         P = A @ P @ A.T + B @ W_eta[t] @ B.T
         J, P = 0.5 * (J + J.T), 0.5 * (P + P.T)
-    return Sigma, G
+
+
+def loop_start(
+    model: ClohessyWiltshire,
+    sensor: Sensor,
+    X: np.ndarray,
+    U: np.ndarray,
+    cfg: ClosedLoopConfig,
+    t: int,
+    error: RadialError = BALL,
+) -> LoopStart:
+    """The predicted state at node ``t`` (after its correction) of the recursion along the
+    nominal a roll-out has flown, ``X: [T+1, 6]``, ``U: [T, 3]`` (the whole horizon: the LQR
+    gains are those of ``T``): the margin's start of a replan at ``t``."""
+    if not 0 <= t <= U.shape[0]:
+        raise ValueError(f"replanning node {t} outside 0..{U.shape[0]}")
+    for s, J, P, _, mean in _recursion(model, sensor, X, U, cfg, error, None):
+        if s == t:
+            return LoopStart(J.copy(), P.copy(), mean.copy(), X.shape[0])
+    raise AssertionError("unreachable")
+
+
+def _response(
+    model: ClohessyWiltshire,
+    sensor: Sensor,
+    X: np.ndarray,
+    U: np.ndarray,
+    cfg: ClosedLoopConfig,
+    error: RadialError,
+    start: LoopStart | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`closed_loop_response` and ``mu: [T+1]``, ``n_t'`` times the position's mean per
+    unit ``beta`` of all the biases ``b_s = n_s Lambda_s`` so far, ``start.mean``'s included
+    (without ``start`` it is ``G @ Lambda``)."""
+    T = U.shape[0]
+    normals = _normals(X)
+    Sigma = np.empty((T + 1, 3, 3))
+    G = np.empty((T + 1, T + 1))
+    mu = np.empty(T + 1)
+    for t, J, _, D, mean in _recursion(model, sensor, X, U, cfg, error, start):
+        Sigma[t] = J[:3, :3]
+        G[t] = np.einsum("i,isj,sj->s", normals[t], D[:3].reshape(3, T + 1, 3), normals)
+        mu[t] = normals[t] @ mean[:3]
+    return Sigma, G, mu
+
+
+def closed_loop_response(
+    model: ClohessyWiltshire,
+    sensor: Sensor,
+    X: np.ndarray,
+    U: np.ndarray,
+    cfg: ClosedLoopConfig,
+    error: RadialError = BALL,
+    start: LoopStart | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Dispersion and bias response of the true position about the plan.
+
+    ``X: [T+1, 6]``, ``U: [T, 3]``; the recursions of the module docstring (Kalman estimator)
+    with the measurement noise ``cov(eps_t)`` of ``error`` (:mod:`planner.sensor_error`) and the
+    filter's own ``r_t`` for its gains; from node 0 with ``P0``, or from a replan's ``start``
+    (:class:`LoopStart`, module docstring "Replans").
+
+    Returns
+    -------
+    Sigma : ``[T+1, 3, 3]`` (m^2), the covariance of ``p_t - pbar_t``.
+    G : ``[T+1, T+1]``, ``G[t, s] = n_t' (d p_t / d b_s) n_s``: the normal displacement at node
+        ``t`` per metre of radial measurement bias at node ``s`` (zero for ``s > t``, and for
+        ``s = 0`` from a ``start``: its bias is in ``start.mean``).
+    """
+    return _response(model, sensor, X, U, cfg, error, start)[:2]
 
 
 def closed_loop_dispersion(
@@ -180,9 +291,10 @@ def closed_loop_dispersion(
     U: np.ndarray,
     cfg: ClosedLoopConfig,
     error: RadialError = BALL,
+    start: LoopStart | None = None,
 ) -> np.ndarray:
     """``Sigma: [T+1, 3, 3]`` (m^2) of :func:`closed_loop_response`."""
-    return closed_loop_response(model, sensor, X, U, cfg, error)[0]
+    return closed_loop_response(model, sensor, X, U, cfg, error, start)[0]
 
 
 def _neighbour_max(s: np.ndarray) -> np.ndarray:
@@ -202,16 +314,19 @@ def margin_terms(
     cfg: ClosedLoopConfig,
     delta: float,
     error: RadialError = BALL,
+    start: LoopStart | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The two parts of the margin (m), each ``[T+1]``: the dispersion part ``Phi^-1(1 - delta /
     (T+1)) s_t`` and the bias part ``c_b |sum_s G[t, s] Lambda_s|`` (a radial bias ``beta
     Lambda_s n_s`` with one ``|beta| <= c_b`` over the loop's memory), each with the between-node
-    rule of the module docstring (neighbouring nodes' largest)."""
-    z = node_quantile(delta, X.shape[0])
-    Sigma, G = closed_loop_response(model, sensor, X, U, cfg, error)
+    rule of the module docstring (neighbouring nodes' largest). From a replan's ``start``
+    (:class:`LoopStart`) the quantile is the whole plan's (``T + 1 = start.nodes``) and the bias
+    part adds the response to the biases before the replan (``start.mean``)."""
+    z = node_quantile(delta, X.shape[0] if start is None else start.nodes)
+    Sigma, G, mu = _response(model, sensor, X, U, cfg, error, start)
     s = chance_margin(Sigma, _normals(X), 1.0)
     Lam = np.maximum(sensor.size(X), cfg.min_Lambda)
-    bias = error.bias * np.abs(G @ Lam)
+    bias = error.bias * np.abs(G @ Lam if start is None else mu)
     return z * _neighbour_max(s), _neighbour_max(bias)
 
 
@@ -223,9 +338,10 @@ def keepout_margin(
     cfg: ClosedLoopConfig,
     delta: float,
     error: RadialError = BALL,
+    start: LoopStart | None = None,
 ) -> np.ndarray:
     """Per-node margin ``m_t`` (m), ``[T+1]``: the sum of :func:`margin_terms`."""
-    dispersion, bias = margin_terms(model, sensor, X, U, cfg, delta, error)
+    dispersion, bias = margin_terms(model, sensor, X, U, cfg, delta, error, start)
     return dispersion + bias
 
 
@@ -236,12 +352,15 @@ def chance_tightening(
     cfg: ClosedLoopConfig,
     delta: float,
     error: RadialError = BALL,
+    start: Callable[[], LoopStart | None] = lambda: None,
 ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """``(X, U) -> [T+1, 1]``: :func:`keepout_margin` over ``d`` (the dimensionless margin of
-    :func:`planner.keepout.keepout_constraint`)."""
+    :func:`planner.keepout.keepout_constraint`), from the :class:`LoopStart` that ``start()``
+    returns at the call (a replan's; ``None``: ``P0`` at node 0)."""
     check_delta(delta)
 
     def tighten(X: np.ndarray, U: np.ndarray) -> np.ndarray:
-        return (keepout_margin(model, sensor, X, U, cfg, delta, error) / radius)[:, None]
+        m = keepout_margin(model, sensor, X, U, cfg, delta, error, start())
+        return (m / radius)[:, None]
 
     return tighten

@@ -75,7 +75,7 @@ from planner.certificate import CertificateSurrogate, certified_D_lower
 from planner.closed_loop import ClosedLoopConfig
 from planner.cw import ClohessyWiltshire
 from planner.keepout import intersample_margin, intersample_tightening, keepout_constraint
-from planner.margin import chance_tightening, keepout_margin
+from planner.margin import LoopStart, chance_tightening, keepout_margin
 from planner.observability import (
     D_lower,
     observability_factors,
@@ -260,6 +260,9 @@ class Rendezvous:
         (:func:`planner.scvx.free_start`).
     sensor_error : the sensor's error model for the chance margin
         (:class:`planner.sensor_error.RadialError`; default the envelope's ball noise).
+
+    Attribute ``loop_start``: ``None`` (the margin's recursion starts from ``P0`` at node 0), or a
+    replan's :class:`planner.margin.LoopStart`, set by :mod:`planner.replan` before each solve.
     """
 
     def __init__(
@@ -293,6 +296,7 @@ class Rendezvous:
         self.loop = ClosedLoopConfig() if loop is None else loop
         self.sensor_error = sensor_error
         self.free_start = free_start
+        self.loop_start: LoopStart | None = None  # a replan's margin start (planner.replan)
         self.solver = self._make_solver(self._cost_cvx)
         self._task_solver: SCvx | None = None
 
@@ -310,6 +314,7 @@ class Rendezvous:
                 self.loop,
                 sc.keepout_delta,
                 self.sensor_error,
+                lambda: self.loop_start,
             )
         keepout = keepout_constraint(
             sc.keepout_radius, tighten if sc.keepout_between_nodes else None, chance
@@ -460,7 +465,9 @@ class Rendezvous:
         delta = self.scenario.keepout_delta
         if delta is None:
             return None
-        return keepout_margin(self.model, self.sensor, X, U, self.loop, delta, self.sensor_error)
+        return keepout_margin(
+            self.model, self.sensor, X, U, self.loop, delta, self.sensor_error, self.loop_start
+        )
 
     def evaluate(self, plan: RendezvousPlan, rollouts: int, seed: int, run_index: int) -> None:
         """Observer Monte Carlo along ``plan`` (:func:`planner.observer.monte_carlo`, stored in

@@ -20,6 +20,15 @@ keep-out sphere (its between-node margin, and the chance margin where the scenar
   the sphere for most of the approach, and the estimate is off by centimetres): the keep-out is
   imposed from node 1 on (``Rendezvous(free_start=True)``, :func:`planner.scvx.free_start`);
   otherwise the row of node 0 keeps a slack no input can remove and SCvx never certifies.
+* Chance margin (``keepout_delta``). The replan's margin continues the plan's recursion of
+  :mod:`planner.margin` instead of restarting it from ``P0`` at ``t``: its start
+  (:meth:`Replanner.start`, :func:`planner.margin.loop_start`) is the state after the correction
+  at ``t`` predicted along the nominal the roll-out has flown (the covariance of the deviation
+  and the estimation error, the filter's covariance, the response to the biases so far), with
+  Boole's allocation of the whole plan (planner.margin, "Replans", for why the prediction). A
+  replan from the plan's own node with no error so has the plan's margin from ``t + 1`` on and
+  returns the rest of the plan (test; restarted from ``P0`` the default plans' inputs moved by
+  up to 0.16 m/s^2). The sensor error model is the ``sensor_error`` option, the plan stage's.
 * Objective. The task cost is a sum over nodes, so with no disturbance and a perfect sensor a
   ``lambda_obs = 0`` replan returns the rest of the plan (to SCvx's tolerance, test). The
   observability bound is not: ``D_lower`` of the remaining horizon from ``xhat_t`` is another
@@ -46,6 +55,7 @@ import numpy as np
 
 from envelope.envelope_file import QuadraticEnvelope
 from planner.closed_loop import check_replan_interval
+from planner.margin import LoopStart, loop_start
 from planner.rendezvous import Rendezvous
 from planner.rendezvous_scenario import RendezvousScenario, scales
 
@@ -83,11 +93,27 @@ class Replanner:
             self._problems[t] = Rendezvous(sc, self.envelope, free_start=True, **self.options)
         return self._problems[t]
 
+    def start(self, t: int, X: np.ndarray, U: np.ndarray) -> LoopStart | None:
+        """The chance margin's start at node ``t`` (:func:`planner.margin.loop_start`) along the
+        nominal a roll-out has flown, ``X: [T+1, 6]``, ``U: [T, 3]``; ``None`` without
+        ``keepout_delta``."""
+        if self.scenario.keepout_delta is None:
+            return None
+        p = self.problem(t)
+        return loop_start(p.model, p.sensor, X, U, p.loop, t, p.sensor_error)
+
     def resolve(
-        self, t: int, lambda_obs: float, x0: np.ndarray, X: np.ndarray, U: np.ndarray
+        self,
+        t: int,
+        lambda_obs: float,
+        x0: np.ndarray,
+        X: np.ndarray,
+        U: np.ndarray,
+        start: LoopStart | None = None,
     ) -> tuple[np.ndarray | None, np.ndarray | None, dict[str, Any]]:
         """One replan at node ``t`` from ``x0: [6]``, warm-started from ``X: [T-t+1, 6]``,
-        ``U: [T-t, 3]``.
+        ``U: [T-t, 3]``, its chance margin from ``start`` (:meth:`start`; ``None``: from ``P0``
+        at ``t``, as a fresh plan).
 
         Returns
         -------
@@ -96,19 +122,20 @@ class Replanner:
         record : ``t``, ``iterations``, ``seconds`` (wall), ``converged``, ``adopted``.
         """
         problem = self.problem(t)
-        start = time.perf_counter()
+        clock = time.perf_counter()
         problem.lambda_obs.value = float(lambda_obs)
+        problem.loop_start = start
         try:
             result = problem.solver_for(float(lambda_obs)).solve(x0, X, U)
         except RuntimeError:  # no solver solved a subproblem: keep the nominal
             record = {"t": t, "iterations": 0, "converged": False, "adopted": False}
-            return None, None, record | {"seconds": time.perf_counter() - start}
+            return None, None, record | {"seconds": time.perf_counter() - clock}
         adopted = result.converged or result.max_slack <= problem.settings.tol_feasibility
         X_new = problem.model.rollout(x0, result.U) if adopted else None
         record = {
             "t": t,
             "iterations": result.iterations,
-            "seconds": time.perf_counter() - start,
+            "seconds": time.perf_counter() - clock,
             "converged": bool(result.converged),
             "adopted": bool(adopted),
         }
@@ -129,15 +156,18 @@ class ReplanPolicy:
     interval: int
 
     def __call__(
-        self, t: int, xhat: np.ndarray, X: np.ndarray, U: np.ndarray
+        self, t: int, xhat: np.ndarray, Xnom: np.ndarray, Unom: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]]]:
-        """Replan every roll-out at node ``t``: ``xhat: [R, 6]``, the nominals' rest
-        ``X: [R, T-t+1, 6]``, ``U: [R, T-t, 3]`` -> the new rest (unchanged rows where a replan
-        is not adopted) and one record per roll-out (with its index ``rollout``)."""
-        X, U = X.copy(), U.copy()
+        """Replan every roll-out at node ``t``: ``xhat: [R, 6]``, the nominals
+        ``Xnom: [R, T+1, 6]``, ``Unom: [R, T, 3]`` -> the new rest ``[R, T-t+1, 6]``,
+        ``[R, T-t, 3]`` (unchanged rows where a replan is not adopted) and one record per
+        roll-out (with its index ``rollout``). Each replan's margin starts from the state its
+        roll-out's nominal predicts at ``t`` (:meth:`Replanner.start`)."""
+        X, U = Xnom[:, t:].copy(), Unom[:, t:].copy()
         records = []
         for r in range(xhat.shape[0]):
-            Xr, Ur, rec = self.replanner.resolve(t, self.lambda_obs, xhat[r], X[r], U[r])
+            start = self.replanner.start(t, Xnom[r], Unom[r])
+            Xr, Ur, rec = self.replanner.resolve(t, self.lambda_obs, xhat[r], X[r], U[r], start)
             if Xr is not None:
                 X[r], U[r] = Xr, Ur
             records.append(rec | {"rollout": r})

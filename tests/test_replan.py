@@ -17,17 +17,29 @@ from planner.closed_loop import (
 )
 from planner.disturbances import Disturbances
 from planner.lqr import bryson_weights, lqr_gains
+from planner.margin import loop_start, margin_terms
 from planner.rendezvous import Rendezvous, RendezvousPlan, default_envelope
 from planner.rendezvous_scenario import RendezvousScenario
 from planner.replan import Replanner
+from planner.sensor_error import RadialError
 
 SCENARIO = RendezvousScenario(nodes=41)
+SAFE = RendezvousScenario(nodes=41, keepout_delta=0.01)
+"""With the chance margin of planner.margin (the default loop, the envelope's ball noise)."""
 ENVELOPE = default_envelope()
 
 
 @cache
 def _problem() -> tuple[Rendezvous, Replanner]:
     return Rendezvous(SCENARIO, ENVELOPE), Replanner(SCENARIO, ENVELOPE)
+
+
+@cache
+def _safe() -> tuple[Rendezvous, Replanner, RendezvousPlan]:
+    rz, replanner = Rendezvous(SAFE, ENVELOPE), Replanner(SAFE, ENVELOPE)
+    plan = rz.plan(0.0)
+    assert plan.converged
+    return rz, replanner, plan
 
 
 @cache
@@ -132,3 +144,79 @@ def test_replanning_is_off_by_default() -> None:
     f = _flight(_plan(0.0), ClosedLoopConfig(disturbances=Disturbances.none()), 2, 0)
     fly([f], lambda t, X: X[:, :3].copy())
     assert f.replan is None and not f.replans and "replans" not in f.metrics()
+
+
+def test_the_margin_from_a_replan_start_continues_the_plans_margin() -> None:
+    rz, _, plan = _safe()
+    cfg, t = rz.loop, 15
+    error = RadialError(0.05, 0.3, 0.15)  # a bias, so that the bias part counts too
+    whole = margin_terms(rz.model, rz.sensor, plan.X, plan.U, cfg, 0.01, error)
+    start = loop_start(rz.model, rz.sensor, plan.X, plan.U, cfg, t, error)
+    rest = margin_terms(rz.model, rz.sensor, plan.X[t:], plan.U[t:], cfg, 0.01, error, start)
+    fresh = margin_terms(rz.model, rz.sensor, plan.X[t:], plan.U[t:], cfg, 0.01, error)
+    for part, part_rest, part_fresh in zip(whole, rest, fresh, strict=True):
+        # From node t + 1 on (node 0 of a replan is its datum, free of the keep-out) the
+        # replan's margin is the plan's; restarted from P0 at t it is not.
+        assert part[-1] > 1e-3
+        np.testing.assert_allclose(part_rest[1:], part[t + 1 :], rtol=1e-12, atol=1e-15)
+        assert np.abs(part_fresh[1:] - part[t + 1 :]).max() > 1e-3
+
+
+def test_a_replan_from_the_plans_own_node_without_error_returns_the_rest_of_the_plan() -> None:
+    _, replanner, plan = _safe()
+    t = 15
+    # The margin holds the plan off the sphere (the keep-out row binds at the end).
+    margin = plan.chance_margin
+    assert margin[-1] > 0.05
+    assert np.linalg.norm(plan.X[-1, :3]) - SAFE.keepout_radius - margin[-1] < 1e-6
+    start = replanner.start(t, plan.X, plan.U)
+    X, U, rec = replanner.resolve(t, 0.0, plan.X[t].copy(), plan.X[t:], plan.U[t:], start)
+    assert rec["converged"] and rec["adopted"]
+    np.testing.assert_allclose(
+        replanner.problem(t).chance_margin(plan.X[t:], plan.U[t:])[1:], margin[t + 1 :], rtol=1e-12
+    )
+    # To SCvx's tolerance (tol_step 1e-6 scales) the replan is the rest of the plan.
+    kept = np.abs(U - plan.U[t:]).max()
+    assert kept < 1e-6
+    assert np.abs(X - plan.X[t:]).max() < 2e-4
+    # Its margin restarted from P0 at node t (no start) moves the inputs by far more.
+    _, U_fresh, _ = replanner.resolve(t, 0.0, plan.X[t].copy(), plan.X[t:], plan.U[t:])
+    assert np.abs(U_fresh - plan.U[t:]).max() > 10 * max(kept, 1e-6)
+
+
+def test_the_replanner_passes_the_sensor_error_to_its_margin() -> None:
+    error = RadialError(0.05, 0.3, 0.15)
+    replanner = Replanner(SAFE, ENVELOPE, sensor_error=error)
+    assert replanner.problem(20).sensor_error is error
+    _, _, plan = _safe()
+    rz = replanner.problem(20)
+    start = replanner.start(20, plan.X, plan.U)
+    expected = loop_start(rz.model, rz.sensor, plan.X, plan.U, rz.loop, 20, error)
+    np.testing.assert_array_equal(start.J, expected.J)
+    np.testing.assert_array_equal(start.mean, expected.mean)
+    assert Replanner(SCENARIO, ENVELOPE).start(20, plan.X, plan.U) is None
+
+
+def test_a_flight_replans_with_the_margin_from_its_nominal() -> None:
+    rz, replanner, plan = _safe()
+    f = Flight(
+        rz.model,
+        plan.X,
+        plan.U,
+        rz.sensor,
+        rz.loop,
+        2,
+        3,
+        0,
+        10.0,
+        replan=replanner.policy(0.0, 20),
+    )
+    fly([f], EnvelopeMeasure(rz.sensor, 2, plan.X.shape[0], 3, 0))
+    assert [r["t"] for r in f.replans] == [20, 20] and all(r["adopted"] for r in f.replans)
+    # Each adopted nominal holds the margin of its start (the roll-out's nominal up to 20).
+    problem = replanner.problem(20)
+    for r in range(2):
+        problem.loop_start = replanner.start(20, f.Xnom[r], f.Unom[r])
+        m = problem.chance_margin(f.Xnom[r, 20:], f.Unom[r, 20:])
+        gap = np.linalg.norm(f.Xnom[r, 21:, :3], axis=1) - SAFE.keepout_radius - m[1:]
+        assert gap.min() > -1e-6
