@@ -14,7 +14,6 @@ same command resumes.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +24,7 @@ from perception.build import BuildConfig, merge, with_scene
 from perception.curriculum import (
     Curriculum,
     PhaseRun,
+    build_summary,
     check_run_dir,
     check_seeds,
     run_curriculum,
@@ -144,24 +144,8 @@ def handler(args: argparse.Namespace) -> int:
     write_json(out / "build.json", record)
     write_json(out / "keypoints.json", target.keypoints_json())
     seconds, total = run_curriculum(plan, out, target, _Commands())
-    evaluation = None
-    if cfg.evaluate and (out / "eval" / "summary.json").is_file():
-        summary = json.loads((out / "eval" / "summary.json").read_text())
-        evaluation = {k: summary.get(k) for k in ("well_lit", "poorly_lit", "targets", "eval_set")}
+    summary = build_summary(to_dict(cfg), package_version(), plan, out, target, seconds, total)
     with RunWriter(out) as run:
-        run.write_json(
-            "summary.json",
-            {
-                "version": package_version(),
-                "config": to_dict(cfg),
-                "target": {"name": target.name, "sha256": target.sha256},
-                "keypoints_chosen": target.keypoints_chosen,
-                "phases": [p.name for p in plan.phases],
-                "eval_root_seeds": plan.eval_seeds,
-                "stage_seconds": seconds,
-                "seconds_this_run": total,
-                "eval": evaluation,
-            },
-        )
+        run.write_json("summary.json", summary)
     print(f"built {out / 'model.safetensors'} ({len(plan.phases)} phases, {total / 60:.1f} min)")
     return 0

@@ -182,3 +182,33 @@ def run_curriculum(
     if plan.evaluation is None:
         final_model(plan, out, target)
     return seconds, time.perf_counter() - progress.start
+
+
+def build_summary(
+    config: dict[str, Any],
+    version: str,
+    plan: Curriculum,
+    out: Path,
+    target: Any,
+    seconds: dict[str, float],
+    total: float,
+) -> dict[str, Any]:
+    """``RUN/summary.json`` of a build into ``out``: the options (``config``, a JSON-ready
+    dictionary), the target, the phases, the seconds of each stage this run (``seconds``) and
+    in all (``total``), and the eval headline (well and poorly lit, targets, eval set) of
+    ``RUN/eval/summary.json`` when the build evaluates."""
+    evaluation = None
+    if plan.evaluation is not None and (out / "eval" / "summary.json").is_file():
+        summary = json.loads((out / "eval" / "summary.json").read_text())
+        evaluation = {k: summary.get(k) for k in ("well_lit", "poorly_lit", "targets", "eval_set")}
+    return {
+        "version": version,
+        "config": config,
+        "target": {"name": target.name, "sha256": target.sha256},
+        "keypoints_chosen": target.keypoints_chosen,
+        "phases": [p.name for p in plan.phases],
+        "eval_root_seeds": plan.eval_seeds,
+        "stage_seconds": seconds,
+        "seconds_this_run": total,
+        "eval": evaluation,
+    }
