@@ -5,8 +5,9 @@ The plans ``X: [T+1, 6]`` of a ``lambda_obs`` sweep are flown (closed loop,
 sources (:data:`SOURCES`). This module lays their numbers out: the series over time of one plan
 and source (:func:`replay_series`, :func:`closed_loop_series`), every roll-out's terminal
 deviation (:func:`terminal_frame`), every rendered measurement with ``Lambda`` at its true state
-(:func:`measurement_frame`), the summary's entry of every plan (:func:`closed_loop_entries`) and
-each plan against the smallest ``lambda_obs`` (:func:`against_baseline`).
+(:func:`measurement_frame`), the summary's entry of every plan (:func:`closed_loop_entries`,
+:func:`replay_entries`, which also replays the plans) and each plan against the smallest
+``lambda_obs`` (:func:`against_baseline`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ import numpy as np
 import pandas as pd
 
 from planner import evaluation
+from planner.model import Model
+from planner.trajectories import Trajectory
 
 SOURCES = ("envelope", "perception")
 """(a) measurements from the envelope's output sets, (b) perception in the loop."""
@@ -159,3 +162,41 @@ def closed_loop_entries(
         entry["inside"] = evaluation.inside_share(rows[in_plan], Lambda_rows[in_plan])
         per_plan.append(entry)
     return per_plan, series, terminal
+
+
+def replay_entries(
+    model: Model,
+    runs: Sequence[Trajectory],
+    lambdas: Sequence[float],
+    envelope_source: tuple[Any, int, int],
+    Y_b: np.ndarray,
+    rows: pd.DataFrame,
+    Lambda_rows: np.ndarray,
+) -> tuple[list[dict[str, Any]], list[pd.DataFrame], dict[str, list]]:
+    """Replay every plan with both sources: the summary's entry of every plan, its series frames
+    and the :class:`planner.evaluation.ReplayErrors` per source.
+
+    ``envelope_source = (sensor, rollouts, seed)``: source (a), measurements uniform in the
+    sensor's output sets (:func:`planner.observer.sample_measurements`, run index ``k`` per
+    plan); ``Y_b: [K, R, T+1, 3]`` the perception measurements (b) of ``rows``
+    (:func:`planner.evaluation.measurements_from_rows`), ``Lambda_rows: [N]`` the envelope at the
+    rows' true states.
+    """
+    from planner.observer import sample_measurements
+
+    sensor, rollouts, seed = envelope_source
+    plan_of_row = rows["state_index"].to_numpy(int) // len(runs[0].X)
+    by_run: dict[str, list] = {source: [] for source in SOURCES}
+    series, per_plan = [], []
+    for k, run in enumerate(runs):
+        Y_a = sample_measurements(model, sensor, run.X, rollouts, seed, k)
+        entry: dict[str, Any] = {"lambda_obs": lambdas[k]}
+        for source, Y in zip(SOURCES, (Y_a, Y_b[k]), strict=True):
+            loop = evaluation.observe(model, run.X, run.U, Y)
+            by_run[source].append(loop)
+            entry[source] = loop.scalars()
+            series.append(replay_series(lambdas[k], source, run.t, loop))
+        in_plan = plan_of_row == k
+        entry["inside"] = evaluation.inside_share(rows[in_plan], Lambda_rows[in_plan])
+        per_plan.append(entry)
+    return per_plan, series, by_run

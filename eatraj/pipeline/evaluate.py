@@ -81,7 +81,6 @@ def _plans(ctx: Context, results: dict[str, Any]) -> tuple[list, list[float], An
 
 
 def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, Any]:
-    from planner.observer import sample_measurements
     from planner.sensors import QuadraticSensor
     from render.job import read_rows
 
@@ -92,21 +91,11 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
     nodes = len(runs[0].X)
     Y_b = evaluation.measurements_from_rows(rows, len(runs), nodes, ev.perception_rollouts)
     Lambda_rows = env(rows[[f"x{i}" for i in range(6)]].to_numpy(float))
-    plan_of_row = rows["state_index"].to_numpy(int) // nodes
-    sensor_a = QuadraticSensor.from_envelope(env)
-    by_run: dict[str, list] = {source: [] for source in tables.SOURCES}
-    series, per_plan = [], []
-    for k, run in enumerate(runs):
-        Y_a = sample_measurements(model, sensor_a, run.X, ev.envelope_rollouts, ev.seed, k)
-        entry: dict[str, Any] = {"lambda_obs": lambdas[k]}
-        for source, Y in zip(tables.SOURCES, (Y_a, Y_b[k]), strict=True):
-            loop = evaluation.observe(model, run.X, run.U, Y)
-            by_run[source].append(loop)
-            entry[source] = loop.scalars()
-            series.append(tables.replay_series(lambdas[k], source, run.t, loop))
-        in_plan = plan_of_row == k
-        entry["inside"] = evaluation.inside_share(rows[in_plan], Lambda_rows[in_plan])
-        per_plan.append(entry)
+    sensor = QuadraticSensor.from_envelope(env)
+    source_a = (sensor, ev.envelope_rollouts, ev.seed)
+    per_plan, series, by_run = tables.replay_entries(
+        model, runs, lambdas, source_a, Y_b, rows, Lambda_rows
+    )
     with RunWriter(stage_dir) as writer:
         pd.concat(series).to_parquet(writer.path("series.parquet"), index=False)
         frame = tables.measurement_frame(rows, lambdas, nodes, scenario.dt, Lambda_rows)
