@@ -66,7 +66,8 @@ trust region below its minimum).
 
 Concave constraints (``NodeConstraint.concave``, e.g. a keep-out sphere) are conservative
 wherever they are linearized; when the iterates slide along them at a steady linear rate they
-are linearized at the Aitken extrapolation of the last steps (:meth:`SCvx._extrapolated`).
+are linearized at the Anderson (minimal-polynomial) extrapolation of the last
+``extrapolate_window`` plain steps (:meth:`SCvx._extrapolated`).
 
 Solver: the one solver path (:func:`convex.solve.solve_path`): ``qp_solver`` when the
 subproblem is a QP (no cones), ``solver``, then the ``fallback_solvers`` in order, each on its own compiled copy of the subproblem, status
@@ -547,7 +548,7 @@ class SCvx:
         )
         best = (Xbar, Ubar, V0, S0)
         ratchet = np.zeros_like(S0)
-        X_prev, plain_run = None, 0
+        run: list[np.ndarray] = []  # the references of the current run of plain steps
         Delta = st.trust_region
         history: list[dict[str, Any]] = []
         steps: list[float] = []
@@ -563,7 +564,7 @@ class SCvx:
             ratchet = np.maximum(ratchet, self.margins(Xbar, Ubar))
             margin = ratchet + self.margins(Xbar, Ubar, free=True)
             phi_ref = self.merit(Xbar, Ubar, margin)
-            X_lin = self._extrapolated(Xbar, X_prev, steps, plain_run)
+            X_lin = self._extrapolated(run)
             self._set_reference(Xbar, Ubar, x_init, Delta, margin, X_lin)
             report = self._solve_subproblem(k)
             Xn, Un = self.Xh.value * self.x_scale, self.Uh.value * self.u_scale
@@ -603,9 +604,12 @@ class SCvx:
                 "cvxpy_seconds": report.compile_seconds,
             }
             done = False
-            plain_run = plain_run + 1 if (accepted and X_lin is None) else 0
+            if accepted:  # a plain step extends the run; an extrapolated one starts a new run
+                run = [*(run or [Xbar]), Xn] if X_lin is None else [Xn]
+            else:
+                run = []
             if accepted:
-                X_prev, Xbar, Ubar = Xbar, Xn, Un
+                Xbar, Ubar = Xn, Un
                 best = (Xn, Un, Vn, Sn)
                 steps.append(step)
                 decreases.append(actual)
@@ -648,28 +652,37 @@ class SCvx:
             history=history,
         )
 
-    def _extrapolated(
-        self, Xbar: np.ndarray, X_prev: np.ndarray | None, steps: list[float], plain_run: int
-    ) -> np.ndarray | None:
-        """Where to linearize the concave constraints: an Aitken extrapolation of the last two
-        plain steps, or ``None`` (at the reference).
+    def _extrapolated(self, run: list[np.ndarray]) -> np.ndarray | None:
+        """Where to linearize the concave constraints: the minimal-polynomial (Anderson)
+        extrapolation of the last plain steps, or ``None`` (at the reference).
 
-        Nodes resting on a concave constraint (the keep-out sphere) slide along it at a linear
-        rate ``theta`` (the ratio of the last two steps); linearizing at
-        ``Xbar + theta / (1 - theta) (Xbar - X_prev)``, the estimate of the limit, skips that
-        slide. Only after three plain accepted steps whose two ratios agree to 0.1 (a steady
-        linear rate, not the transient) with ``0.2 < theta < 1`` (a slow slide); the factor
-        is capped at ``extrapolate_max``.
+        Nodes resting on a concave constraint (the keep-out sphere) slide along it: the plain
+        iteration ``x_{i+1} = S(x_i)`` (linearize at ``x_i``, solve) converges linearly, at a
+        rate near 1 where the objective is flat along the sphere (0.98 on the default
+        ``lambda_obs = 3`` plan), with several modes. With ``w = extrapolate_window`` and the
+        last ``w + 1`` plain references ``x_0..x_w`` (the columns the constraints' Jacobians
+        use, scaled), residuals ``f_i = x_{i+1} - x_i`` and ``gamma`` the least-squares solution
+        of ``[f_{i+1} - f_i] gamma = f_{w-1}``, the estimate of the limit is ``x_w - [x_{i+2} -
+        x_{i+1}] gamma`` (Anderson type II, exact for a linear map with at most ``w - 1``
+        modes). It is used when it moves at most ``extrapolate_max`` times the last step; the
+        other columns stay at the reference (the linearization does not depend on them).
         """
-        if not (self.settings.extrapolate and plain_run >= 3 and X_prev is not None):
+        st = self.settings
+        w = st.extrapolate_window
+        if not (st.extrapolate and len(run) > w and self.G_cols):
             return None
-        if not any(con.concave for con in self.constraints) or min(steps[-3:-1]) <= 0:
+        if not any(con.concave for con in self.constraints):
             return None
-        theta, before = steps[-1] / steps[-2], steps[-2] / steps[-3]
-        if not (0.2 < theta < 1.0 and abs(theta - before) <= 0.1):
+        cols = sorted(self.G_cols)
+        P = np.stack([(x / self.x_scale)[:, cols].ravel() for x in run[-(w + 1) :]])
+        F = np.diff(P, axis=0)  # [w, N]
+        gamma = np.linalg.lstsq(np.diff(F, axis=0).T, F[-1], rcond=1e-12)[0]
+        z = P[-1] - F[1:].T @ gamma
+        if np.abs(z - P[-1]).max() > st.extrapolate_max * np.abs(F[-1]).max():
             return None
-        omega = min(theta / (1.0 - theta), self.settings.extrapolate_max)
-        return Xbar + omega * (Xbar - X_prev)
+        out = run[-1] / self.x_scale
+        out[:, cols] = z.reshape(out.shape[0], len(cols))
+        return out * self.x_scale
 
     def _Vvalue(self) -> np.ndarray:
         """The subproblem's virtual control ``[T, n_v]`` (zeros without one)."""

@@ -46,10 +46,11 @@ class SCvxSettings:
         of :func:`convex.solve.solve_path`; default: ``optimal`` only).
     warm_start : let the solvers reuse their previous data/factorization between iterations
         (cvxpy's ``warm_start``).
-    extrapolate, extrapolate_max : linearize the concave node constraints at an Aitken
-        extrapolation of the last two steps when the iterates slide slowly along them
-        (:meth:`planner.scvx.SCvx._extrapolated`), with the factor capped at
-        ``extrapolate_max``; such a step is kept only when it does not raise the merit.
+    extrapolate, extrapolate_window, extrapolate_max : linearize the concave node
+        constraints at the Anderson (minimal-polynomial) extrapolation of the last
+        ``extrapolate_window`` plain steps (:meth:`planner.scvx.SCvx._extrapolated`), used
+        when it moves at most ``extrapolate_max`` times the last step; such a step is kept
+        only when it does not raise the merit.
     """
 
     penalty: float = 1e3
@@ -73,7 +74,8 @@ class SCvxSettings:
     accept_inaccurate: bool = False
     warm_start: bool = True
     extrapolate: bool = True
-    extrapolate_max: float = 20.0
+    extrapolate_window: int = 8
+    extrapolate_max: float = 1e3
 
     def __post_init__(self) -> None:
         if not 0 < self.trust_region_min <= self.trust_region <= self.trust_region_max:
@@ -90,6 +92,12 @@ class SCvxSettings:
         check_fields(self, positives, positive_number, "must be a positive number")
         check_fields(self, ("extrapolate_max",), positive, "must be positive")
         check_fields(self, ("max_iterations",), at_least_one, "must be at least 1")
+        if isinstance(self.extrapolate_window, bool) or not (
+            isinstance(self.extrapolate_window, int) and self.extrapolate_window >= 2
+        ):
+            raise ValueError(
+                f"extrapolate_window must be an integer >= 2, got {self.extrapolate_window!r}"
+            )
         if self.solver_max_iterations is not None and self.solver_max_iterations < 1:
             raise ValueError("solver_max_iterations must be at least 1")
         if not self.solver:

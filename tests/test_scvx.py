@@ -184,6 +184,9 @@ def test_bad_settings_and_arguments() -> None:
         ({"tol_feasibility": float("nan")}, "^tol_feasibility must be a positive number"),
         ({"penalty": 0}, "^penalty must be a positive number"),
         ({"max_iterations": 0}, "max_iterations"),
+        ({"extrapolate_window": 1}, "^extrapolate_window must be an integer >= 2"),
+        ({"extrapolate_window": 2.5}, "^extrapolate_window must be an integer >= 2"),
+        ({"extrapolate_window": True}, "^extrapolate_window must be an integer >= 2"),
     ]:
         with pytest.raises(ValueError, match=message):
             replace(SETTINGS, **kwargs)
@@ -230,3 +233,25 @@ def test_stopping_rule_certifies_its_tolerance() -> None:
     assert ref.converged and ref.iterations > res.iterations
     assert abs(res.cost - ref.cost) <= SETTINGS.tol_cost * abs(ref.cost)
     assert np.abs(res.X - ref.X).max() <= SETTINGS.tol_step  # x_scale = 1 here
+
+
+def test_anderson_extrapolation_is_exact_for_a_linear_slide() -> None:
+    """Plain iterates of a linear map with 3 modes (rates 0.98, 0.9, 0.5, the slow slide along
+    the sphere): the extrapolated linearization point is the map's fixed point in the columns
+    the keep-out uses (positions), the velocities stay at the reference; too short a run, or
+    a jump beyond ``extrapolate_max`` times the last step, gives none."""
+    from planner.rendezvous import Rendezvous, default_envelope
+    from planner.rendezvous_scenario import RendezvousScenario
+
+    solver = Rendezvous(RendezvousScenario(nodes=20), default_envelope()).solver
+    rng = np.random.default_rng(0)
+    x_star = rng.normal(size=(20, 6)) * 10.0
+    modes = rng.normal(size=(3, 20, 6))
+    rates = np.array([0.98, 0.9, 0.5])
+    run = [x_star + np.einsum("k,ktj->tj", rates**i, modes) for i in range(9)]
+    z = solver._extrapolated(run)
+    np.testing.assert_allclose(z[:, :3], x_star[:, :3], atol=1e-6)
+    np.testing.assert_array_equal(z[:, 3:], run[-1][:, 3:])
+    assert solver._extrapolated(run[:8]) is None  # fewer than extrapolate_window + 1 iterates
+    solver.settings = replace(solver.settings, extrapolate_max=5.0)
+    assert solver._extrapolated(run) is None
