@@ -16,7 +16,7 @@ Closed loop (``mode = "closed_loop"``): the plans are flown by :mod:`planner.clo
 :func:`loop_scalars` turns its metrics into the replay's per-source scalars, so that the report
 reads both modes alike. :func:`compare_mean_errors` and :func:`compare_metric` compare a plan
 with the baseline (the smallest ``lambda_obs``), :func:`inside_share` scores the perception
-measurements against the envelope. :func:`monte_carlo_frame` lays out the planner's Monte Carlo
+measurements against the envelope. :func:`monte_carlo_columns` lays out the planner's Monte Carlo
 statistics over time (``eatraj plan rendezvous``'s ``monte_carlo.parquet``).
 """
 
@@ -27,33 +27,30 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from planner.model import Model
 from planner.observer import MonteCarloResult, error_statistics, estimate
 
 if TYPE_CHECKING:
+    import pandas as pd
+
     from planner.closed_loop import Flight
 
 
-def monte_carlo_frame(results: Sequence[MonteCarloResult], dt: float) -> pd.DataFrame:
+def monte_carlo_columns(results: Sequence[MonteCarloResult], dt: float) -> dict[str, np.ndarray]:
     """The Monte Carlo statistics over time of several plans: columns ``run, t, err_mean,
-    err_max, cov_trace``, one row per plan ``run`` and node (``t`` in seconds)."""
-    frames = []
-    for i, mc in enumerate(results):
-        T1 = mc.err_mean.shape[0]
-        frames.append(
-            pd.DataFrame(
-                {
-                    "run": np.full(T1, i),
-                    "t": np.arange(T1) * dt,
-                    "err_mean": mc.err_mean,
-                    "err_max": mc.err_max,
-                    "cov_trace": mc.cov_trace,
-                }
-            )
-        )
-    return pd.concat(frames, ignore_index=True)
+    err_max, cov_trace``, one entry per plan ``run`` and node (``t`` in seconds)."""
+    parts = [
+        {
+            "run": np.full(mc.err_mean.shape[0], i),
+            "t": np.arange(mc.err_mean.shape[0]) * dt,
+            "err_mean": mc.err_mean,
+            "err_max": mc.err_max,
+            "cov_trace": mc.cov_trace,
+        }
+        for i, mc in enumerate(results)
+    ]
+    return {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
 
 
 def node_states(plans: Sequence[np.ndarray]) -> np.ndarray:

@@ -38,18 +38,17 @@ class Trajectory:
     U: np.ndarray
 
 
-def trajectories_frame(
+def trajectory_columns(
     runs: Sequence[tuple[np.ndarray, np.ndarray]],
     dt: float,
     labels: Mapping[str, Sequence[float]] | None = None,
-) -> pd.DataFrame:
-    """The rows of ``runs``: ``(X: [T+1, n], U: [T, m])`` per run, ``dt`` seconds per step.
+) -> dict[str, np.ndarray]:
+    """The columns of ``runs``: ``(X: [T+1, n], U: [T, m])`` per run, ``dt`` seconds per step;
+    each column ``[sum of T+1 over the runs]``.
 
     ``labels`` maps a column name to one value per run (written after ``run``).
     """
-    import pandas as pd  # imported where used: the CLI's start-up stays light
-
-    frames = []
+    parts: list[dict[str, np.ndarray]] = []
     for i, (X, U) in enumerate(runs):
         X, U = np.asarray(X, dtype=float), np.asarray(U, dtype=float)
         T1 = X.shape[0]
@@ -59,8 +58,28 @@ def trajectories_frame(
         data |= {f"x{j}": X[:, j] for j in range(X.shape[1])}
         Upad = np.vstack([U, np.full((1, U.shape[1]), np.nan)])
         data |= {f"u{j}": Upad[:, j] for j in range(U.shape[1])}
-        frames.append(pd.DataFrame(data))
-    return pd.concat(frames, ignore_index=True)
+        parts.append(data)
+    return {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
+
+
+def write_columns(path: Path, columns: Mapping[str, np.ndarray]) -> None:
+    """Write equal-length numeric ``columns`` (``[N]`` each) to the parquet file ``path``.
+
+    The arrays go to pyarrow through their buffers (``pa.Array.from_buffers``): ``pa.array`` and
+    ``pa.table`` probe for pandas and import it (0.2 s of a plan command's start-up), which this
+    path does not need. NaN stays a float NaN (not a null); ``pandas.read_parquet`` reads the file
+    back equal to the frame of the same columns.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    arrays = []
+    for values in columns.values():
+        v = np.ascontiguousarray(values)
+        arrays.append(
+            pa.Array.from_buffers(pa.from_numpy_dtype(v.dtype), v.size, [None, pa.py_buffer(v)])
+        )
+    pq.write_table(pa.Table.from_arrays(arrays, names=list(columns)), path)
 
 
 def write_trajectories(
@@ -69,8 +88,8 @@ def write_trajectories(
     dt: float,
     labels: Mapping[str, Sequence[float]] | None = None,
 ) -> None:
-    """Write :func:`trajectories_frame` of the arguments to the parquet file ``path``."""
-    trajectories_frame(runs, dt, labels).to_parquet(path, index=False)
+    """Write :func:`trajectory_columns` of the arguments to the parquet file ``path``."""
+    write_columns(path, trajectory_columns(runs, dt, labels))
 
 
 def _columns(frame: pd.DataFrame, prefix: str) -> list[str]:

@@ -19,7 +19,7 @@ from eatraj.limits import MAX_LAMBDA_OBS
 from eatraj.plans import add_plan_command, check_plan, resolve_plan
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
 from planner.scvx_settings import SCvxSettings
-from planner.trajectories import write_trajectories
+from planner.trajectories import write_columns, write_trajectories
 
 DEFAULT_ENVELOPE = Path(__file__).resolve().parents[2] / "data" / "envelope_default.json"
 """The shipped default envelope (Sun along ``-x``; see ``planner.rendezvous.default_envelope``)."""
@@ -73,7 +73,7 @@ def handle(args: argparse.Namespace) -> int:
 
     log = logging.getLogger("eatraj.plan.rendezvous")
     cfg = resolve_plan(RendezvousPlanConfig, args)
-    from planner.evaluation import monte_carlo_frame  # cvxpy, pandas: after the input checks
+    from planner.evaluation import monte_carlo_columns  # cvxpy: after the input checks
     from planner.rendezvous import Rendezvous
 
     sc = cfg.scenario
@@ -111,8 +111,9 @@ def handle(args: argparse.Namespace) -> int:
     with RunWriter(args.out) as run:
         run.write_json("summary.json", summary)
         write_trajectories(run.path("trajectories.parquet"), [(p.X, p.U) for p in plans], sc.dt)
-        frame = monte_carlo_frame([p.mc for p in plans], sc.dt)
-        frame.to_parquet(run.path("monte_carlo.parquet"), index=False)
+        write_columns(
+            run.path("monte_carlo.parquet"), monte_carlo_columns([p.mc for p in plans], sc.dt)
+        )
         if cfg.figures:
             from report.plans import rendezvous_figures
 
