@@ -186,13 +186,18 @@ def loop_scalars(flight: Flight, metrics: dict[str, Any]) -> dict[str, float]:
     }
 
 
+Z_95 = 1.959964
+"""Two-sided 95 % normal quantile: a difference of two roll-out means (each over tens of
+independent roll-outs, so nearly normal) larger than ``Z_95`` standard errors is significant."""
+
+
 def compare_metric(
     better: dict[str, Any], baseline: dict[str, Any], key: str
 ) -> dict[str, float | bool]:
     """``baseline[key] - better[key]`` and its standard error ``sqrt(se_1^2 + se_2^2)`` (the
     plans' roll-outs are independent, ``key + "_se"`` their standard errors); ``ratio`` is the
     difference in standard errors, ``lower_by_more_than_se`` whether ``better`` is lower by
-    more than one."""
+    more than one, ``lower_significantly`` whether by more than :data:`Z_95`."""
     diff = baseline[key] - better[key]
     se = float(np.hypot(better[key + "_se"], baseline[key + "_se"]))
     return {
@@ -200,4 +205,15 @@ def compare_metric(
         "standard_error": se,
         "ratio": float(diff / se) if se > 0 else float("nan"),
         "lower_by_more_than_se": bool(diff > se),
+        "lower_significantly": bool(diff > Z_95 * se),
     }
+
+
+def lower_level(comparison: dict[str, Any]) -> str:
+    """How much lower a :func:`compare_metric` result says ``better`` is, from its ``difference``
+    and ``standard_error``: ``"significant"`` (more than :data:`Z_95` standard errors),
+    ``"one_se"`` (more than one, not significant) or ``"not_lower"``."""
+    diff, se = comparison["difference"], comparison["standard_error"]
+    if diff > Z_95 * se:
+        return "significant"
+    return "one_se" if diff > se else "not_lower"

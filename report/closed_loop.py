@@ -25,8 +25,18 @@ import pandas as pd  # noqa: E402
 from matplotlib.patches import Ellipse  # noqa: E402
 from scipy.stats import chi2  # noqa: E402
 
+from planner.evaluation import lower_level  # noqa: E402
+
 SOURCES = {"envelope": "(a) envelope sets", "perception": "(b) rendered sensor"}
 ELLIPSE_LEVEL = 0.95
+
+
+VERDICTS = {
+    "significant": "lower (significant: more than 1.96 SE)",
+    "one_se": "lower by more than 1 SE, NOT significant (less than 1.96 SE)",
+    "not_lower": "NOT lower by more than 1 SE",
+}
+"""The wording of :func:`planner.evaluation.lower_level` in the closed-loop section."""
 
 
 def _fmt(value: float | None, digits: int = 3) -> str:
@@ -148,7 +158,7 @@ def comparison_sentences(ev: dict[str, Any], source: str) -> list[str]:
             ("mean_estimation_error", "mean estimation error"),
         ):
             d = c[key]
-            verdict = "lower" if d["lower_by_more_than_se"] else "NOT lower by more than 1 SE"
+            verdict = VERDICTS[lower_level(d)]
             parts.append(
                 f"{what} {_pm(a, key)} against {_pm(b, key)}, difference "
                 f"{_fmt(d['difference'], 3)} +- {_fmt(d['standard_error'], 2)} "
@@ -177,11 +187,17 @@ def precision_note(ev: dict[str, Any]) -> str:
         f"{_fmt(per[v]['terminal_estimation_error_m'], 3)} m"
         for v in (base, lam)
     )
-    if d["lower_by_more_than_se"]:
+    level = lower_level(d)
+    if level != "not_lower":
+        how = (
+            "significant at 95 %"
+            if level == "significant"
+            else "more than one standard error but NOT significant at 95 %, which needs 1.96"
+        )
         return (
             f"With the rendered sensor in the loop the lambda_obs = {lam:g} plan arrives more "
             f"precisely than lambda_obs = {base:g} by {_fmt(d['difference'], 3)} m "
-            f"({_fmt(d['ratio'], 3)} SE) ({terms})."
+            f"({_fmt(d['ratio'], 3)} SE: {how}) ({terms})."
         )
     return (
         f"With the rendered sensor in the loop the lambda_obs = {lam:g} plan does NOT arrive more "

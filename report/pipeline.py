@@ -25,6 +25,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from envelope.sun import sun_angle  # noqa: E402
+from planner.evaluation import lower_level  # noqa: E402
 from planner.rendezvous_scenario import RendezvousScenario  # noqa: E402
 from report import closed_loop as closed_loop_report  # noqa: E402
 from report import safe_keepout  # noqa: E402
@@ -85,6 +86,14 @@ def headline(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+VERDICTS = {
+    "significant": "lower, significantly (more than 1.96 standard errors)",
+    "one_se": "lower by more than one standard error but NOT significantly (less than 1.96)",
+    "not_lower": "NOT lower by more than the standard error",
+}
+"""The wording of :func:`planner.evaluation.lower_level` in the report."""
+
+
 def _fmt(value: float, digits: int = 3) -> str:
     return "n/a" if value is None or not math.isfinite(value) else f"{value:.{digits}g}"
 
@@ -96,11 +105,7 @@ def comparison_text(results: dict[str, dict[str, Any]], source: str) -> str:
     for c in results["evaluate"]["comparison"][source]:
         lam, base = c["lambda_obs"], c["baseline_lambda_obs"]
         a, b = evals[lam], evals[base]
-        verdict = (
-            "lower by more than the standard error"
-            if c["lower_by_more_than_se"]
-            else "NOT lower by more than the standard error"
-        )
+        verdict = VERDICTS[lower_level(c)]
         parts.append(
             f"lambda_obs = {lam:g}: mean error {_fmt(a['mean_error'], 4)} +- "
             f"{_fmt(a['mean_error_se'], 2)} against {_fmt(b['mean_error'], 4)} +- "
@@ -127,20 +132,23 @@ def verdict_text(head: dict[str, Any]) -> str:
         f"difference of {_fmt(seen['difference'], 3)} against a standard error of "
         f"{_fmt(seen['standard_error'], 2)}"
     )
-    if seen["lower_by_more_than_se"]:
-        claim = (
-            f"lambda_obs = {lam:g} beats lambda_obs = {base:g} with the rendered sensor by more "
-            "than the roll-outs' standard error"
-        )
-    else:
-        claim = (
-            f"lambda_obs = {lam:g} does NOT beat lambda_obs = {base:g} with the rendered sensor "
-            "by more than the roll-outs' standard error"
-        )
-    if pred["lower_by_more_than_se"] == seen["lower_by_more_than_se"]:
+    level, predicted = lower_level(seen), lower_level(pred)
+    claim = {
+        "significant": f"lambda_obs = {lam:g} beats lambda_obs = {base:g} with the rendered sensor "
+        "(significant at 95 %: by more than 1.96 standard errors of the roll-outs)",
+        "one_se": f"lambda_obs = {lam:g} is better than lambda_obs = {base:g} with the rendered "
+        "sensor by more than one standard error of the roll-outs, but NOT significantly (less "
+        "than 1.96)",
+        "not_lower": f"lambda_obs = {lam:g} does NOT beat lambda_obs = {base:g} with the rendered "
+        "sensor by more than the roll-outs' standard error",
+    }[level]
+    if level == predicted:
         agree = "so the rendered sensor confirms what the envelope predicts"
     else:
-        agree = "so the rendered sensor does NOT confirm what the envelope predicts"
+        agree = (
+            "so the rendered sensor does NOT confirm what the envelope predicts (with the "
+            f"envelope's sets: {VERDICTS[predicted]})"
+        )
     return (
         f"{claim}: {numbers} ({_fmt(seen['ratio'], 3)} SE); with the envelope's output sets "
         f"the difference is {_fmt(pred['difference'], 3)} ({_fmt(pred['ratio'], 3)} SE), "

@@ -9,6 +9,7 @@ from scipy.linalg import solve_discrete_are
 from planner.closed_loop import ClosedLoopConfig, EnvelopeMeasure, Flight, fly, stacked
 from planner.cw import ClohessyWiltshire
 from planner.disturbances import Disturbances, apply_execution_error, execution_covariance
+from planner.evaluation import compare_metric, lower_level
 from planner.kalman import ball_covariance, gate_threshold
 from planner.lqr import bryson_weights, lqr_gains
 from planner.rendezvous import default_envelope
@@ -222,3 +223,13 @@ def test_rendered_loop_is_the_same_on_dask_and_local() -> None:
     Y1, X1 = _rendered_flight("dask", 2)
     np.testing.assert_array_equal(Y0, Y1)
     np.testing.assert_array_equal(X0, X1)
+
+
+def test_a_difference_is_significant_only_beyond_1_96_standard_errors() -> None:
+    base = {"m": 1.0, "m_se": 0.03}
+    levels = []
+    for better in (0.9, 0.95, 1.0, 1.05):  # 2.36, 1.18, 0 and -1.18 standard errors lower
+        c = compare_metric({"m": better, "m_se": 0.03}, base, "m")
+        levels.append(lower_level(c))
+        assert c["lower_significantly"] == (levels[-1] == "significant")
+    assert levels == ["significant", "one_se", "not_lower", "not_lower"]
