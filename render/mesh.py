@@ -211,13 +211,19 @@ def point_triangle_distance(points: np.ndarray, triangles: np.ndarray) -> np.nda
     a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
     n = np.cross(b - a, c - a)
     area2 = np.einsum("fi,fi->f", n, n)
+    ok = area2 > 0
+    area2_safe = np.where(ok, area2, 1.0)
+    edges = []  # (start [F, 3], direction [F, 3], its squared length made safe [F])
+    for e0, e1 in ((a, b), (b, c), (c, a)):
+        d = e1 - e0
+        dd = np.einsum("fi,fi->f", d, d)
+        edges.append((e0, d, np.where(dd > 0, dd, 1.0)))
     best = np.full(len(points), np.inf)
     for k, p in enumerate(points):
         dist = np.full(len(a), np.inf)
         # Inside the face: the projection's barycentric coordinates are all non-negative.
-        ok = area2 > 0
         w = p - a
-        t = np.einsum("fi,fi->f", w, n) / np.where(ok, area2, 1.0)
+        t = np.einsum("fi,fi->f", w, n) / area2_safe
         proj = p - t[:, None] * n
         u = np.einsum("fi,fi->f", np.cross(b - proj, c - proj), n)
         v = np.einsum("fi,fi->f", np.cross(c - proj, a - proj), n)
@@ -225,10 +231,8 @@ def point_triangle_distance(points: np.ndarray, triangles: np.ndarray) -> np.nda
         inside = ok & (u >= 0) & (v >= 0) & (wgt >= 0)
         dist[inside] = np.abs(t[inside]) * np.sqrt(area2[inside])
         # Otherwise the nearest point is on an edge.
-        for e0, e1 in ((a, b), (b, c), (c, a)):
-            d = e1 - e0
-            dd = np.einsum("fi,fi->f", d, d)
-            s = np.clip(np.einsum("fi,fi->f", p - e0, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
+        for e0, d, dd in edges:
+            s = np.clip(np.einsum("fi,fi->f", p - e0, d) / dd, 0.0, 1.0)
             dist = np.minimum(dist, np.linalg.norm(e0 + s[:, None] * d - p, axis=1))
         best[k] = dist.min()
     return best
