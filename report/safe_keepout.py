@@ -15,8 +15,8 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.stats import binomtest
 
+from envelope.diagnostics import clopper_pearson
 from report.closed_loop import SOURCES
 
 COLUMNS = [
@@ -32,9 +32,9 @@ COLUMNS = [
 
 
 def share_interval(violations: int, rollouts: int) -> tuple[float, float, float]:
-    """The share ``violations / rollouts`` and its exact 95 % Clopper-Pearson interval."""
-    ci = binomtest(violations, rollouts).proportion_ci(0.95, method="exact")
-    return violations / rollouts, float(ci.low), float(ci.high)
+    """The share ``violations / rollouts`` and its exact 95 % Clopper-Pearson interval
+    (:func:`envelope.diagnostics.clopper_pearson`)."""
+    return violations / rollouts, *clopper_pearson(violations, rollouts)
 
 
 def trade_rows(plans: list[dict[str, Any]], ev: dict[str, Any]) -> list[list[Any]]:
@@ -88,13 +88,11 @@ def delta_sentence(plans: list[dict[str, Any]], ev: dict[str, Any], delta: float
     """Per source, the plans whose share is above ``delta`` beyond its interval (none: held)."""
     parts = []
     for source, label in SOURCES.items():
+        metrics = [(p, e["closed_loop"][source]) for p, e in zip(plans, ev["plans"], strict=True)]
         above = [
             f"{p['lambda_obs']:g}"
-            for p, e in zip(plans, ev["plans"], strict=True)
-            if share_interval(
-                e["closed_loop"][source]["keepout_violations"], e["closed_loop"][source]["rollouts"]
-            )[1]
-            > delta
+            for p, m in metrics
+            if clopper_pearson(m["keepout_violations"], m["rollouts"])[0] > delta
         ]
         held = (
             "every plan's interval reaches delta or below"
