@@ -141,15 +141,10 @@ def compare_mean_errors(better: ReplayErrors, baseline: ReplayErrors) -> dict[st
     """Difference of the mean estimation errors ``baseline - better`` and its standard error.
 
     The roll-outs of two plans are independent (distinct seeds), so the standard error of the
-    difference is ``sqrt(se_1^2 + se_2^2)``. ``lower_by_more_than_se`` says whether ``better``
-    has the lower mean error by more than that standard error.
+    difference is ``sqrt(se_1^2 + se_2^2)``: :func:`compare_metric` of their
+    :meth:`ReplayErrors.scalars` (``lower_by_more_than_se``, ``lower_significantly``).
     """
-    a, b = better.scalars(), baseline.scalars()
-    return compare_metric(
-        {"mean_error": a["mean_error"], "mean_error_se": a["mean_error_se"]},
-        {"mean_error": b["mean_error"], "mean_error_se": b["mean_error_se"]},
-        "mean_error",
-    )
+    return compare_metric(better.scalars(), baseline.scalars(), "mean_error")
 
 
 def inside_share(rows: pd.DataFrame, Lambda: np.ndarray) -> dict[str, float | int]:
