@@ -122,7 +122,7 @@ class MeasureTask(Task):
         samples = self._render.render_items(items)
         images = np.stack([s.image for s in samples])
         uv, conf = self._detector.detect(images)
-        body = self.scene_config.load_target().keypoints
+        body = self._render.scene.target.keypoints  # the target the images were rendered of
         estimates = [
             estimate_pose(uv[i], conf[i], body, s.K, s.R_CH, self.pnp)
             for i, s in enumerate(samples)
