@@ -245,6 +245,7 @@ def _load(path: Path, keypoints: Path | None, units: str, count: int) -> Target:
         else:
             files += [m for f in files[1:] for m in _mtl_files(f) if m.is_file()]
         parts, name, own = _mesh_parts(groups), path.stem, None
+    vertices = [p.vertices() for p in parts]  # [V_i, 3] per part
     chosen = False
     if own is not None:
         names, points = _keypoint_entries(own, path)
@@ -259,10 +260,10 @@ def _load(path: Path, keypoints: Path | None, units: str, count: int) -> Target:
     else:
         if suffix == ".json":
             raise ValueError(f"target model {path} has no keypoints")
-        points = choose_keypoints(np.concatenate([p.vertices() for p in parts]), count)
+        points = choose_keypoints(np.concatenate(vertices), count)
         names = tuple(f"kp{k:02d}" for k in range(count))
         chosen, src = True, path
-    radius = float(max(np.linalg.norm(p.vertices(), axis=1).max() for p in parts))
+    radius = float(max(np.linalg.norm(v, axis=1).max() for v in vertices))
     lo, hi = RADIUS_RANGE_M
     if not lo <= radius <= hi:
         raise ValueError(
