@@ -189,12 +189,15 @@ def _recursion(
     D = np.zeros((2 * n, 3 * (T + 1)))  # d [dx, e^-] / d [b_0 .. b_T]
     Id = np.eye(n)
     Gv = np.vstack([B, -B])
+    M = np.eye(2 * n)  # the correction, blockdiag(I, I - L C); its lower block set per node
+    F = np.zeros((2 * n, 2 * n))  # the step, [[A - B K, -B K], [0, A]]; its top row per node
+    F[n:, n:] = A
     for t in range(T + 1):
         if start is None or t > 0:
             S = C @ P @ C.T + r[t] * np.eye(C.shape[0])
             L = np.linalg.solve(S, C @ P).T  # [n, p]
             IKC = Id - L @ C
-            M = np.block([[Id, np.zeros((n, n))], [np.zeros((n, n)), IKC]])
+            M[n:, n:] = IKC
             J = M @ J @ M.T
             J[n:, n:] += L @ R_eps[t] @ L.T
             D = M @ D
@@ -206,7 +209,7 @@ def _recursion(
         if t == T:
             break
         BK = B @ K[t]
-        F = np.block([[A - BK, -BK], [np.zeros((n, n)), A]])
+        F[:n, :n], F[:n, n:] = A - BK, -BK
         J = F @ J @ F.T + Gv @ W_eta[t] @ Gv.T
         D = F @ D
         mean = F @ mean
