@@ -543,9 +543,10 @@ class SCvx:
         Xbar[0] = x_init
         # The reference as an iterate: the virtual control and slack that make it consistent.
         V0 = (dynamics_defect(self.model, Xbar, Ubar) / self.x_scale) @ np.linalg.pinv(self.E).T
-        S0 = np.maximum(
-            self._g(Xbar) + self.margins(Xbar, Ubar) + self.margins(Xbar, Ubar, free=True), 0.0
-        )
+        # The margins at the reference, recomputed only when a step is accepted (a rejected
+        # step keeps the reference, and the margin can be a covariance recursion).
+        tight, free_margin = self.margins(Xbar, Ubar), self.margins(Xbar, Ubar, free=True)
+        S0 = np.maximum(self._g(Xbar) + tight + free_margin, 0.0)
         best = (Xbar, Ubar, V0, S0)
         ratchet = np.zeros_like(S0)
         run: list[np.ndarray] = []  # the references of the current run of plain steps
@@ -561,8 +562,10 @@ class SCvx:
             # The margins follow the reference but never shrink (a ratchet: the margin is a
             # function of the inputs, and a free one can make the iterates cycle); both merits
             # of the ratio test use the same margin. The free margins follow the reference.
-            ratchet = np.maximum(ratchet, self.margins(Xbar, Ubar))
-            margin = ratchet + self.margins(Xbar, Ubar, free=True)
+            if k and history[-1]["accepted"]:
+                tight, free_margin = self.margins(Xbar, Ubar), self.margins(Xbar, Ubar, free=True)
+            ratchet = np.maximum(ratchet, tight)
+            margin = ratchet + free_margin
             phi_ref = self.merit(Xbar, Ubar, margin)
             X_lin = self._extrapolated(run)
             self._set_reference(Xbar, Ubar, x_init, Delta, margin, X_lin)
@@ -604,17 +607,19 @@ class SCvx:
                 "cvxpy_seconds": report.compile_seconds,
             }
             done = False
-            if accepted:  # a plain step extends the run; an extrapolated one starts a new run
-                run = [*(run or [Xbar]), Xn] if X_lin is None else [Xn]
-            else:
-                run = []
             if accepted:
+                # A plain step extends the run (kept to the last extrapolate_window + 1
+                # references, all _extrapolated reads); an extrapolated one starts a new run.
+                window = st.extrapolate_window + 1
+                run = [*(run or [Xbar]), Xn][-window:] if X_lin is None else [Xn]
                 Xbar, Ubar = Xn, Un
                 best = (Xn, Un, Vn, Sn)
                 steps.append(step)
                 decreases.append(actual)
                 feasible = v_scaled <= st.tol_feasibility and s_max <= st.tol_feasibility
                 done, step_tail, cost_tail = certified(steps, decreases, phi_new, feasible, st)
+            else:
+                run = []
             entry["step_tail"] = step_tail if math.isfinite(step_tail) else None
             entry["cost_tail"] = cost_tail if math.isfinite(cost_tail) else None
             Delta = Delta_next
