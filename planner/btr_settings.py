@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from convex.options import at_least_one, check_fields, positive
+from convex.options import at_least_one, check_fields, open_unit, positive
 from planner.forms import BoundForm, LipschitzMethod
 
 
@@ -57,5 +57,5 @@ class BTRSettings:
     def __post_init__(self) -> None:
         positives = ("eps", "alpha", "step_tol", "min_trust", "terminal_tol", "w_goal")
         check_fields(self, positives, positive, "must be > 0")
-        check_fields(self, ("shrink",), lambda v: 0 < v < 1, "must lie in (0, 1)")
+        check_fields(self, ("shrink",), open_unit, "must lie in (0, 1)")
         check_fields(self, ("max_iter",), at_least_one, "must be at least 1")
