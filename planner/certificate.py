@@ -434,13 +434,6 @@ def plan_bound(
     )
 
 
-def node_gaps(model: Model, sensor: Sensor, X: np.ndarray, U: np.ndarray, D: np.ndarray):
-    """``gap_t(d)`` with the model, for directions ``D: [k, n]``; returns ``[T+1, k]``."""
-    Xs = model.rollout(X[0] + D, U)  # [T+1, k, n]
-    dist = np.linalg.norm(model.h(Xs) - model.h(X)[:, None], axis=-1)
-    return dist - sensor.size(X)[:, None] - sensor.size(Xs)
-
-
 def certified_D_lower(
     model: Model, sensor: Sensor, X: np.ndarray, U: np.ndarray, eps: float
 ) -> Certificate:
