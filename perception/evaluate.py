@@ -294,8 +294,10 @@ def summarize(
         "poorly_lit": metrics(dark),
         "by_range": [],
     }
+    in_bin = []  # [N] bool mask of each range bin
     for lo, hi in zip(range_edges[:-1], range_edges[1:], strict=True):
         sel = (rng >= lo) & (rng < hi)
+        in_bin.append(sel)
         out["by_range"].append(
             {
                 "range_m": [lo, hi],
@@ -320,11 +322,7 @@ def summarize(
 
         dep["poorly_vs_well_lit"].update(contrast(dark, lit))
         if "far_vs_near" in dep:
-            far_lo, far_hi = range_edges[-2], range_edges[-1]
-            near_lo, near_hi = range_edges[0], range_edges[1]
-            dep["far_vs_near"].update(
-                contrast((rng >= far_lo) & (rng < far_hi), (rng >= near_lo) & (rng < near_hi))
-            )
+            dep["far_vs_near"].update(contrast(in_bin[-1], in_bin[0]))
     return out
 
 
