@@ -182,13 +182,13 @@ def solve_path(
         name, options = (entry, {}) if isinstance(entry, str) else (entry[0], dict(entry[1]))
         solved, status, t_cvxpy, t_call = _solve_once(problem_for, name, options, warm_start)
         cvxpy_seconds += t_cvxpy
-        if solved is not None and not policy.accepts(status):
-            # A warm start must not build on a failed solve: the next one starts afresh.
-            solved._solver_cache.pop(name, None)
         if solved is not None and policy.accepts(status):
             stats = solved.solver_stats
             iterations = int(stats.num_iters) if stats is not None and stats.num_iters else 0
             failures = tuple(f"{k}: {v}" for k, v in statuses.items())
             return SolveReport(status, name, cvxpy_seconds, t_call, iterations, failures, solved)
+        if solved is not None:
+            # A warm start must not build on a failed solve: the next one starts afresh.
+            solved._solver_cache.pop(name, None)
         statuses[name] = status
     raise SolvePathError(what, statuses)
