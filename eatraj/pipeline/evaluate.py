@@ -146,17 +146,17 @@ def fly_rendered(ctx: Context, flights: list, nodes: int) -> tuple[pd.DataFrame,
 def _replanner(ctx: Context, env: Any, results: dict[str, Any]) -> Any:
     """The remaining-horizon problems of ``[evaluate] replan_interval`` (:mod:`planner.replan`)
     with the plan stage's scenario, SCvx settings, loop and sensor error model (the chance
-    margin's, when the scenario has ``keepout_delta``); ``None`` when replanning is off."""
+    margin's, when the scenario has ``keepout_delta``: the one the plan stage calibrated, from
+    its summary's ``sensor_error``); ``None`` when replanning is off."""
     ev, scenario = ctx.cfg.evaluate, ctx.scenario
     if ev.replan_interval is None:
         return None
-    from eatraj.pipeline.plan import sensor_error_of
     from planner.replan import Replanner
+    from planner.sensor_error import RadialError
 
     options: dict[str, Any] = {"settings": ctx.cfg.plan.scvx, "loop": ev.loop}
     if scenario.keepout_delta is not None:
-        dataset = ctx.out / results["measure"]["dataset"]
-        options["sensor_error"] = sensor_error_of(dataset, env, ev.loop.min_Lambda)
+        options["sensor_error"] = RadialError(**results["plan"]["sensor_error"])
     return Replanner(scenario, env, **options)
 
 
