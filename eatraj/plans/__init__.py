@@ -13,7 +13,9 @@ import argparse
 from collections.abc import Callable
 from typing import Any
 
+from eatraj.config import check_sweep
 from eatraj.job_options import add_command, resolve_job
+from eatraj.limits import check_rollouts, check_sweep_bound
 
 
 def add_plan_command(
@@ -54,9 +56,6 @@ def add_plan_command(
 def check_plan(sweep: str, values: list[float], limit: float, rollouts: int, seed: int) -> None:
     """Raise ``ValueError`` for a bad swept weight ``sweep`` (empty, negative, non-finite, above
     ``limit``), fewer than one or too many roll-outs, or a negative seed."""
-    from eatraj.config import check_sweep
-    from eatraj.limits import check_rollouts, check_sweep_bound
-
     check_sweep(sweep, values)
     if rollouts < 1:
         raise ValueError(f"rollouts must be >= 1, got {rollouts}")
