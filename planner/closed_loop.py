@@ -156,6 +156,12 @@ class ClosedLoopConfig:
         if self.substeps < 1:
             raise ValueError(f"substeps must be at least 1, got {self.substeps}")
 
+    def lqr_gains(self, model: ClohessyWiltshire, T: int) -> np.ndarray:
+        """The tracking LQR's gains ``K: [T, 3, 6]`` over ``T`` steps (:mod:`planner.lqr`, the
+        Bryson weights ``Q, R`` of these settings, ``Q_T = terminal_weight Q``)."""
+        Q, Rw = bryson_weights(self.lqr_position_m, self.lqr_velocity_mps, self.lqr_input_mps2)
+        return lqr_gains(model.A, model.B, Q, Rw, self.terminal_weight * Q, T)[0]
+
 
 class KalmanEstimator:
     """Kalman filter state of ``R`` roll-outs (:mod:`planner.kalman`)."""
@@ -270,8 +276,7 @@ class Flight:
                 f"plan shapes {self.Xbar.shape}, {self.Ubar.shape}: need [T+1, 6], [T, 3]"
             )
         self.T, self.R, self.d = T, rollouts, float(keepout_radius)
-        Q, Rw = bryson_weights(cfg.lqr_position_m, cfg.lqr_velocity_mps, cfg.lqr_input_mps2)
-        self.K_lqr, _ = lqr_gains(model.A, model.B, Q, Rw, cfg.terminal_weight * Q, T)
+        self.K_lqr = cfg.lqr_gains(model, T)
         self.draws = draw(cfg.disturbances, rollouts, T, seed, run_index)
         self.A_sub, self.B_sub = substep_matrices(model, cfg.substeps)
         self.X_true = np.empty((rollouts, T + 1, 6))

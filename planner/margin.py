@@ -100,7 +100,6 @@ from planner.closed_loop import ClosedLoopConfig
 from planner.cw import ClohessyWiltshire
 from planner.disturbances import execution_covariance
 from planner.kalman import ball_covariance
-from planner.lqr import bryson_weights, lqr_gains
 from planner.sensor_error import BALL, RadialError
 from planner.sensors import Sensor
 
@@ -171,8 +170,7 @@ def _recursion(
         raise ValueError("keepout_delta needs the Kalman estimator (estimator = 'kalman')")
     T, n = U.shape[0], model.n
     A, B, C = model.A, model.B, model.C
-    Q, Rw = bryson_weights(cfg.lqr_position_m, cfg.lqr_velocity_mps, cfg.lqr_input_mps2)
-    K, _ = lqr_gains(A, B, Q, Rw, cfg.terminal_weight * Q, T)
+    K = cfg.lqr_gains(model, T)
     dist = cfg.disturbances
     W_eta = execution_covariance(dist, U) + dist.accel_sigma**2 * np.eye(3)  # [T, 3, 3]
     Lam = np.maximum(sensor.size(X), cfg.min_Lambda)  # [T+1]
