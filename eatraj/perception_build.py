@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from eatraj import package_version
-from eatraj.config import build, config_hash, read_toml, resolve, to_dict, to_toml
-from eatraj.job_options import add_command
+from eatraj.config import build, config_hash, read_toml, to_dict, to_toml
+from eatraj.job_options import add_command, resolve_job
 from perception.build import BuildConfig, merge, with_scene
 from perception.curriculum import (
     Curriculum,
@@ -133,7 +133,7 @@ def _plan(cfg: BuildConfig, out: Path) -> Curriculum:
 
 def handler(args: argparse.Namespace) -> int:
     """Resolve and check the whole build, then run (or resume) its stages."""
-    cfg = resolve(BuildConfig, args.config, {"workers": args.workers})
+    cfg = resolve_job(BuildConfig, args)
     out = Path(args.out)
     plan = _plan(cfg, out)
     digest = config_hash(cfg)
