@@ -242,10 +242,12 @@ def sampled_D_O(
     return float(np.min(tube_distance(sensor, model, X, Xs)))
 
 
-def _tube_of_directions(model: Model, sensor: Sensor, X: np.ndarray, U: np.ndarray):
-    """``D: [k, n]`` directions (any length) -> tube distances ``[k]`` at ``X[0] + D``."""
+def _tube_of_directions(
+    model: Model, sensor: Sensor, X: np.ndarray, U: np.ndarray, Phi: np.ndarray
+):
+    """``D: [k, n]`` directions (any length) -> tube distances ``[k]`` at ``X[0] + D``;
+    ``Phi: [T+1, n, n]`` the transition products along ``X`` (exact for a linear model)."""
     if isinstance(model, LinearModel):
-        Phi = transition_products(np.broadcast_to(model.A, (U.shape[0],) + model.A.shape))
 
         def tube(D: np.ndarray) -> np.ndarray:
             return tube_distance(sensor, model, X, X[:, None] + np.einsum("tij,kj->tki", Phi, D))
@@ -289,12 +291,13 @@ def optimized_D_O(
         raise ValueError(f"epsilon must be positive and finite, got {eps}")
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0]))
     A, C = linearize(model, X, U)
-    V = np.linalg.svd((C @ transition_products(A)).reshape(-1, X.shape[1]))[2]
+    Phi = transition_products(A)
+    V = np.linalg.svd((C @ Phi).reshape(-1, X.shape[1]))[2]
     Z = rng.standard_normal((n_samples, X.shape[1]))
     parts = [Z, V, -V] + ([np.asarray(extra, dtype=float)] if extra is not None else [])
     Z = np.concatenate(parts)
     Z /= np.linalg.norm(Z, axis=1, keepdims=True)
-    tube = _tube_of_directions(model, sensor, X, U)
+    tube = _tube_of_directions(model, sensor, X, U, Phi)
     values = tube(eps * Z)
     best = int(np.argmin(values))
     value, z_best = float(values[best]), Z[best]
