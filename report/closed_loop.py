@@ -26,6 +26,7 @@ from matplotlib.patches import Ellipse  # noqa: E402
 from scipy.stats import chi2  # noqa: E402
 
 from planner.evaluation import lower_level  # noqa: E402
+from planner.kalman import gate_threshold  # noqa: E402
 
 SOURCES = {"envelope": "(a) envelope sets", "perception": "(b) rendered sensor"}
 ELLIPSE_LEVEL = 0.95
@@ -223,7 +224,7 @@ def gating_sentence(ev: dict[str, Any]) -> str:
             f"most {_fmt(m.get('gating_effect_max'), 3)}; largest accepted d^2 "
             f"{_fmt(m['max_used_d2'], 4)})"
         )
-    threshold = float(chi2.ppf(ev["gate_probability"], 3))
+    threshold = gate_threshold(ev["gate_probability"])
     return (
         f"Innovation gate (chi-square 3 dof, probability {ev['gate_probability']:g}, d^2 <= "
         f"{threshold:.4g}), rendered sensor, the same roll-outs and measurements (the ungated "
