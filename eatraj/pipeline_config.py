@@ -34,6 +34,7 @@ from typing import Literal
 import numpy as np
 
 from envelope.options import EnvelopeOptions
+from envelope.symmetry import AXES
 from perception.options import DetectorConfig, PnPConfig
 from perception.shipped import DEFAULT_MODEL
 from planner.closed_loop import ClosedLoopConfig, check_replan_interval
@@ -215,12 +216,12 @@ class PipelineConfig:
                 "the plans' keep-out margin models the Kalman filter: set evaluate.loop.estimator "
                 '= "kalman" or plan.safe_keepout = false'
             )
-        axes = {"x": 0, "y": 1, "z": 2}
         for axis in self.envelope.symmetry:
-            if abs(sun[axes[axis]]) > 1e-9 * np.linalg.norm(sun):
+            component = sun[AXES[axis][0]]  # the position coordinate the mirror flips
+            if abs(component) > 1e-9 * np.linalg.norm(sun):
                 raise ValueError(
                     f"envelope.symmetry: a mirror in {axis} needs the Sun in the plane "
-                    f"{axis} = 0, but scene.sun.direction has {axis} = {sun[axes[axis]]:g}; "
+                    f"{axis} = 0, but scene.sun.direction has {axis} = {component:g}; "
                     "drop the axis from envelope.symmetry"
                 )
 
