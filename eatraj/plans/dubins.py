@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass, field
 
+from eatraj import package_version
+from eatraj.config import to_dict
 from eatraj.limits import MAX_GAMMA
 from eatraj.plans import add_plan_command, check_plan, resolve_plan
 from planner.dubins_scenario import DubinsScenario
@@ -55,8 +57,6 @@ def handle(args: argparse.Namespace) -> int:
     """Resolve the config, run the sweep, write the run directory."""
     import logging
 
-    from eatraj import package_version
-    from eatraj.config import to_dict
     from render.outputs import RunWriter
 
     cfg = resolve_plan(DubinsPlanConfig, args)

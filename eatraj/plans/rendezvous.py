@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from eatraj import package_version
+from eatraj.config import to_dict
 from eatraj.limits import MAX_LAMBDA_OBS
 from eatraj.plans import add_plan_command, check_plan, resolve_plan
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario
@@ -66,8 +68,6 @@ def handle(args: argparse.Namespace) -> int:
     """Resolve the config, plan and evaluate every ``lambda_obs``, write the run directory."""
     import logging
 
-    from eatraj import package_version
-    from eatraj.config import to_dict
     from envelope.envelope_file import file_sha256, load_envelope
     from render.outputs import RunWriter
 
