@@ -66,6 +66,19 @@ def error_line(argv: list, capsys: pytest.CaptureFixture[str]) -> str:
     return err[0]
 
 
+def config_error(
+    command: list[str], toml: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> str:
+    """``eatraj COMMAND --config C --out O`` with the TOML text ``toml`` in C (both in
+    ``tmp_path``): the one error line (:func:`error_line`); ``O`` is not created."""
+    config = tmp_path / "bad.toml"
+    config.write_text(toml)
+    out = tmp_path / "run"
+    line = error_line([*command, "--config", config, "--out", out], capsys)
+    assert not out.exists()
+    return line
+
+
 def render_tiny(out: Path, capsys: pytest.CaptureFixture[str]) -> Path:
     """Render the tiny dataset into ``out`` (its config next to it); returns ``out``."""
     config = out.parent / f"{out.name}.toml"

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _tiny_data import error_line
+from _tiny_data import config_error
 from scipy.stats import binomtest
 
 from eatraj.config import ConfigError, build
@@ -154,12 +154,9 @@ def test_closed_loop_violation_share_is_at_most_delta() -> None:
 def test_bad_delta_in_a_config_is_one_error_line_and_no_outputs(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
-    config = tmp_path / "bad.toml"
-    config.write_text("[scenario]\nkeepout_delta = 1.5\n")
-    out = tmp_path / "run"
-    line = error_line(["plan", "rendezvous", "--config", config, "--out", out], capsys)
+    toml = "[scenario]\nkeepout_delta = 1.5\n"
+    line = config_error(["plan", "rendezvous"], toml, tmp_path, capsys)
     assert "keepout_delta must lie in (0, 1)" in line
-    assert not out.exists() or not any(out.iterdir())
 
 
 def test_ball_error_model_is_the_default_and_has_no_bias_part(short_plan) -> None:

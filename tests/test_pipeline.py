@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from _tiny_data import config_error
 
 from eatraj.cli import main
 from eatraj.pipeline import STAGES
@@ -205,13 +206,11 @@ def test_declared_mirror_must_hold_for_the_sun(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
     # A Sun with a z component breaks the mirror in z that the default envelope imposes.
+    line = config_error(
+        ["pipeline"], "[scene.sun]\ndirection = [-1.0, 0.0, 0.5]\n", tmp_path, capsys
+    )
+    assert "envelope.symmetry: a mirror in z needs the Sun" in line
     cfg = tmp_path / "sun.toml"
-    cfg.write_text("[scene.sun]\ndirection = [-1.0, 0.0, 0.5]\n")
-    out = tmp_path / "run"
-    assert main(["pipeline", "--config", str(cfg), "--out", str(out)]) == 1
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "envelope.symmetry: a mirror in z needs the Sun" in err[0]
-    assert not out.exists()
     cfg.write_text('[scene.sun]\ndirection = [-1.0, 0.0, 0.5]\n[envelope]\nsymmetry = ["y"]\n')
     from eatraj.config import resolve
     from eatraj.pipeline_config import PipelineConfig
