@@ -49,6 +49,7 @@ from tqdm import tqdm
 
 from perception.augment import augment_batch
 from perception.dataset import KeypointData
+from perception.model_target import model_target_sha256
 from perception.network import ARCHITECTURE, KeypointNet, pixels_to_cells
 from perception.options import TrainConfig
 from perception.weights import load_weights
@@ -343,7 +344,7 @@ def train(
         log.info("resuming after epoch %d from %s", start, ckpt)
     elif config.init is not None:
         init_net, info = load_weights(config.init)
-        other_target = info.provenance.get("target_sha256") != data.target_sha256
+        other_target = model_target_sha256(info) != data.target_sha256
         if tuple(info.keypoints) != tuple(data.keypoint_names) and not (
             other_target and len(info.keypoints) == len(data.keypoint_names)
         ):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -11,6 +13,7 @@ from perception.augment import augment_batch
 from perception.dataset import KeypointData
 from perception.detector import align_labelings, combine_views
 from perception.evaluate import state_dependence
+from perception.model_target import TARGET_FIELD
 from perception.network import (
     KeypointNet,
     cells_to_pixels,
@@ -21,6 +24,7 @@ from perception.network import (
 from perception.options import AugmentConfig, TrainConfig
 from perception.train import predict, train
 from perception.weights import ModelInfo, load_weights, read_info, save_weights, to_inference
+from render.target import load_target
 
 torch.set_num_threads(2)
 
@@ -280,3 +284,29 @@ def test_state_dependence_compares_dark_with_lit_and_far_with_near() -> None:
     far = dep["far_vs_near"]
     assert far["ranges_m"] == [[32.0, 40.0], [8.0, 16.0]]
     assert far["rel_median_ratio"] is None and far["acceptance_drop"] == pytest.approx(0.98)
+
+
+def test_init_model_without_a_target_field_counts_as_trained_on_the_default_target(
+    tmp_path,
+) -> None:
+    # A model file without target_sha256 predates the field and was trained on the default
+    # target: on a default-target dataset its keypoints must be the dataset's (no relabelling
+    # allowance of a model trained on another target).
+    data = dataclasses.replace(_blob_data(n=32), target_sha256=load_target().sha256)
+    cfg = dict(epochs=1, batch_size=8, holdout_fraction=0.25, max_steps_per_epoch=1)
+    for name, provenance, refused in (
+        ("legacy", {}, True),
+        ("default", {TARGET_FIELD: load_target().sha256}, True),
+        ("other", {TARGET_FIELD: "0" * 64}, False),
+    ):
+        init = tmp_path / f"{name}.safetensors"
+        info = ModelInfo("keypoint-cnn-v1", ("x", "y", "z"), (128, 128), provenance)
+        save_weights(init, KeypointNet(3), info)
+        run = tmp_path / name
+        if refused:
+            with pytest.raises(ValueError, match="other keypoints than the dataset"):
+                train(data, run, TrainConfig(init=init, **cfg), "digest")
+            assert not run.exists()
+        else:  # fine-tuning a model of another target onto this one's keypoints
+            _, history = train(data, run, TrainConfig(init=init, **cfg), "digest")
+            assert len(history) == 1
