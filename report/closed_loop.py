@@ -25,19 +25,12 @@ import pandas as pd  # noqa: E402
 from matplotlib.patches import Ellipse  # noqa: E402
 from scipy.stats import chi2  # noqa: E402
 
-from planner.evaluation import lower_level  # noqa: E402
+from planner.evaluation import Z_95, lower_level  # noqa: E402
 from planner.kalman import gate_threshold  # noqa: E402
+from report.verdicts import VERDICTS  # noqa: E402
 
 SOURCES = {"envelope": "(a) envelope sets", "perception": "(b) rendered sensor"}
 ELLIPSE_LEVEL = 0.95
-
-
-VERDICTS = {
-    "significant": "lower (significant: more than 1.96 SE)",
-    "one_se": "lower by more than 1 SE, NOT significant (less than 1.96 SE)",
-    "not_lower": "NOT lower by more than 1 SE",
-}
-"""The wording of :func:`planner.evaluation.lower_level` in the closed-loop section."""
 
 
 def _fmt(value: float | None, digits: int = 3) -> str:
@@ -193,7 +186,7 @@ def precision_note(ev: dict[str, Any]) -> str:
         how = (
             "significant at 95 %"
             if level == "significant"
-            else "more than one standard error but NOT significant at 95 %, which needs 1.96"
+            else f"more than one standard error but NOT significant at 95 %, which needs {Z_95:.3g}"
         )
         return (
             f"With the rendered sensor in the loop the lambda_obs = {lam:g} plan arrives more "

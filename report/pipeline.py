@@ -25,12 +25,13 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from envelope.sun import sun_angle  # noqa: E402
-from planner.evaluation import lower_level  # noqa: E402
+from planner.evaluation import Z_95, lower_level  # noqa: E402
 from planner.rendezvous_scenario import RendezvousScenario  # noqa: E402
 from report import closed_loop as closed_loop_report  # noqa: E402
 from report import safe_keepout  # noqa: E402
 from report.document import Report, RunDirectory  # noqa: E402
 from report.figures import draw_keepout_and_sun, plot_scvx_history  # noqa: E402
+from report.verdicts import VERDICTS  # noqa: E402
 
 SOURCES = {"envelope": "(a) envelope output sets", "perception": "(b) perception in the loop"}
 
@@ -86,14 +87,6 @@ def headline(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-VERDICTS = {
-    "significant": "lower, significantly (more than 1.96 standard errors)",
-    "one_se": "lower by more than one standard error but NOT significantly (less than 1.96)",
-    "not_lower": "NOT lower by more than the standard error",
-}
-"""The wording of :func:`planner.evaluation.lower_level` in the report."""
-
-
 def _fmt(value: float, digits: int = 3) -> str:
     return "n/a" if value is None or not math.isfinite(value) else f"{value:.{digits}g}"
 
@@ -135,10 +128,10 @@ def verdict_text(head: dict[str, Any]) -> str:
     level, predicted = lower_level(seen), lower_level(pred)
     claim = {
         "significant": f"lambda_obs = {lam:g} beats lambda_obs = {base:g} with the rendered sensor "
-        "(significant at 95 %: by more than 1.96 standard errors of the roll-outs)",
+        f"(significant at 95 %: by more than {Z_95:.3g} standard errors of the roll-outs)",
         "one_se": f"lambda_obs = {lam:g} is better than lambda_obs = {base:g} with the rendered "
         "sensor by more than one standard error of the roll-outs, but NOT significantly (less "
-        "than 1.96)",
+        f"than {Z_95:.3g})",
         "not_lower": f"lambda_obs = {lam:g} does NOT beat lambda_obs = {base:g} with the rendered "
         "sensor by more than the roll-outs' standard error",
     }[level]
@@ -379,22 +372,26 @@ def _result_section(
     report.figure(path, "Planned trajectories with the keep-out sphere and the Sun")
 
 
-_STATISTIC_NOTE = (
-    "The per-state statistic is not the sub-Gaussian bound `psi2` (K sqrt(log(2/alpha)), K the "
-    "psi_2 norm of ||z||): it holds its coverage but, measured on a fresh measurement job, it is "
-    "10.0 times the per-state 95% quantile as the LP's input (quantile: 2.92), because PnP "
-    "outliers dominate E exp(||z||^2/K^2), and 4% looser than quantile after calibration "
-    "(docs/envelope.md, 'The sub-Gaussian statistic psi2')."
-)
+def statistic_note(estimator: str) -> str | None:
+    """Why the envelope's per-state statistic ``estimator`` is not the sub-Gaussian bound
+    ``psi2`` (``None`` when it is): the method, without figures; the measurements behind the
+    choice are in docs/envelope.md."""
+    if estimator == "psi2":
+        return None
+    return (
+        "The per-state statistic is not the sub-Gaussian bound `psi2` (`K sqrt(log(2/alpha))`, "
+        "`K` the psi_2 norm of `||z||`): it holds its coverage but is looser than the per-state "
+        "quantile as the LP's input, because PnP outliers dominate `E exp(||z||^2/K^2)`, also "
+        "after calibration (measured in docs/envelope.md, 'The sub-Gaussian statistic psi2'; "
+        "this run does not measure it)."
+    )
 
 
-def _envelope_section(
-    report: Report, run: RunDirectory, out: Path, results: dict[str, Any], dpi: int
-) -> None:
-    """The measurement job and the envelope's coverage, its figure and the measurements'."""
-    env, ms = results["envelope"], results["measure"]
-    report.heading("Learned envelope")
-    report.paragraph(
+def envelope_text(env: dict[str, Any], ms: dict[str, Any]) -> list[str]:
+    """The envelope section's paragraphs from the envelope and measure stage summaries: the
+    measurement job, the primary estimator's coverage and, for a statistic other than ``psi2``,
+    :func:`statistic_note`."""
+    job = (
         f"Measurement job: {ms['samples']} samples over {ms['states']} states (acceptance "
         f"{ms['acceptance']:.4f}). Envelope estimator '{env['estimator']}', "
         f"coordinates {env['coords']} (dropped: {env['dropped_coords']}): state coverage "
@@ -404,8 +401,18 @@ def _envelope_section(
         f"{_fmt(env['sample_coverage_holdout'], 4)}; min eig Q "
         f"{_fmt(env['min_eig_Q'], 3)}."
     )
-    if env["estimator"] != "psi2":
-        report.paragraph(_STATISTIC_NOTE)
+    note = statistic_note(env["estimator"])
+    return [job] if note is None else [job, note]
+
+
+def _envelope_section(
+    report: Report, run: RunDirectory, out: Path, results: dict[str, Any], dpi: int
+) -> None:
+    """The measurement job and the envelope's coverage, its figure and the measurements'."""
+    env = results["envelope"]
+    report.heading("Learned envelope")
+    for text in envelope_text(env, results["measure"]):
+        report.paragraph(text)
     fit_png = out / env["figure"]
     if fit_png.is_file():
         path = run.path("envelope.png")
