@@ -29,13 +29,14 @@ bootstrap, both groups resampled together in each replicate (:func:`bootstrap_co
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
 
 from perception.dataset import keypoint_columns
-from perception.symmetry import alternative_labels
+from perception.symmetry import alternative_labels, better_labeling_errors
 from render.target import load_target
 
 
@@ -75,18 +76,7 @@ def keypoint_errors_of(
         image_size,
         visible,
     )
-    det = detected_keypoints(rows, k)
-    err = np.linalg.norm(det - uv, axis=-1)
-    err_alt = np.linalg.norm(det - uv_alt, axis=-1)
-
-    def mean(e: np.ndarray, v: np.ndarray) -> np.ndarray:
-        return np.where(v, e, 0).sum(1) / np.maximum(v.sum(1), 1)
-
-    use_alt = mean(err_alt, visible_alt) < mean(err, visible)
-    return (
-        np.where(use_alt[:, None], err_alt, err),
-        np.where(use_alt[:, None], visible_alt, visible),
-    )
+    return better_labeling_errors(detected_keypoints(rows, k), (uv, visible), (uv_alt, visible_alt))
 
 
 def _cluster_draws(
@@ -217,22 +207,31 @@ def bootstrap_contrast(
     }
 
 
+@dataclass(frozen=True)
+class Samples:
+    """The per-sample arrays of a measurement table (``N`` rows) that the group metrics select
+    from: keypoint errors ``err: [N, K]`` and the visibility ``visible: [N, K]`` they are taken
+    over (:func:`keypoint_errors_of`), accepted flags ``ok: [N]``, relative errors ``rel: [N]``
+    (``||z|| / range``) and the state of each sample ``states: [N]`` (the bootstrap's cluster)."""
+
+    err: np.ndarray
+    visible: np.ndarray
+    ok: np.ndarray
+    rel: np.ndarray
+    states: np.ndarray
+
+
 def group_metrics(
-    rows: pd.DataFrame,
-    err: np.ndarray,
-    visible: np.ndarray,
-    select: np.ndarray,
-    n_boot: int = 0,
-    level: float = 0.95,
+    samples: Samples, select: np.ndarray, n_boot: int = 0, level: float = 0.95
 ) -> dict[str, Any]:
-    """The metrics of the module docstring for the rows where ``select`` (``[N]`` bool); with
+    """The metrics of the module docstring for the samples where ``select`` (``[N]`` bool); with
     ``n_boot > 0`` also the state-bootstrap intervals ``rel_median_ci`` and ``acceptance_ci``."""
     n = int(select.sum())
     if n == 0:
         return {"n": 0}
-    e = err[select][visible[select]]
-    ok = rows["ok"].to_numpy(bool)[select]
-    rel = (rows["z_norm"].to_numpy(float) / rows["range_m"].to_numpy(float))[select][ok]
+    e = samples.err[select][samples.visible[select]]
+    ok = samples.ok[select]
+    rel = samples.rel[select][ok]
     out: dict[str, Any] = {
         "n": n,
         "kp_median_px": float(np.median(e)) if e.size else None,
@@ -242,7 +241,7 @@ def group_metrics(
         "rel_p90": float(np.quantile(rel, 0.9)) if rel.size else None,
     }
     if n_boot > 0:
-        states = rows["state_index"].to_numpy(int)[select]
+        states = samples.states[select]
         out["n_states"] = int(np.unique(states).size)
         out["acceptance_ci"] = list(bootstrap_interval(ok, states, "mean", n_boot, level))
         out["rel_median_ci"] = (
@@ -279,14 +278,19 @@ def summarize(
     body_points
         The target's keypoints ``[K, 3]`` (default: the shipped target's).
     """
-    err, visible = keypoint_errors_of(rows, camera_matrix, image_size, body_points)
+    rng = rows["range_m"].to_numpy(float)
+    samples = Samples(
+        *keypoint_errors_of(rows, camera_matrix, image_size, body_points),
+        ok=rows["ok"].to_numpy(bool),
+        rel=rows["z_norm"].to_numpy(float) / rng,
+        states=rows["state_index"].to_numpy(int),
+    )
     sun = np.degrees(rows["sun_angle_rad"].to_numpy(float))
     lit, dark = sun < lit_deg, sun > dark_deg
-    rng = rows["range_m"].to_numpy(float)
     every = np.ones(len(rows), dtype=bool)
 
     def metrics(select: np.ndarray) -> dict[str, Any]:
-        return group_metrics(rows, err, visible, select, n_boot, level)
+        return group_metrics(samples, select, n_boot, level)
 
     out: dict[str, Any] = {
         "all": metrics(every),
@@ -306,19 +310,16 @@ def summarize(
                 "poorly_lit": metrics(sel & dark),
             }
         )
-    reasons = rows.loc[~rows["ok"].to_numpy(bool), "reason"].value_counts()
+    reasons = rows.loc[~samples.ok, "reason"].value_counts()
     out["rejections"] = {str(r): int(c) for r, c in reasons.items()}
     out["state_dependence"] = state_dependence(out)
     if n_boot > 0:
-        ok = rows["ok"].to_numpy(bool)
-        rel = rows["z_norm"].to_numpy(float) / rng
-        states = rows["state_index"].to_numpy(int)
-        dep = out["state_dependence"]
+        dep, ok = out["state_dependence"], samples.ok
 
         def contrast(worse: np.ndarray, better: np.ndarray) -> dict[str, list[float]]:
             if not (worse & ok).any() or not (better & ok).any():
                 return {}
-            return bootstrap_contrast(rel, ok, states, worse, better, n_boot, level)
+            return bootstrap_contrast(samples.rel, ok, samples.states, worse, better, n_boot, level)
 
         dep["poorly_vs_well_lit"].update(contrast(dark, lit))
         if "far_vs_near" in dep:

@@ -75,3 +75,31 @@ def alternative_labels(
         in_front[i] = depth > 0
     in_frame = (uv_alt >= -0.5).all(-1) & (uv_alt[..., 0] <= w - 0.5) & (uv_alt[..., 1] <= h - 0.5)
     return uv_alt.astype(np.float32), visible[:, twin] & in_frame & in_front
+
+
+def better_labeling_errors(
+    uv_hat: np.ndarray,
+    labels: tuple[np.ndarray, np.ndarray],
+    twin_labels: tuple[np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel errors of keypoints ``uv_hat: [N, K, 2]`` against the better of two labelings.
+
+    ``labels`` are the true pixels and visibility ``(uv: [N, K, 2], visible: [N, K])``,
+    ``twin_labels`` the rotated ones of :func:`alternative_labels`. Each image is scored against
+    the labeling with the smaller mean error over its visible keypoints (module docstring: the
+    network may answer with either).
+
+    Returns
+    -------
+    err, visible
+        ``[N, K]``: the errors against the chosen labeling and its visibility.
+    """
+    (uv, visible), (uv_alt, visible_alt) = labels, twin_labels
+    err = np.linalg.norm(uv_hat - uv, axis=-1)
+    err_alt = np.linalg.norm(uv_hat - uv_alt, axis=-1)
+
+    def mean(e: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return np.where(v, e, 0).sum(1) / np.maximum(v.sum(1), 1)
+
+    use_alt = (mean(err_alt, visible_alt) < mean(err, visible))[:, None]
+    return np.where(use_alt, err_alt, err), np.where(use_alt, visible_alt, visible)

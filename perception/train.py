@@ -52,6 +52,7 @@ from perception.dataset import KeypointData
 from perception.model_target import model_target_sha256
 from perception.network import ARCHITECTURE, KeypointNet, pixels_to_cells
 from perception.options import TrainConfig
+from perception.symmetry import better_labeling_errors
 from perception.weights import load_weights
 
 log = logging.getLogger(__name__)
@@ -171,31 +172,6 @@ def predict(
     return np.concatenate(uvs), np.concatenate(confs)
 
 
-def keypoint_errors(
-    uv_hat: np.ndarray,
-    uv: np.ndarray,
-    visible: np.ndarray,
-    uv_alt: np.ndarray | None = None,
-    visible_alt: np.ndarray | None = None,
-) -> np.ndarray:
-    """Pixel errors of the visible keypoints, flattened ``[n_visible]``.
-
-    With the symmetric twin labeling (``uv_alt, visible_alt``), each image is scored against
-    the labeling with the smaller mean error (the network may answer with either).
-    """
-    err = np.linalg.norm(uv_hat - uv, axis=-1)
-    if uv_alt is None:
-        return err[visible]
-    err_alt = np.linalg.norm(uv_hat - uv_alt, axis=-1)
-
-    def mean(e: np.ndarray, v: np.ndarray) -> np.ndarray:
-        return np.where(v, e, 0).sum(1) / np.maximum(v.sum(1), 1)
-
-    use_alt = mean(err_alt, visible_alt) < mean(err, visible)
-    err = np.where(use_alt[:, None], err_alt, err)
-    return err[np.where(use_alt[:, None], visible_alt, visible)]
-
-
 def _save_checkpoint(
     path: Path,
     net: KeypointNet,
@@ -296,9 +272,10 @@ def holdout_metrics(net: KeypointNet, data: KeypointData, rows: np.ndarray) -> d
     """Median and 90th-percentile pixel error of the visible keypoints on ``rows``."""
     net.eval()
     uv_hat, _ = predict(net, data.images[rows])
-    err = keypoint_errors(
-        uv_hat, data.uv[rows], data.visible[rows], data.uv_alt[rows], data.visible_alt[rows]
+    err, visible = better_labeling_errors(
+        uv_hat, (data.uv[rows], data.visible[rows]), (data.uv_alt[rows], data.visible_alt[rows])
     )
+    err = err[visible]
     return {"median_px": float(np.median(err)), "p90_px": float(np.quantile(err, 0.9))}
 
 
