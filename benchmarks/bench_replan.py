@@ -37,7 +37,8 @@ from planner.trajectories import read_trajectories
 
 def per_rollout(f: Flight) -> dict[str, np.ndarray]:
     """Terminal position error (against the plan's end, and against the roll-out's own nominal's
-    end), the shift of the nominal's end, keep-out violation and depth, delta-v: ``[R]`` each."""
+    end), the shift of the nominal's end, keep-out violation and depth, delta-v: ``[R]`` each
+    (the paired differences need the roll-outs; :meth:`Flight.metrics` has only their means)."""
     T = f.T
     min_range = f.min_range_step.min(axis=1)
     return {
@@ -148,7 +149,7 @@ def main() -> None:
     )
     report(runs, val, args.validation_seed)
     score = {
-        N: float(np.mean([per_rollout(f)["terminal_m"].mean() for f in val[N][0]]))
+        N: float(np.mean([f.metrics()["terminal_position_error_m"] for f in val[N][0]]))
         for N in args.intervals
     }
     chosen = min(score, key=score.get)
