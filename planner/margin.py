@@ -43,9 +43,10 @@ sigma_a^2 I``, ``cov(z_t)`` that of the sensor error model, ``r_t = max(Lambda(x
 min_Lambda)^2 / 5``, and the gain ``L_t`` of the filter's own covariance recursion (:mod:`planner.kalman`, whose predicted
 covariance is driven by the same ``r_t``). The joint covariance of ``[dx_t, e_t]`` follows
 exactly; ``Sigma_t`` is its position block. The LQR gains ``K_t`` are those of
-:mod:`planner.lqr` with the :class:`planner.closed_loop.ClosedLoopConfig` weights. The margin
-depends on the plan through ``Lambda(xbar_t)`` (a plan that keeps the envelope small is
-dispersed less) and through the normals.
+:mod:`planner.lqr` with the :class:`planner.closed_loop.ClosedLoopConfig` weights; they do not
+depend on the plan, so :class:`MarginLoop` (the loop's model, sensor, settings and error model)
+computes them once per horizon. The margin depends on the plan through ``Lambda(xbar_t)`` (a
+plan that keeps the envelope small is dispersed less) and through the normals.
 
 Between the nodes (:func:`keepout_margin`), node ``t`` takes the largest standard deviation of
 the nodes of its two steps, ``max(s_{t-1}, s_t, s_{t+1})``, so that a step's interior is held by
@@ -91,24 +92,18 @@ Approximations, and when they are conservative:
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.stats import norm
 
+from planner.chance import check_delta
 from planner.closed_loop import ClosedLoopConfig
 from planner.cw import ClohessyWiltshire
 from planner.disturbances import execution_covariance
 from planner.kalman import ball_covariance
 from planner.sensor_error import BALL, RadialError
 from planner.sensors import Sensor
-
-
-def check_delta(delta: float) -> float:
-    """``delta`` as a float in ``(0, 1)``, else ``ValueError`` naming ``keepout_delta``."""
-    if isinstance(delta, bool) or not isinstance(delta, int | float) or not 0.0 < delta < 1.0:
-        raise ValueError(f"keepout_delta must lie in (0, 1) (a probability), got {delta!r}")
-    return float(delta)
 
 
 def node_quantile(delta: float, nodes: int) -> float:
@@ -126,6 +121,41 @@ def _normals(X: np.ndarray) -> np.ndarray:
     """Outward unit normals of the sphere at the nominal positions: ``X: [T+1, 6]`` -> ``[T+1, 3]``."""
     P = X[:, :3]
     return P / np.maximum(np.linalg.norm(P, axis=-1, keepdims=True), 1e-300)
+
+
+@dataclass(frozen=True)
+class MarginLoop:
+    """The closed loop whose dispersion sizes the margin (module docstring).
+
+    Attributes
+    ----------
+    model : the CW model (``A, B, C``).
+    sensor : the envelope ``Lambda`` of the filter's measurement covariance.
+    cfg : the loop's settings (the Kalman estimator, the LQR's Bryson weights, the
+        disturbances, ``min_Lambda``).
+    error : the sensor's error model (:mod:`planner.sensor_error`; default the envelope's ball
+        noise).
+
+    The LQR gains depend on these and the horizon alone, not on the plan: :meth:`gains`
+    computes them once per horizon (SCvx evaluates the margin at every iterate).
+    """
+
+    model: ClohessyWiltshire
+    sensor: Sensor
+    cfg: ClosedLoopConfig
+    error: RadialError = BALL
+    _gains: dict[int, np.ndarray] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
+
+    def gains(self, T: int) -> np.ndarray:
+        """``K: [T, 3, 6]`` of ``cfg`` over ``T`` steps (:meth:`ClosedLoopConfig.lqr_gains`),
+        computed on first use and read-only."""
+        if T not in self._gains:
+            K = self.cfg.lqr_gains(self.model, T)
+            K.setflags(write=False)
+            self._gains[T] = K
+        return self._gains[T]
 
 
 @dataclass(frozen=True)
@@ -151,13 +181,7 @@ class LoopStart:
 
 
 def _recursion(
-    model: ClohessyWiltshire,
-    sensor: Sensor,
-    X: np.ndarray,
-    U: np.ndarray,
-    cfg: ClosedLoopConfig,
-    error: RadialError,
-    start: LoopStart | None,
+    loop: MarginLoop, X: np.ndarray, U: np.ndarray, start: LoopStart | None
 ) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
     """The recursions of the module docstring along ``X: [T+1, 6]``, ``U: [T, 3]``: per node
     ``t``, after its correction, ``(t, J, P, D, mean)`` with ``J: [2n, 2n]`` the covariance of
@@ -166,17 +190,18 @@ def _recursion(
     so far (``start``'s nodes included).
 
     From ``start`` node 0 is the replanning node: its correction is ``start``'s, not redone."""
+    model, cfg = loop.model, loop.cfg
     if cfg.estimator != "kalman":
         raise ValueError("keepout_delta needs the Kalman estimator (estimator = 'kalman')")
     T, n = U.shape[0], model.n
     A, B, C = model.A, model.B, model.C
-    K = cfg.lqr_gains(model, T)
+    K = loop.gains(T)
     dist = cfg.disturbances
     W_eta = execution_covariance(dist, U) + dist.accel_sigma**2 * np.eye(3)  # [T, 3, 3]
-    Lam = np.maximum(sensor.size(X), cfg.min_Lambda)  # [T+1]
+    Lam = np.maximum(loop.sensor.size(X), cfg.min_Lambda)  # [T+1]
     r = ball_covariance(Lam)  # the filter's model, [T+1]
     normals = _normals(X)
-    R_eps = error.covariance(Lam, normals)  # the sensor's noise, [T+1, 3, 3]
+    R_eps = loop.error.covariance(Lam, normals)  # the sensor's noise, [T+1, 3, 3]
     if start is None:
         P0 = dist.P0_array
         P = P0.copy()  # filter's predicted covariance
@@ -215,34 +240,20 @@ def _recursion(
         J, P = 0.5 * (J + J.T), 0.5 * (P + P.T)
 
 
-def loop_start(
-    model: ClohessyWiltshire,
-    sensor: Sensor,
-    X: np.ndarray,
-    U: np.ndarray,
-    cfg: ClosedLoopConfig,
-    t: int,
-    error: RadialError = BALL,
-) -> LoopStart:
+def loop_start(loop: MarginLoop, X: np.ndarray, U: np.ndarray, t: int) -> LoopStart:
     """The predicted state at node ``t`` (after its correction) of the recursion along the
     nominal a roll-out has flown, ``X: [T+1, 6]``, ``U: [T, 3]`` (the whole horizon: the LQR
     gains are those of ``T``): the margin's start of a replan at ``t``."""
     if not 0 <= t <= U.shape[0]:
         raise ValueError(f"replanning node {t} outside 0..{U.shape[0]}")
-    for s, J, P, _, mean in _recursion(model, sensor, X, U, cfg, error, None):
+    for s, J, P, _, mean in _recursion(loop, X, U, None):
         if s == t:
             return LoopStart(J.copy(), P.copy(), mean.copy(), X.shape[0])
     raise AssertionError("unreachable")
 
 
 def _response(
-    model: ClohessyWiltshire,
-    sensor: Sensor,
-    X: np.ndarray,
-    U: np.ndarray,
-    cfg: ClosedLoopConfig,
-    error: RadialError,
-    start: LoopStart | None,
+    loop: MarginLoop, X: np.ndarray, U: np.ndarray, start: LoopStart | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`closed_loop_response` and ``mu: [T+1]``, ``n_t'`` times the position's mean per
     unit ``beta`` of all the biases ``b_s = n_s Lambda_s`` so far, ``start.mean``'s included
@@ -252,7 +263,7 @@ def _response(
     Sigma = np.empty((T + 1, 3, 3))
     G = np.empty((T + 1, T + 1))
     mu = np.empty(T + 1)
-    for t, J, _, D, mean in _recursion(model, sensor, X, U, cfg, error, start):
+    for t, J, _, D, mean in _recursion(loop, X, U, start):
         Sigma[t] = J[:3, :3]
         G[t] = np.einsum("i,isj,sj->s", normals[t], D[:3].reshape(3, T + 1, 3), normals)
         mu[t] = normals[t] @ mean[:3]
@@ -260,20 +271,14 @@ def _response(
 
 
 def closed_loop_response(
-    model: ClohessyWiltshire,
-    sensor: Sensor,
-    X: np.ndarray,
-    U: np.ndarray,
-    cfg: ClosedLoopConfig,
-    error: RadialError = BALL,
-    start: LoopStart | None = None,
+    loop: MarginLoop, X: np.ndarray, U: np.ndarray, start: LoopStart | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Dispersion and bias response of the true position about the plan.
 
     ``X: [T+1, 6]``, ``U: [T, 3]``; the recursions of the module docstring (Kalman estimator)
-    with the measurement noise ``cov(eps_t)`` of ``error`` (:mod:`planner.sensor_error`) and the
-    filter's own ``r_t`` for its gains; from node 0 with ``P0``, or from a replan's ``start``
-    (:class:`LoopStart`, module docstring "Replans").
+    with the measurement noise ``cov(eps_t)`` of ``loop.error`` (:mod:`planner.sensor_error`)
+    and the filter's own ``r_t`` for its gains; from node 0 with ``P0``, or from a replan's
+    ``start`` (:class:`LoopStart`, module docstring "Replans").
 
     Returns
     -------
@@ -282,20 +287,14 @@ def closed_loop_response(
         ``t`` per metre of radial measurement bias at node ``s`` (zero for ``s > t``, and for
         ``s = 0`` from a ``start``: its bias is in ``start.mean``).
     """
-    return _response(model, sensor, X, U, cfg, error, start)[:2]
+    return _response(loop, X, U, start)[:2]
 
 
 def closed_loop_dispersion(
-    model: ClohessyWiltshire,
-    sensor: Sensor,
-    X: np.ndarray,
-    U: np.ndarray,
-    cfg: ClosedLoopConfig,
-    error: RadialError = BALL,
-    start: LoopStart | None = None,
+    loop: MarginLoop, X: np.ndarray, U: np.ndarray, start: LoopStart | None = None
 ) -> np.ndarray:
     """``Sigma: [T+1, 3, 3]`` (m^2) of :func:`closed_loop_response`."""
-    return closed_loop_response(model, sensor, X, U, cfg, error, start)[0]
+    return closed_loop_response(loop, X, U, start)[0]
 
 
 def _neighbour_max(s: np.ndarray) -> np.ndarray:
@@ -308,14 +307,7 @@ def _neighbour_max(s: np.ndarray) -> np.ndarray:
 
 
 def margin_terms(
-    model: ClohessyWiltshire,
-    sensor: Sensor,
-    X: np.ndarray,
-    U: np.ndarray,
-    cfg: ClosedLoopConfig,
-    delta: float,
-    error: RadialError = BALL,
-    start: LoopStart | None = None,
+    loop: MarginLoop, X: np.ndarray, U: np.ndarray, delta: float, start: LoopStart | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """The two parts of the margin (m), each ``[T+1]``: the dispersion part ``Phi^-1(1 - delta /
     (T+1)) s_t`` and the bias part ``c_b |sum_s G[t, s] Lambda_s|`` (a radial bias ``beta
@@ -324,35 +316,25 @@ def margin_terms(
     (:class:`LoopStart`) the quantile is the whole plan's (``T + 1 = start.nodes``) and the bias
     part adds the response to the biases before the replan (``start.mean``)."""
     z = node_quantile(delta, X.shape[0] if start is None else start.nodes)
-    Sigma, G, mu = _response(model, sensor, X, U, cfg, error, start)
+    Sigma, G, mu = _response(loop, X, U, start)
     s = chance_margin(Sigma, _normals(X), 1.0)
-    Lam = np.maximum(sensor.size(X), cfg.min_Lambda)
-    bias = error.bias * np.abs(G @ Lam if start is None else mu)
+    Lam = np.maximum(loop.sensor.size(X), loop.cfg.min_Lambda)
+    bias = loop.error.bias * np.abs(G @ Lam if start is None else mu)
     return z * _neighbour_max(s), _neighbour_max(bias)
 
 
 def keepout_margin(
-    model: ClohessyWiltshire,
-    sensor: Sensor,
-    X: np.ndarray,
-    U: np.ndarray,
-    cfg: ClosedLoopConfig,
-    delta: float,
-    error: RadialError = BALL,
-    start: LoopStart | None = None,
+    loop: MarginLoop, X: np.ndarray, U: np.ndarray, delta: float, start: LoopStart | None = None
 ) -> np.ndarray:
     """Per-node margin ``m_t`` (m), ``[T+1]``: the sum of :func:`margin_terms`."""
-    dispersion, bias = margin_terms(model, sensor, X, U, cfg, delta, error, start)
+    dispersion, bias = margin_terms(loop, X, U, delta, start)
     return dispersion + bias
 
 
 def chance_tightening(
-    model: ClohessyWiltshire,
-    sensor: Sensor,
+    loop: MarginLoop,
     radius: float,
-    cfg: ClosedLoopConfig,
     delta: float,
-    error: RadialError = BALL,
     start: Callable[[], LoopStart | None] = lambda: None,
 ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     """``(X, U) -> [T+1, 1]``: :func:`keepout_margin` over ``d`` (the dimensionless margin of
@@ -361,7 +343,6 @@ def chance_tightening(
     check_delta(delta)
 
     def tighten(X: np.ndarray, U: np.ndarray) -> np.ndarray:
-        m = keepout_margin(model, sensor, X, U, cfg, delta, error, start())
-        return (m / radius)[:, None]
+        return (keepout_margin(loop, X, U, delta, start()) / radius)[:, None]
 
     return tighten

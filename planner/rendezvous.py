@@ -75,7 +75,7 @@ from planner.certificate import CertificateSurrogate, certified_D_lower
 from planner.closed_loop import ClosedLoopConfig
 from planner.cw import ClohessyWiltshire
 from planner.keepout import intersample_margin, intersample_tightening, keepout_constraint
-from planner.margin import LoopStart, chance_tightening, keepout_margin
+from planner.margin import LoopStart, MarginLoop, chance_tightening, margin_terms
 from planner.observability import (
     D_lower,
     observability_factors,
@@ -181,8 +181,9 @@ class RendezvousPlan:
         default 10 m sphere).
     between_nodes : whether :attr:`converged` asks the ZOH trajectory between the nodes to stay
         out too (the scenario's ``keepout_between_nodes``).
-    chance_margin : ``[T+1]`` the chance margin ``m_t`` (m) of :mod:`planner.margin` on ``X``
-        (the scenario's ``keepout_delta``), or ``None`` without one.
+    margin_terms : the dispersion and bias parts (m), ``[T+1]`` each, of the chance margin of
+        :mod:`planner.margin` on ``X`` (the scenario's ``keepout_delta``;
+        :func:`planner.margin.margin_terms`), or ``None`` without one.
     """
 
     lambda_obs: float
@@ -200,7 +201,15 @@ class RendezvousPlan:
     mc: MonteCarloResult | None = field(default=None)
     margin_tolerance: float = 1e-6
     between_nodes: bool = True
-    chance_margin: np.ndarray | None = field(default=None)
+    margin_terms: tuple[np.ndarray, np.ndarray] | None = field(default=None)
+
+    @property
+    def chance_margin(self) -> np.ndarray | None:
+        """``m_t: [T+1]`` (m), the sum of :attr:`margin_terms`, or ``None``."""
+        if self.margin_terms is None:
+            return None
+        dispersion, bias = self.margin_terms
+        return dispersion + bias
 
     @property
     def converged(self) -> bool:
@@ -295,6 +304,7 @@ class Rendezvous:
         self.settings = settings
         self.loop = ClosedLoopConfig() if loop is None else loop
         self.sensor_error = sensor_error
+        self.margin_loop = MarginLoop(self.model, self.sensor, self.loop, sensor_error)
         self.free_start = free_start
         self.loop_start: LoopStart | None = None  # a replan's margin start (planner.replan)
         self.solver = self._make_solver(self._cost_cvx)
@@ -308,13 +318,7 @@ class Rendezvous:
         chance = None
         if sc.keepout_delta is not None:
             chance = chance_tightening(
-                self.model,
-                self.sensor,
-                sc.keepout_radius,
-                self.loop,
-                sc.keepout_delta,
-                self.sensor_error,
-                lambda: self.loop_start,
+                self.margin_loop, sc.keepout_radius, sc.keepout_delta, lambda: self.loop_start
             )
         keepout = keepout_constraint(
             sc.keepout_radius, tighten if sc.keepout_between_nodes else None, chance
@@ -456,18 +460,22 @@ class Rendezvous:
             task_cost=self.task_cost(X, result.U),
             margin_tolerance=1e-7 * self.scenario.keepout_radius,
             between_nodes=self.scenario.keepout_between_nodes,
-            chance_margin=self.chance_margin(X, result.U),
+            margin_terms=self.margin_terms(X, result.U),
         )
 
-    def chance_margin(self, X: np.ndarray, U: np.ndarray) -> np.ndarray | None:
-        """``m_t: [T+1]`` (m) of :mod:`planner.margin` on ``X: [T+1, 6]``, ``U: [T, 3]`` for the
-        scenario's ``keepout_delta``, or ``None`` when it has none."""
+    def margin_terms(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The dispersion and bias parts (m), ``[T+1]`` each, of the chance margin of
+        :mod:`planner.margin` on ``X: [T+1, 6]``, ``U: [T, 3]`` for the scenario's
+        ``keepout_delta`` (from :attr:`loop_start`), or ``None`` when it has none."""
         delta = self.scenario.keepout_delta
         if delta is None:
             return None
-        return keepout_margin(
-            self.model, self.sensor, X, U, self.loop, delta, self.sensor_error, self.loop_start
-        )
+        return margin_terms(self.margin_loop, X, U, delta, self.loop_start)
+
+    def chance_margin(self, X: np.ndarray, U: np.ndarray) -> np.ndarray | None:
+        """``m_t: [T+1]`` (m), the sum of :meth:`margin_terms`, or ``None``."""
+        terms = self.margin_terms(X, U)
+        return None if terms is None else terms[0] + terms[1]
 
     def evaluate(self, plan: RendezvousPlan, rollouts: int, seed: int, run_index: int) -> None:
         """Observer Monte Carlo along ``plan`` (:func:`planner.observer.monte_carlo`, stored in

@@ -11,6 +11,7 @@ from typing import Literal
 
 import numpy as np
 
+from planner.chance import check_delta
 from planner.scvx_settings import SCvxSettings
 
 RENDEZVOUS_SCVX = SCvxSettings(
@@ -99,9 +100,7 @@ class RendezvousScenario:
 
     def __post_init__(self) -> None:
         if self.keepout_delta is not None:
-            delta = self.keepout_delta
-            if isinstance(delta, bool) or not isinstance(delta, int | float) or not 0 < delta < 1:
-                raise ValueError(f"keepout_delta must lie in (0, 1) (a probability), got {delta!r}")
+            check_delta(self.keepout_delta)
         if self.nodes < 3:
             raise ValueError(f"nodes must be at least 3, got {self.nodes}")
         if len(self.x0) != 6:

@@ -99,8 +99,7 @@ class Replanner:
         ``keepout_delta``."""
         if self.scenario.keepout_delta is None:
             return None
-        p = self.problem(t)
-        return loop_start(p.model, p.sensor, X, U, p.loop, t, p.sensor_error)
+        return loop_start(self.problem(t).margin_loop, X, U, t)
 
     def resolve(
         self,

@@ -15,6 +15,7 @@ from eatraj.pipeline_config import SAFE_KEEPOUT_DELTA, PipelineConfig
 from planner.closed_loop import ClosedLoopConfig, EnvelopeMeasure, Flight, fly
 from planner.disturbances import Disturbances
 from planner.margin import (
+    MarginLoop,
     chance_margin,
     closed_loop_dispersion,
     closed_loop_response,
@@ -40,7 +41,7 @@ def short_plan():
 def test_zero_uncertainty_gives_zero_margin_and_todays_plan(short_plan) -> None:
     rz0, today = short_plan
     quiet = ClosedLoopConfig(disturbances=Disturbances.none())
-    m = keepout_margin(rz0.model, rz0.sensor, today.X, today.U, quiet, 0.01)
+    m = keepout_margin(MarginLoop(rz0.model, rz0.sensor, quiet), today.X, today.U, 0.01)
     assert np.array_equal(m, np.zeros_like(m))
     rz = Rendezvous(RendezvousScenario(**SHORT, keepout_delta=0.01), default_envelope(), loop=quiet)
     plan = rz.plan(1.0)
@@ -84,24 +85,22 @@ def test_dispersion_scales_with_every_noise_source(short_plan) -> None:
     s2 = QuadraticSensor.from_envelope(
         dataclasses.replace(env, Q=env.Q * k, b=env.b * k, c=env.c * k)
     )
-    S = closed_loop_dispersion(rz.model, rz.sensor, plan.X, plan.U, base)
-    S_big = closed_loop_dispersion(rz.model, s2, plan.X, plan.U, big)
+    S = closed_loop_dispersion(MarginLoop(rz.model, rz.sensor, base), plan.X, plan.U)
+    S_big = closed_loop_dispersion(MarginLoop(rz.model, s2, big), plan.X, plan.U)
     np.testing.assert_allclose(S_big, c * S, rtol=1e-9, atol=1e-15)
     drag = dataclasses.replace(
         base, disturbances=dataclasses.replace(d0, accel_sigma=10 * d0.accel_sigma)
     )
-    m = keepout_margin(rz.model, rz.sensor, plan.X, plan.U, base, 0.01)
-    m_drag = keepout_margin(rz.model, rz.sensor, plan.X, plan.U, drag, 0.01)
+    m = keepout_margin(MarginLoop(rz.model, rz.sensor, base), plan.X, plan.U, 0.01)
+    m_drag = keepout_margin(MarginLoop(rz.model, rz.sensor, drag), plan.X, plan.U, 0.01)
     half = m.size // 2  # early on the margin is set by P0, which drag does not change
     assert np.all(m_drag >= m) and np.all(m_drag[half:] > m[half:])
 
 
 def test_margin_shrinks_as_delta_grows(short_plan) -> None:
     rz, plan = short_plan
-    cfg = ClosedLoopConfig()
-    margins = [
-        keepout_margin(rz.model, rz.sensor, plan.X, plan.U, cfg, d) for d in (1e-4, 0.01, 0.2)
-    ]
+    loop = MarginLoop(rz.model, rz.sensor, ClosedLoopConfig())
+    margins = [keepout_margin(loop, plan.X, plan.U, d) for d in (1e-4, 0.01, 0.2)]
     assert np.all(margins[0] > margins[1]) and np.all(margins[1] > margins[2])
     assert np.all(margins[2] > 0)
 
@@ -123,7 +122,7 @@ def test_predicted_dispersion_matches_the_closed_loop(short_plan) -> None:
     R = 2000
     f = Flight(rz.model, plan.X, plan.U, rz.sensor, cfg, R, 11, 0, 10.0)
     fly([f], EnvelopeMeasure(rz.sensor, R, plan.X.shape[0], 11, 0))
-    S = closed_loop_dispersion(rz.model, rz.sensor, plan.X, plan.U, cfg)
+    S = closed_loop_dispersion(MarginLoop(rz.model, rz.sensor, cfg), plan.X, plan.U)
     n = plan.X[:, :3] / np.linalg.norm(plan.X[:, :3], axis=1, keepdims=True)
     predicted = chance_margin(S, n, 1.0)
     dev = np.einsum("rti,ti->rt", f.X_true[..., :3] - plan.X[:, :3], n)
@@ -162,8 +161,9 @@ def test_bad_delta_in_a_config_is_one_error_line_and_no_outputs(
 def test_ball_error_model_is_the_default_and_has_no_bias_part(short_plan) -> None:
     rz, plan = short_plan
     cfg = ClosedLoopConfig()
-    m = keepout_margin(rz.model, rz.sensor, plan.X, plan.U, cfg, 0.01)
-    dispersion, bias = margin_terms(rz.model, rz.sensor, plan.X, plan.U, cfg, 0.01, BALL)
+    m = keepout_margin(MarginLoop(rz.model, rz.sensor, cfg), plan.X, plan.U, 0.01)
+    ball = MarginLoop(rz.model, rz.sensor, cfg, BALL)
+    dispersion, bias = margin_terms(ball, plan.X, plan.U, 0.01)
     np.testing.assert_array_equal(bias, 0.0)
     np.testing.assert_allclose(dispersion, m, rtol=1e-12, atol=0)
 
@@ -173,9 +173,9 @@ def test_margin_is_monotone_in_the_systematic_terms(short_plan) -> None:
     raises it at every node after the first measurement."""
     rz, plan = short_plan
     cfg = ClosedLoopConfig()
+    errors = [RadialError(b, v, 0.001) for b, v in ((0.0, 0.2), (0.1, 0.2), (0.2, 0.2), (0.2, 0.4))]
     margins = [
-        keepout_margin(rz.model, rz.sensor, plan.X, plan.U, cfg, 0.01, RadialError(b, v, 0.001))
-        for b, v in ((0.0, 0.2), (0.1, 0.2), (0.2, 0.2), (0.2, 0.4))
+        keepout_margin(MarginLoop(rz.model, rz.sensor, cfg, e), plan.X, plan.U, 0.01) for e in errors
     ]
     for lo, hi in zip(margins, margins[1:], strict=False):
         assert np.all(hi >= lo)
@@ -204,7 +204,7 @@ def test_bias_response_matches_the_closed_loop(short_plan) -> None:
         means.append(np.einsum("rti,ti->rt", f.X_true[..., :3] - plan.X[:, :3], n))
     shift = (means[1] - means[0]).mean(axis=0)
     se = (means[1] - means[0]).std(axis=0, ddof=1) / np.sqrt(R)
-    _, G = closed_loop_response(rz.model, rz.sensor, plan.X, plan.U, cfg)
+    _, G = closed_loop_response(MarginLoop(rz.model, rz.sensor, cfg), plan.X, plan.U)
     predicted = G @ (beta * np.maximum(rz.sensor.size(plan.X), cfg.min_Lambda))
     assert np.all(np.abs(shift - predicted) <= 4 * se + 0.05 * np.abs(predicted) + 1e-6)
     assert predicted[-1] < -0.5 * beta * rz.sensor.size(plan.X[-1:])[0]  # the truth moves in

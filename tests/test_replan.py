@@ -17,7 +17,7 @@ from planner.closed_loop import (
 )
 from planner.disturbances import Disturbances
 from planner.lqr import bryson_weights, lqr_gains
-from planner.margin import loop_start, margin_terms
+from planner.margin import MarginLoop, loop_start, margin_terms
 from planner.rendezvous import Rendezvous, RendezvousPlan, default_envelope
 from planner.rendezvous_scenario import RendezvousScenario
 from planner.replan import Replanner
@@ -150,10 +150,11 @@ def test_the_margin_from_a_replan_start_continues_the_plans_margin() -> None:
     rz, _, plan = _safe()
     cfg, t = rz.loop, 15
     error = RadialError(0.05, 0.3, 0.15)  # a bias, so that the bias part counts too
-    whole = margin_terms(rz.model, rz.sensor, plan.X, plan.U, cfg, 0.01, error)
-    start = loop_start(rz.model, rz.sensor, plan.X, plan.U, cfg, t, error)
-    rest = margin_terms(rz.model, rz.sensor, plan.X[t:], plan.U[t:], cfg, 0.01, error, start)
-    fresh = margin_terms(rz.model, rz.sensor, plan.X[t:], plan.U[t:], cfg, 0.01, error)
+    loop = MarginLoop(rz.model, rz.sensor, cfg, error)
+    whole = margin_terms(loop, plan.X, plan.U, 0.01)
+    start = loop_start(loop, plan.X, plan.U, t)
+    rest = margin_terms(loop, plan.X[t:], plan.U[t:], 0.01, start)
+    fresh = margin_terms(loop, plan.X[t:], plan.U[t:], 0.01)
     for part, part_rest, part_fresh in zip(whole, rest, fresh, strict=True):
         # From node t + 1 on (node 0 of a replan is its datum, free of the keep-out) the
         # replan's margin is the plan's; restarted from P0 at t it is not.
@@ -191,7 +192,7 @@ def test_the_replanner_passes_the_sensor_error_to_its_margin() -> None:
     _, _, plan = _safe()
     rz = replanner.problem(20)
     start = replanner.start(20, plan.X, plan.U)
-    expected = loop_start(rz.model, rz.sensor, plan.X, plan.U, rz.loop, 20, error)
+    expected = loop_start(MarginLoop(rz.model, rz.sensor, rz.loop, error), plan.X, plan.U, 20)
     np.testing.assert_array_equal(start.J, expected.J)
     np.testing.assert_array_equal(start.mean, expected.mean)
     assert Replanner(SCENARIO, ENVELOPE).start(20, plan.X, plan.U) is None

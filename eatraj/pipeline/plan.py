@@ -44,25 +44,15 @@ class PlanKey:
     loop: ClosedLoopConfig
 
 
-def _entry(problem: Any, plan: Any, dt: float, range_m: list[float]) -> dict[str, Any]:
-    """The stage summary's entry of one plan (``X: [T+1, 6]``, ``U: [T, 3]``)."""
-    from planner.margin import margin_terms
-
+def _entry(plan: Any, dt: float, range_m: list[float]) -> dict[str, Any]:
+    """The stage summary's entry of one plan (``X: [T+1, 6]``, ``U: [T, 3]``; with a chance
+    margin, its two parts as the planner computed them, ``RendezvousPlan.margin_terms``)."""
     lo, hi = range_m
     fuel = float(np.linalg.norm(plan.U, axis=1).sum())
     ranges = np.linalg.norm(plan.X[:, :3], axis=1)
     entry = {k: v for k, v in plan.summary().items() if k not in ("history", "mc")}
-    delta = problem.scenario.keepout_delta
-    if delta is not None:
-        dispersion, bias = margin_terms(
-            problem.model,
-            problem.sensor,
-            plan.X,
-            plan.U,
-            problem.loop,
-            delta,
-            problem.sensor_error,
-        )
+    if plan.margin_terms is not None:
+        dispersion, bias = plan.margin_terms
         entry |= {
             "margin_dispersion_final": float(dispersion[-1]),
             "margin_bias_final": float(bias[-1]),
@@ -119,7 +109,7 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
         writer.write_json("plans.json", [p.summary() for p in plans])
     range_m = results["measure"]["range_m"]
     return {
-        "plans": [_entry(problem, p, scenario.dt, range_m) for p in plans],
+        "plans": [_entry(p, scenario.dt, range_m) for p in plans],
         "keepout_delta": scenario.keepout_delta,
         "sensor_error": error.summary() if scenario.keepout_delta is not None else None,
     }
