@@ -38,6 +38,7 @@ import json
 import os
 import platform
 import re
+import shutil
 import time
 from collections.abc import Iterator
 from importlib import metadata
@@ -48,7 +49,7 @@ MANIFEST = "manifest.json"
 FORMAT = "eatraj-dataset/1"
 TMP_PREFIX = ".tmp-"
 _TEMPORARY = re.compile(
-    r"^\.tmp-(manifest\.json|shard-\d{5,}\.parquet|shard-\d{5,}\.images\.npz)\.(\d+)$"
+    r"^\.tmp-(manifest\.json|shard-\d{5,}\.parquet|shard-\d{5,}\.images\.npz)\.(?P<pid>\d+)$"
 )
 """Names of this program's temporaries: ``.tmp-<file>.<pid of the writer>``."""
 
@@ -176,22 +177,34 @@ def atomic_write(path: Path, data: bytes) -> None:
         raise
 
 
+def remove_dead_writes(
+    out: Path, prefix: str, pattern: re.Pattern[str], folders: bool
+) -> list[Path]:
+    """Remove what writers whose process is gone left in ``out``: the entries named ``prefix...``
+    that match ``pattern`` (its group ``pid``: the writer's process id) and are real folders
+    (``folders``, removed with their contents) or regular files; links and other names are left
+    alone. Returns the removed paths."""
+    removed = []
+    for path in sorted(Path(out).glob(f"{prefix}*")):
+        match = pattern.match(path.name)
+        kind_ok = path.is_dir() if folders else path.is_file()
+        if match is None or path.is_symlink() or not kind_ok or pid_alive(int(match["pid"])):
+            continue
+        if folders:
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
+        removed.append(path)
+    return removed
+
+
 def remove_dead_temporaries(out: Path) -> list[Path]:
     """Remove this program's temporaries in ``out`` whose writing process is not alive.
 
     Only regular files named ``.tmp-<dataset file>.<pid>`` (see :func:`atomic_write`) count;
     symlinks, folders and other names are left alone. Returns the removed paths.
     """
-    removed = []
-    for path in sorted(out.glob(f"{TMP_PREFIX}*")):
-        match = _TEMPORARY.match(path.name)
-        if match is None or path.is_symlink() or not path.is_file():
-            continue
-        if pid_alive(int(match.group(2))):
-            continue
-        path.unlink(missing_ok=True)
-        removed.append(path)
-    return removed
+    return remove_dead_writes(out, TMP_PREFIX, _TEMPORARY, folders=False)
 
 
 def verified_bytes(out: Path, name: str, sha256: Any) -> bytes:

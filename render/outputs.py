@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from render.manifest import pid_alive
+from render.manifest import remove_dead_writes
 
 
 def _json_default(value: Any) -> Any:
@@ -93,7 +93,7 @@ def check_out_dir(
 
 
 STAGING_PREFIX = ".staging-"
-_STAGING = re.compile(r"^\.staging-(\d+)-[A-Za-z0-9_]+$")
+_STAGING = re.compile(r"^\.staging-(?P<pid>\d+)-[A-Za-z0-9_]+$")
 
 
 def remove_dead_staging(out: Path) -> list[Path]:
@@ -101,16 +101,7 @@ def remove_dead_staging(out: Path) -> list[Path]:
 
     Only real directories (not links) named ``.staging-<pid>-<random>`` count; returns them.
     """
-    removed = []
-    for path in sorted(Path(out).glob(f"{STAGING_PREFIX}*")):
-        match = _STAGING.match(path.name)
-        if match is None or path.is_symlink() or not path.is_dir():
-            continue
-        if int(match.group(1)) == os.getpid() or pid_alive(int(match.group(1))):
-            continue
-        shutil.rmtree(path, ignore_errors=True)
-        removed.append(path)
-    return removed
+    return remove_dead_writes(out, STAGING_PREFIX, _STAGING, folders=True)
 
 
 class RunWriter:
