@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from perception.build import eta_seconds, stage_weights
+from render.manifest import atomic_write
 
 
 @dataclass(frozen=True)
@@ -88,10 +89,9 @@ def check_seeds(training_seeds: list[int], eval_seeds: list[int]) -> None:
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write ``data`` to ``path`` as JSON (a temporary file, then rename)."""
-    tmp = path.with_name(f".tmp-{path.name}")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True, default=str) + "\n")
-    tmp.replace(path)
+    """Write ``data`` to ``path`` as JSON, atomically (:func:`render.manifest.atomic_write`)."""
+    text = json.dumps(data, indent=1, sort_keys=True, default=str) + "\n"
+    atomic_write(Path(path), text.encode())
 
 
 class Progress:
