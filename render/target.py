@@ -329,21 +329,36 @@ def load_target(
     if not 4 <= keypoint_count <= 64:
         raise ValueError(f"target_keypoint_count must be in 4..64, got {keypoint_count}")
     kp = None if keypoints is None else str(keypoints)
-    return _load_cached(
-        str(path), kp, units, keypoint_count, _stamp(Path(path), keypoints, *_side_files(path))
-    )
+    stamp = _stamp(Path(path), keypoints, *_side_files(Path(path)))
+    return _load_cached(str(path), kp, units, keypoint_count, stamp)
 
 
 def _side_files(path: Path) -> list[Path]:
-    """Files a target reads besides itself that can change (materials; a URDF's meshes)."""
-    path = Path(path)
-    try:
-        if path.suffix.lower() == ".obj":
-            return _mtl_files(path)
-        if path.suffix.lower() == ".urdf":
-            names = [m.get("filename", "") for m in ET.parse(path).getroot().iter("mesh")]
-            meshes = [path.parent / n.removeprefix("file://") for n in names]
-            return meshes + [m for f in meshes if f.is_file() for m in _mtl_files(f)]
-    except (OSError, ET.ParseError):
-        return []
+    """Files a target reads besides itself that can change (materials; a URDF's meshes and
+    their materials), each file's list read once per version of it (:func:`_named_files`)."""
+    if path.suffix.lower() == ".obj":
+        return _named(path)
+    if path.suffix.lower() == ".urdf":
+        meshes = _named(path)
+        return meshes + [m for f in meshes if f.is_file() for m in _named(f)]
     return []
+
+
+def _named(path: Path) -> list[Path]:
+    """The files ``path`` names (:func:`_named_files` of its current version)."""
+    return list(_named_files(str(path), _stamp(path)))
+
+
+@functools.lru_cache(maxsize=64)
+def _named_files(path: str, stamp: tuple) -> tuple[Path, ...]:
+    """The material files an OBJ file names, or the meshes a URDF file names (``()`` for a file
+    that cannot be read or parsed); cached per ``stamp``, the file's modification time and size,
+    so that a load whose files did not change reads none of them."""
+    file = Path(path)
+    try:
+        if file.suffix.lower() == ".urdf":
+            names = [m.get("filename", "") for m in ET.parse(file).getroot().iter("mesh")]
+            return tuple(file.parent / n.removeprefix("file://") for n in names)
+        return tuple(_mtl_files(file))
+    except (OSError, ET.ParseError):
+        return ()

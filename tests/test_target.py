@@ -116,6 +116,34 @@ def test_urdf_places_its_obj_meshes(tmp_path: Path) -> None:
     assert len(urdf.parts) == 4 and urdf.parts[0].rgba == obj.parts[0].rgba
 
 
+def test_a_cached_load_reads_no_file_and_sees_a_changed_material(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    for name in ("single_wing.obj", "single_wing.mtl"):
+        shutil.copy(WING / name, tmp_path / name)
+    (tmp_path / "sat.urdf").write_text(
+        '<robot name="sat"><link name="body"><visual>'
+        '<geometry><mesh filename="single_wing.obj"/></geometry></visual></link></robot>'
+    )
+    first = {p: load_target(tmp_path / p, KEYPOINTS) for p in ("single_wing.obj", "sat.urdf")}
+
+    def no_read(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a cached target was read again")
+
+    with monkeypatch.context() as m:
+        m.setattr(Path, "read_text", no_read)
+        m.setattr(Path, "read_bytes", no_read)
+        m.setattr("render.target.ET.parse", no_read)
+        for p, target in first.items():
+            assert load_target(tmp_path / p, KEYPOINTS) is target
+    mtl = tmp_path / "single_wing.mtl"
+    mtl.write_text(mtl.read_text().replace("Kd 0.850 0.620 0.220", "Kd 0.1 0.2 0.3"))
+    for p, target in first.items():
+        again = load_target(tmp_path / p, KEYPOINTS)
+        assert again.sha256 != target.sha256
+        assert {part.rgba[:3] for part in again.parts} >= {(0.1, 0.2, 0.3)}
+
+
 @pytest.mark.parametrize(
     ("files", "kwargs", "message"),
     [
