@@ -238,6 +238,21 @@ def cfg(text: str | bytes) -> dict[str, str | bytes]:
     return {"c.toml": text}
 
 
+def family(
+    command: str,
+    argv: str,
+    cases: list[tuple[str, str | bytes | dict[str, str | bytes] | Callable[[Ctx], None]]],
+) -> list[Case]:
+    """Cases of ``command`` that run the same ``argv`` and differ in one input, in table order:
+    ``(name, config)`` (the text of ``{d}/c.toml``), ``(name, files)`` or ``(name, setup)``."""
+    return [
+        Case(command, name, argv, setup=v)
+        if callable(v)
+        else Case(command, name, argv, v if isinstance(v, dict) else cfg(v))
+        for name, v in cases
+    ]
+
+
 # --------------------------------------------------------------------------------------- cases
 R = "render --config {d}/c.toml --out {d}/out"
 M = "measure --config {d}/c.toml --out {d}/out"
@@ -263,98 +278,81 @@ CASES: list[Case] = [
     Case("render", "--workers negative", "render --out {d}/out --workers -1"),
     Case("render", "config file missing", "render --config {d}/none.toml --out {d}/out"),
     Case("render", "config is a directory", "render --config {d} --out {d}/out"),
-    Case("render", "config is binary", R, cfg(BINARY)),
-    Case("render", "config is not TOML", R, cfg("samples_per_state = = 3\n")),
-    Case("render", "unknown top-level key", R, cfg("colour = 1\n")),
-    Case("render", "unknown grid key", R, cfg("[grid]\nradius = 3\n")),
-    Case("render", "unknown scene table", R, cfg("[scene.moon]\nx = 1\n")),
-    Case("render", "samples_per_state a string", R, cfg('samples_per_state = "4"\n')),
-    Case("render", "samples_per_state 0", R, cfg("samples_per_state = 0\n")),
-    Case("render", "samples_per_state a float", R, cfg("samples_per_state = 2.5\n")),
-    Case("render", "shard_size 0", R, cfg("shard_size = 0\n")),
-    Case("render", "root_seed negative", R, cfg("root_seed = -1\n")),
-    Case("render", "image_compression 10", R, cfg("image_compression = 10\n")),
-    Case("render", "workers -1 in the config", R, cfg("workers = -1\n")),
-    Case("render", "keep_images a string", R, cfg('keep_images = "yes"\n')),
-    Case("render", "engine not a choice", R, cfg('engine = "gpu"\n')),
-    Case("render", "grid kind unknown", R, cfg('[grid]\nkind = "polar"\n')),
-    Case("render", "grid axis empty", R, cfg("[grid]\nrange_m = []\n")),
-    Case("render", "grid axis NaN", R, cfg("[grid]\nrange_m = [10.0, nan]\n")),
-    Case("render", "grid axis inf", R, cfg("[grid]\nazimuth_deg = [inf]\n")),
-    Case("render", "grid axis not a list", R, cfg("[grid]\nrange_m = 10.0\n")),
-    Case(
+    *family(
         "render",
-        "listed state of 3 values",
         R,
-        cfg('[grid]\nkind = "list"\nstates = [[1, 2, 3]]\n'),
-    ),
-    Case("render", "state list empty", R, cfg('[grid]\nkind = "list"\nstates = []\n')),
-    Case(
-        "render",
-        "state inside the target",
-        R,
-        cfg('[grid]\nkind = "list"\nstates = [[0.1, 0, 0, 0, 0, 0]]\n'),
-    ),
-    Case("render", "cartesian grid without axes", R, cfg('[grid]\nkind = "cartesian"\n')),
-    Case("render", "camera width 0", R, cfg("[scene.camera]\nwidth = 0\n")),
-    Case("render", "camera height -5", R, cfg("[scene.camera]\nheight = -5\n")),
-    Case("render", "camera width 1.5", R, cfg("[scene.camera]\nwidth = 1.5\n")),
-    Case("render", "camera fov 0", R, cfg("[scene.camera]\nfov_deg = 0.0\n")),
-    Case("render", "camera fov 180", R, cfg("[scene.camera]\nfov_deg = 180.0\n")),
-    Case("render", "camera fov -30", R, cfg("[scene.camera]\nfov_deg = -30.0\n")),
-    Case("render", "camera near 0", R, cfg("[scene.camera]\nnear = 0.0\n")),
-    Case("render", "camera far below near", R, cfg("[scene.camera]\nnear = 5.0\nfar = 1.0\n")),
-    Case(
-        "render", "camera 20000 x 20000", R, cfg("[scene.camera]\nwidth = 20000\nheight = 20000\n")
-    ),
-    Case(
-        "render",
-        "camera 16000 x 16000 (pixel limit)",
-        R,
-        cfg("[scene.camera]\nwidth = 16000\nheight = 16000\n"),
-    ),
-    Case("render", "supersample 5", R, cfg("[scene]\nsupersample = 5\n")),
-    Case(
-        "render",
-        "supersample 4 at 4096 px (pixel limit)",
-        R,
-        cfg("[scene]\nsupersample = 4\n[scene.camera]\nwidth = 4096\nheight = 4096\n"),
-    ),
-    Case("render", "keypoint margin negative", R, cfg("[scene]\nkeypoint_margin_m = -1.0\n")),
-    Case("render", "Sun direction zero", R, cfg("[scene.sun]\ndirection = [0.0, 0.0, 0.0]\n")),
-    Case("render", "Sun direction of 2 values", R, cfg("[scene.sun]\ndirection = [1.0, 0.0]\n")),
-    Case("render", "Sun ambient above 1", R, cfg("[scene.sun]\nambient = 2.0\n")),
-    Case("render", "Earth probability 1.5", R, cfg("[scene.earth]\nprobability = 1.5\n")),
-    Case("render", "Earth radius 95 deg", R, cfg("[scene.earth]\nradius_deg = [20.0, 95.0]\n")),
-    Case("render", "noise full well 0", R, cfg("[scene.noise]\nfull_well = 0.0\n")),
-    Case("render", "noise exposure decreasing", R, cfg("[scene.noise]\nexposure = [1.2, 0.8]\n")),
-    Case(
-        "render",
-        "a 10^9-state grid",
-        R,
-        cfg(
-            "[grid]\nrange_m = [" + ", ".join(f"{10 + i}.0" for i in range(1000)) + "]\n"
-            "azimuth_deg = [" + ", ".join(f"{i * 0.3:.1f}" for i in range(1000)) + "]\n"
-            "elevation_deg = [" + ", ".join(f"{-80 + i * 0.16:.2f}" for i in range(1000)) + "]\n"
-        ),
-    ),
-    Case("render", "10^9 samples per state", R, cfg("samples_per_state = 1000000000\n")),
-    Case(
-        "render",
-        "62.5 M shards",
-        R,
-        cfg(
-            "samples_per_state = 62500\nshard_size = 1\n[grid]\n"
-            "range_m = [10.0, 20.0]\nazimuth_deg = [0.0, 90.0, 180.0, 270.0]\n"
-            "elevation_deg = [0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 85.0]\n"
-            "vx = [0.0, 0.1]\nvy = [0.0, 0.1]\nvz = [0.0, 0.1]\n"
-        ),
-    ),
-    Case(
-        "render",
-        "shard of 4.9 GB of images",
-        R,
-        cfg("shard_size = 100000\nsamples_per_state = 1000\n"),
+        [
+            ("config is binary", BINARY),
+            ("config is not TOML", "samples_per_state = = 3\n"),
+            ("unknown top-level key", "colour = 1\n"),
+            ("unknown grid key", "[grid]\nradius = 3\n"),
+            ("unknown scene table", "[scene.moon]\nx = 1\n"),
+            ("samples_per_state a string", 'samples_per_state = "4"\n'),
+            ("samples_per_state 0", "samples_per_state = 0\n"),
+            ("samples_per_state a float", "samples_per_state = 2.5\n"),
+            ("shard_size 0", "shard_size = 0\n"),
+            ("root_seed negative", "root_seed = -1\n"),
+            ("image_compression 10", "image_compression = 10\n"),
+            ("workers -1 in the config", "workers = -1\n"),
+            ("keep_images a string", 'keep_images = "yes"\n'),
+            ("engine not a choice", 'engine = "gpu"\n'),
+            ("grid kind unknown", '[grid]\nkind = "polar"\n'),
+            ("grid axis empty", "[grid]\nrange_m = []\n"),
+            ("grid axis NaN", "[grid]\nrange_m = [10.0, nan]\n"),
+            ("grid axis inf", "[grid]\nazimuth_deg = [inf]\n"),
+            ("grid axis not a list", "[grid]\nrange_m = 10.0\n"),
+            ("listed state of 3 values", '[grid]\nkind = "list"\nstates = [[1, 2, 3]]\n'),
+            ("state list empty", '[grid]\nkind = "list"\nstates = []\n'),
+            ("state inside the target", '[grid]\nkind = "list"\nstates = [[0.1, 0, 0, 0, 0, 0]]\n'),
+            ("cartesian grid without axes", '[grid]\nkind = "cartesian"\n'),
+            ("camera width 0", "[scene.camera]\nwidth = 0\n"),
+            ("camera height -5", "[scene.camera]\nheight = -5\n"),
+            ("camera width 1.5", "[scene.camera]\nwidth = 1.5\n"),
+            ("camera fov 0", "[scene.camera]\nfov_deg = 0.0\n"),
+            ("camera fov 180", "[scene.camera]\nfov_deg = 180.0\n"),
+            ("camera fov -30", "[scene.camera]\nfov_deg = -30.0\n"),
+            ("camera near 0", "[scene.camera]\nnear = 0.0\n"),
+            ("camera far below near", "[scene.camera]\nnear = 5.0\nfar = 1.0\n"),
+            ("camera 20000 x 20000", "[scene.camera]\nwidth = 20000\nheight = 20000\n"),
+            (
+                "camera 16000 x 16000 (pixel limit)",
+                "[scene.camera]\nwidth = 16000\nheight = 16000\n",
+            ),
+            ("supersample 5", "[scene]\nsupersample = 5\n"),
+            (
+                "supersample 4 at 4096 px (pixel limit)",
+                "[scene]\nsupersample = 4\n[scene.camera]\nwidth = 4096\nheight = 4096\n",
+            ),
+            ("keypoint margin negative", "[scene]\nkeypoint_margin_m = -1.0\n"),
+            ("Sun direction zero", "[scene.sun]\ndirection = [0.0, 0.0, 0.0]\n"),
+            ("Sun direction of 2 values", "[scene.sun]\ndirection = [1.0, 0.0]\n"),
+            ("Sun ambient above 1", "[scene.sun]\nambient = 2.0\n"),
+            ("Earth probability 1.5", "[scene.earth]\nprobability = 1.5\n"),
+            ("Earth radius 95 deg", "[scene.earth]\nradius_deg = [20.0, 95.0]\n"),
+            ("noise full well 0", "[scene.noise]\nfull_well = 0.0\n"),
+            ("noise exposure decreasing", "[scene.noise]\nexposure = [1.2, 0.8]\n"),
+            (
+                "a 10^9-state grid",
+                (
+                    "[grid]\nrange_m = [" + ", ".join(f"{10 + i}.0" for i in range(1000)) + "]\n"
+                    "azimuth_deg = [" + ", ".join(f"{i * 0.3:.1f}" for i in range(1000)) + "]\n"
+                    "elevation_deg = ["
+                    + ", ".join(f"{-80 + i * 0.16:.2f}" for i in range(1000))
+                    + "]\n"
+                ),
+            ),
+            ("10^9 samples per state", "samples_per_state = 1000000000\n"),
+            (
+                "62.5 M shards",
+                (
+                    "samples_per_state = 62500\nshard_size = 1\n[grid]\n"
+                    "range_m = [10.0, 20.0]\nazimuth_deg = [0.0, 90.0, 180.0, 270.0]\n"
+                    "elevation_deg = [0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 85.0]\n"
+                    "vx = [0.0, 0.1]\nvy = [0.0, 0.1]\nvz = [0.0, 0.1]\n"
+                ),
+            ),
+            ("shard of 4.9 GB of images", "shard_size = 100000\nsamples_per_state = 1000\n"),
+        ],
     ),
     Case(
         "render",
@@ -445,103 +443,49 @@ CASES: list[Case] = [
     Case("measure", "no --out", "measure"),
     Case("measure", "--model missing", MS + " --model {d}/none.safetensors"),
     Case("measure", "--model a directory", MS + " --model {d}"),
-    Case(
+    *family(
         "measure",
-        "--model not a weights file",
         MS + " --model {d}/m.safetensors",
-        {"m.safetensors": "not weights"},
+        [
+            ("--model not a weights file", {"m.safetensors": "not weights"}),
+            ("--model of another format", weights(meta={"format": "something-else"})),
+            ("--model for 3 keypoints", weights(keypoints=3)),
+            ("--model for 64 x 64 images", weights(size="[64, 64]")),
+            ("--model image_size [128]", weights(size="[128]")),
+            ("--model image_size a string", weights(size='"[128, 128]"')),
+            ("--model image_size 10^6", weights(size="[1000000, 1000000]")),
+            ("--model provenance a list", weights(meta={"provenance": "[1, 2]"})),
+            ("--model architecture unknown", weights(meta={"architecture": "resnet-99"})),
+            ("--model NaN weights", weights(nan=True)),
+            (
+                "--model 10^6 keypoints",
+                weights(
+                    keypoints=3, meta={"keypoints": json.dumps([f"k{i}" for i in range(10**6)])}
+                ),
+            ),
+        ],
     ),
-    Case(
+    *family(
         "measure",
-        "--model of another format",
-        MS + " --model {d}/m.safetensors",
-        {},
-        weights(meta={"format": "something-else"}),
-    ),
-    Case(
-        "measure",
-        "--model for 3 keypoints",
-        MS + " --model {d}/m.safetensors",
-        {},
-        weights(keypoints=3),
-    ),
-    Case(
-        "measure",
-        "--model for 64 x 64 images",
-        MS + " --model {d}/m.safetensors",
-        {},
-        weights(size="[64, 64]"),
-    ),
-    Case(
-        "measure",
-        "--model image_size [128]",
-        MS + " --model {d}/m.safetensors",
-        {},
-        weights(size="[128]"),
-    ),
-    Case(
-        "measure",
-        "--model image_size a string",
-        MS + " --model {d}/m.safetensors",
-        {},
-        weights(size='"[128, 128]"'),
-    ),
-    Case(
-        "measure",
-        "--model image_size 10^6",
-        MS + " --model {d}/m.safetensors",
-        {},
-        weights(size="[1000000, 1000000]"),
-    ),
-    Case(
-        "measure",
-        "--model provenance a list",
-        MS + " --model {d}/m.safetensors",
-        {},
-        weights(meta={"provenance": "[1, 2]"}),
-    ),
-    Case(
-        "measure",
-        "--model architecture unknown",
-        MS + " --model {d}/m.safetensors",
-        {},
-        weights(meta={"architecture": "resnet-99"}),
-    ),
-    Case(
-        "measure", "--model NaN weights", MS + " --model {d}/m.safetensors", {}, weights(nan=True)
-    ),
-    Case(
-        "measure",
-        "--model 10^6 keypoints",
-        MS + " --model {d}/m.safetensors",
-        {},
-        weights(keypoints=3, meta={"keypoints": json.dumps([f"k{i}" for i in range(10**6)])}),
-    ),
-    Case("measure", "model from the config missing", M, cfg('model = "none.safetensors"\n')),
-    Case("measure", "pnp method unknown", M, cfg('[pnp]\nmethod = "dlt"\n')),
-    Case("measure", "pnp min_points 3", M, cfg("[pnp]\nmin_points = 3\n")),
-    Case(
-        "measure",
-        "pnp range_min above range_max",
         M,
-        cfg("[pnp]\nrange_min_m = 50.0\nrange_max_m = 10.0\n"),
+        [
+            ("model from the config missing", 'model = "none.safetensors"\n'),
+            ("pnp method unknown", '[pnp]\nmethod = "dlt"\n'),
+            ("pnp min_points 3", "[pnp]\nmin_points = 3\n"),
+            ("pnp range_min above range_max", "[pnp]\nrange_min_m = 50.0\nrange_max_m = 10.0\n"),
+            ("pnp conf_min 2", "[pnp]\nconf_min = 2.0\n"),
+            ("detector window -1", "[detector]\nwindow = -1\n"),
+            ("detector zoom_fill 1.5", "[detector]\nzoom_fill = [1.5]\n"),
+            ("detector combine unknown", '[detector]\ncombine = "mean"\n'),
+            ("range_edges_m one value", "range_edges_m = [5.0]\n"),
+            ("range_edges_m decreasing", "range_edges_m = [20.0, 10.0]\n"),
+            ("samples_per_state 0", "samples_per_state = 0\n"),
+            ("unknown key", "threshold = 3\n"),
+            ("camera fov 0", "[scene.camera]\nfov_deg = 0.0\n"),
+            ("camera 64 x 64 for the 128 x 128 model", "[scene.camera]\nwidth = 64\nheight = 64\n"),
+            ("10^9 samples per state", "samples_per_state = 1000000000\n"),
+        ],
     ),
-    Case("measure", "pnp conf_min 2", M, cfg("[pnp]\nconf_min = 2.0\n")),
-    Case("measure", "detector window -1", M, cfg("[detector]\nwindow = -1\n")),
-    Case("measure", "detector zoom_fill 1.5", M, cfg("[detector]\nzoom_fill = [1.5]\n")),
-    Case("measure", "detector combine unknown", M, cfg('[detector]\ncombine = "mean"\n')),
-    Case("measure", "range_edges_m one value", M, cfg("range_edges_m = [5.0]\n")),
-    Case("measure", "range_edges_m decreasing", M, cfg("range_edges_m = [20.0, 10.0]\n")),
-    Case("measure", "samples_per_state 0", M, cfg("samples_per_state = 0\n")),
-    Case("measure", "unknown key", M, cfg("threshold = 3\n")),
-    Case("measure", "camera fov 0", M, cfg("[scene.camera]\nfov_deg = 0.0\n")),
-    Case(
-        "measure",
-        "camera 64 x 64 for the 128 x 128 model",
-        M,
-        cfg("[scene.camera]\nwidth = 64\nheight = 64\n"),
-    ),
-    Case("measure", "10^9 samples per state", M, cfg("samples_per_state = 1000000000\n")),
     Case("measure", "--scheduler with the local engine", MS + " --scheduler tcp://127.0.0.1:9"),
     Case("measure", "unreachable scheduler", MS + " --engine dask --scheduler tcp://127.0.0.1:1"),
     Case("measure", "config is binary", M, cfg(BINARY)),
@@ -579,131 +523,58 @@ CASES: list[Case] = [
         "--data a render set without images",
         "perception train --data {noimages} --out {d}/out",
     ),
-    Case(
+    *family(
         "perception train",
-        "shard damaged (one byte)",
         "perception train --data {d}/ds --out {d}/out",
-        {},
-        copy_render(flip("shard-00001.parquet")),
-    ),
-    Case(
-        "perception train",
-        "shard missing",
-        "perception train --data {d}/ds --out {d}/out",
-        {},
-        copy_render(remove("shard-00002.parquet")),
-    ),
-    Case(
-        "perception train",
-        "image file damaged (one byte)",
-        "perception train --data {d}/ds --out {d}/out",
-        {},
-        copy_render(flip("shard-00000.images.npz")),
-    ),
-    Case(
-        "perception train",
-        "image file not a zip (checksum recorded)",
-        "perception train --data {d}/ds --out {d}/out",
-        {},
-        copy_render(unreadable_images),
-    ),
-    Case(
-        "perception train",
-        "image file missing",
-        "perception train --data {d}/ds --out {d}/out",
-        {},
-        copy_render(remove("shard-00001.images.npz")),
-    ),
-    Case(
-        "perception train",
-        "image reference ../x.npz",
-        "perception train --data {d}/ds --out {d}/out",
-        {},
-        copy_render(image_reference("../x.npz")),
-    ),
-    Case(
-        "perception train",
-        "image reference /etc/passwd",
-        "perception train --data {d}/ds --out {d}/out",
-        {},
-        copy_render(image_reference("/etc/passwd")),
-    ),
-    Case(
-        "perception train",
-        "image index out of range",
-        "perception train --data {d}/ds --out {d}/out",
-        {},
-        copy_render(image_index),
-    ),
-    Case(
-        "perception train",
-        "dataset not complete",
-        "perception train --data {d}/ds --out {d}/out",
-        {},
-        copy_render(manifest_edit(lambda m: m.update(complete=False))),
-    ),
-    Case(
-        "perception train",
-        "manifest without shards",
-        "perception train --data {d}/ds --out {d}/out",
-        {},
-        copy_render(manifest_edit(lambda m: m.pop("shards"))),
-    ),
-    Case(
-        "perception train",
-        "manifest of another format",
-        "perception train --data {d}/ds --out {d}/out",
-        {},
-        copy_render(manifest_edit(lambda m: m.update(format="other/9"))),
-    ),
-    Case(
-        "perception train",
-        "manifest without the camera matrix",
-        "perception train --data {d}/ds --out {d}/out",
-        {},
-        copy_render(manifest_edit(lambda m: m.pop("camera"))),
-    ),
-    Case(
-        "perception train",
-        "manifest keypoint_names a number",
-        "perception train --data {d}/ds --out {d}/out",
-        {},
-        copy_render(manifest_edit(lambda m: m.update(keypoint_names=11))),
-    ),
-    Case(
-        "perception train",
-        "rows without the target attitude",
-        "perception train --data {d}/ds --out {d}/out",
-        {},
-        copy_render(drop_attitude),
-    ),
-    Case(
-        "perception train",
-        "manifest lists no shard 1",
-        "perception train --data {d}/ds --out {d}/out",
-        {},
-        copy_render(manifest_edit(lambda m: m["shards"].pop("1"))),
+        [
+            ("shard damaged (one byte)", copy_render(flip("shard-00001.parquet"))),
+            ("shard missing", copy_render(remove("shard-00002.parquet"))),
+            ("image file damaged (one byte)", copy_render(flip("shard-00000.images.npz"))),
+            ("image file not a zip (checksum recorded)", copy_render(unreadable_images)),
+            ("image file missing", copy_render(remove("shard-00001.images.npz"))),
+            ("image reference ../x.npz", copy_render(image_reference("../x.npz"))),
+            ("image reference /etc/passwd", copy_render(image_reference("/etc/passwd"))),
+            ("image index out of range", copy_render(image_index)),
+            (
+                "dataset not complete",
+                copy_render(manifest_edit(lambda m: m.update(complete=False))),
+            ),
+            ("manifest without shards", copy_render(manifest_edit(lambda m: m.pop("shards")))),
+            (
+                "manifest of another format",
+                copy_render(manifest_edit(lambda m: m.update(format="other/9"))),
+            ),
+            (
+                "manifest without the camera matrix",
+                copy_render(manifest_edit(lambda m: m.pop("camera"))),
+            ),
+            (
+                "manifest keypoint_names a number",
+                copy_render(manifest_edit(lambda m: m.update(keypoint_names=11))),
+            ),
+            ("rows without the target attitude", copy_render(drop_attitude)),
+            (
+                "manifest lists no shard 1",
+                copy_render(manifest_edit(lambda m: m["shards"].pop("1"))),
+            ),
+        ],
     ),
     Case("perception train", "--epochs 0", T + " --epochs 0"),
     Case("perception train", "--epochs not an integer", T + " --epochs many"),
     Case("perception train", "--seed not an integer", T + " --seed 1.5"),
     Case("perception train", "batch_size 1", T + " --config {d}/c.toml", cfg("batch_size = 1\n")),
     Case("perception train", "fewer samples than batch_size", T),
-    Case("perception train", "lr 0", T + " --config {d}/c.toml", cfg("lr = 0.0\n")),
-    Case(
+    *family(
         "perception train",
-        "holdout_fraction 1.5",
         T + " --config {d}/c.toml",
-        cfg("holdout_fraction = 1.5\n"),
+        [
+            ("lr 0", "lr = 0.0\n"),
+            ("holdout_fraction 1.5", "holdout_fraction = 1.5\n"),
+            ("threads 0", "threads = 0\n"),
+            ("augment scale decreasing", "[augment]\nscale = [1.2, 0.9]\n"),
+            ("unknown key", "momentum = 0.9\n"),
+        ],
     ),
-    Case("perception train", "threads 0", T + " --config {d}/c.toml", cfg("threads = 0\n")),
-    Case(
-        "perception train",
-        "augment scale decreasing",
-        T + " --config {d}/c.toml",
-        cfg("[augment]\nscale = [1.2, 0.9]\n"),
-    ),
-    Case("perception train", "unknown key", T + " --config {d}/c.toml", cfg("momentum = 0.9\n")),
     Case(
         "perception train",
         "--init missing",
@@ -755,61 +626,29 @@ CASES: list[Case] = [
     Case("perception eval", "no --out", "perception eval"),
     Case("perception eval", "--model missing", E + " --model {d}/none.safetensors"),
     Case("perception eval", "--model a directory", E + " --model {d}"),
-    Case(
+    *family(
         "perception eval",
-        "--model not a weights file",
         E + " --model {d}/m.safetensors",
-        {"m.safetensors": "{}"},
-    ),
-    Case(
-        "perception eval",
-        "--model for 3 keypoints",
-        E + " --model {d}/m.safetensors",
-        {},
-        weights(keypoints=3),
-    ),
-    Case(
-        "perception eval",
-        "--model NaN weights",
-        E + " --model {d}/m.safetensors",
-        {},
-        weights(nan=True),
-    ),
-    Case(
-        "perception eval",
-        "--model provenance a list",
-        E + " --model {d}/m.safetensors",
-        {},
-        weights(meta={"provenance": '["a"]'}),
-    ),
-    Case(
-        "perception eval",
-        "--model keypoints not names",
-        E + " --model {d}/m.safetensors",
-        {},
-        weights(keypoints=3, meta={"keypoints": "[1, 2, 3]"}),
+        [
+            ("--model not a weights file", {"m.safetensors": "{}"}),
+            ("--model for 3 keypoints", weights(keypoints=3)),
+            ("--model NaN weights", weights(nan=True)),
+            ("--model provenance a list", weights(meta={"provenance": '["a"]'})),
+            ("--model keypoints not names", weights(keypoints=3, meta={"keypoints": "[1, 2, 3]"})),
+        ],
     ),
     Case("perception eval", "--seed of the model's training data", E + " --seed 105"),
     Case("perception eval", "--seed not an integer", E + " --seed x"),
-    Case("perception eval", "lit_deg 0", E + " --config {d}/c.toml", cfg("lit_deg = 0.0\n")),
-    Case(
+    *family(
         "perception eval",
-        "dark_deg below lit_deg",
         E + " --config {d}/c.toml",
-        cfg("lit_deg = 100.0\ndark_deg = 50.0\n"),
-    ),
-    Case("perception eval", "dark_deg 180", E + " --config {d}/c.toml", cfg("dark_deg = 180.0\n")),
-    Case(
-        "perception eval",
-        "samples_per_state 0",
-        E + " --config {d}/c.toml",
-        cfg("samples_per_state = 0\n"),
-    ),
-    Case(
-        "perception eval",
-        "grid axis empty",
-        E + " --config {d}/c.toml",
-        cfg("[grid]\nelevation_deg = []\n"),
+        [
+            ("lit_deg 0", "lit_deg = 0.0\n"),
+            ("dark_deg below lit_deg", "lit_deg = 100.0\ndark_deg = 50.0\n"),
+            ("dark_deg 180", "dark_deg = 180.0\n"),
+            ("samples_per_state 0", "samples_per_state = 0\n"),
+            ("grid axis empty", "[grid]\nelevation_deg = []\n"),
+        ],
     ),
     Case("perception eval", "--workers -1", E + " --workers -1"),
     Case("perception eval", "--scheduler with the local engine", E + " --scheduler tcp://h:1"),
@@ -823,23 +662,17 @@ CASES: list[Case] = [
     Case("perception eval", "--out is a file", "perception eval --out {d}/c.toml", cfg("")),
     Case("perception eval", "--seed of the model's selection (validation)", E + " --seed 7002"),
     Case("perception eval", "test set too small (one seed)", E + " --seed 9101"),
-    Case(
+    *family(
         "perception eval",
-        "test set below min_well_lit",
         E + " --config {d}/c.toml",
-        cfg("min_well_lit = 5000\n"),
+        [
+            ("test set below min_well_lit", "min_well_lit = 5000\n"),
+            ("root_seeds repeated", "root_seeds = [9101, 9101]\n"),
+            ("root_seeds empty", "root_seeds = []\n"),
+            ("n_boot 10", "n_boot = 10\n"),
+            ("level 1", "level = 1.0\n"),
+        ],
     ),
-    Case(
-        "perception eval",
-        "root_seeds repeated",
-        E + " --config {d}/c.toml",
-        cfg("root_seeds = [9101, 9101]\n"),
-    ),
-    Case(
-        "perception eval", "root_seeds empty", E + " --config {d}/c.toml", cfg("root_seeds = []\n")
-    ),
-    Case("perception eval", "n_boot 10", E + " --config {d}/c.toml", cfg("n_boot = 10\n")),
-    Case("perception eval", "level 1", E + " --config {d}/c.toml", cfg("level = 1.0\n")),
     Case(
         "perception eval",
         "--model selection seeds malformed",
@@ -932,102 +765,58 @@ CASES: list[Case] = [
     Case("envelope show", "no file", "envelope show"),
     Case("envelope show", "file missing", "envelope show {d}/none.json"),
     Case("envelope show", "a directory", "envelope show {d}"),
-    Case("envelope show", "binary file", "envelope show {d}/env.json", envelope(raw=BINARY)),
-    Case("envelope show", "not JSON", "envelope show {d}/env.json", envelope(raw="{'Q': 1}")),
-    Case("envelope show", "a JSON list", "envelope show {d}/env.json", envelope(raw="[1, 2]")),
-    Case("envelope show", "kind cubic", "envelope show {d}/env.json", envelope({"kind": "cubic"})),
-    Case(
+    *family(
         "envelope show",
-        "Q missing",
         "envelope show {d}/env.json",
-        envelope(raw='{"kind": "quadratic", "state_dim": 6, "b": [0], "c": 0}'),
-    ),
-    Case("envelope show", "b a scalar", "envelope show {d}/env.json", envelope({"b": 0.5})),
-    Case(
-        "envelope show", "b of 5 values", "envelope show {d}/env.json", envelope({"b": [0.0] * 5})
-    ),
-    Case(
-        "envelope show",
-        "Q ragged",
-        "envelope show {d}/env.json",
-        envelope({"Q": [[1.0]] + [[0.0] * 6] * 5}),
-    ),
-    Case(
-        "envelope show",
-        "Q of strings",
-        "envelope show {d}/env.json",
-        envelope({"Q": [["1"] * 6] * 6}),
-    ),
-    Case("envelope show", "c a boolean", "envelope show {d}/env.json", envelope({"c": True})),
-    Case("envelope show", "c a list", "envelope show {d}/env.json", envelope({"c": [1.0]})),
-    Case("envelope show", "fit a number", "envelope show {d}/env.json", envelope({"fit": 3})),
-    Case(
-        "envelope show",
-        "provenance a list",
-        "envelope show {d}/env.json",
-        envelope({"provenance": [1]}),
-    ),
-    Case(
-        "envelope show",
-        "estimator a list",
-        "envelope show {d}/env.json",
-        envelope({"estimator": ["max"]}),
-    ),
-    Case(
-        "envelope show",
-        "state_dim the string 6",
-        "envelope show {d}/env.json",
-        envelope({"state_dim": "6"}),
-    ),
-    Case(
-        "envelope show",
-        "state_dim 3 with 6 x 6 Q",
-        "envelope show {d}/env.json",
-        envelope({"state_dim": 3}),
-    ),
-    Case(
-        "envelope show",
-        "state_dim 10^9",
-        "envelope show {d}/env.json",
-        envelope({"state_dim": 10**9}),
-    ),
-    Case(
-        "envelope show",
-        "Q entries 1e308",
-        "envelope show {d}/env.json",
-        envelope({"Q": [[1e308 if i == j else 0.0 for j in range(6)] for i in range(6)]}),
-    ),
-    Case(
-        "envelope show",
-        "c NaN",
-        "envelope show {d}/env.json",
-        envelope(
-            raw=json.dumps(
-                {
-                    **json.loads((REPO / "data" / "envelope_default.json").read_text()),
-                    "c": float("nan"),
-                }
-            )
-        ),
-    ),
-    Case(
-        "envelope show",
-        "Q not symmetric",
-        "envelope show {d}/env.json",
-        envelope(
-            {
-                "Q": [
-                    [1.0 if i == j else (0.5 if j == i + 1 else 0.0) for j in range(6)]
-                    for i in range(6)
-                ]
-            }
-        ),
-    ),
-    Case(
-        "envelope show",
-        "Q not PSD",
-        "envelope show {d}/env.json",
-        envelope({"Q": [[-1.0 if i == j else 0.0 for j in range(6)] for i in range(6)]}),
+        [
+            ("binary file", envelope(raw=BINARY)),
+            ("not JSON", envelope(raw="{'Q': 1}")),
+            ("a JSON list", envelope(raw="[1, 2]")),
+            ("kind cubic", envelope({"kind": "cubic"})),
+            ("Q missing", envelope(raw='{"kind": "quadratic", "state_dim": 6, "b": [0], "c": 0}')),
+            ("b a scalar", envelope({"b": 0.5})),
+            ("b of 5 values", envelope({"b": [0.0] * 5})),
+            ("Q ragged", envelope({"Q": [[1.0]] + [[0.0] * 6] * 5})),
+            ("Q of strings", envelope({"Q": [["1"] * 6] * 6})),
+            ("c a boolean", envelope({"c": True})),
+            ("c a list", envelope({"c": [1.0]})),
+            ("fit a number", envelope({"fit": 3})),
+            ("provenance a list", envelope({"provenance": [1]})),
+            ("estimator a list", envelope({"estimator": ["max"]})),
+            ("state_dim the string 6", envelope({"state_dim": "6"})),
+            ("state_dim 3 with 6 x 6 Q", envelope({"state_dim": 3})),
+            ("state_dim 10^9", envelope({"state_dim": 10**9})),
+            (
+                "Q entries 1e308",
+                envelope({"Q": [[1e308 if i == j else 0.0 for j in range(6)] for i in range(6)]}),
+            ),
+            (
+                "c NaN",
+                envelope(
+                    raw=json.dumps(
+                        {
+                            **json.loads((REPO / "data" / "envelope_default.json").read_text()),
+                            "c": float("nan"),
+                        }
+                    )
+                ),
+            ),
+            (
+                "Q not symmetric",
+                envelope(
+                    {
+                        "Q": [
+                            [1.0 if i == j else (0.5 if j == i + 1 else 0.0) for j in range(6)]
+                            for i in range(6)
+                        ]
+                    }
+                ),
+            ),
+            (
+                "Q not PSD",
+                envelope({"Q": [[-1.0 if i == j else 0.0 for j in range(6)] for i in range(6)]}),
+            ),
+        ],
     ),
     # -------------------------------------------------------------------------- plan dubins
     Case("plan dubins", "no --out", "plan dubins"),
@@ -1038,44 +827,29 @@ CASES: list[Case] = [
     Case("plan dubins", "--rollouts 0", D + " --rollouts 0"),
     Case("plan dubins", "--rollouts 10^12", D + " --rollouts 1000000000000"),
     Case("plan dubins", "--rollouts not an integer", D + " --rollouts 1e4"),
-    Case("plan dubins", "T 0", D + " --config {d}/c.toml", cfg("[scenario]\nT = 0\n")),
-    Case("plan dubins", "dt 0", D + " --config {d}/c.toml", cfg("[scenario]\ndt = 0.0\n")),
-    Case(
+    *family(
         "plan dubins",
-        "btr eps negative",
         D + " --config {d}/c.toml",
-        cfg("[scenario.btr]\neps = -0.4\n"),
+        [
+            ("T 0", "[scenario]\nT = 0\n"),
+            ("dt 0", "[scenario]\ndt = 0.0\n"),
+            ("btr eps negative", "[scenario.btr]\neps = -0.4\n"),
+            ("lipschitz unknown", '[scenario.btr]\nlipschitz = "fast"\n'),
+            ("light of 3 values", "[scenario]\nlight = [1.0, 0.0, 0.0]\n"),
+            (
+                "Q not PSD",
+                (
+                    "[scenario]\nQ = [[-1.0, 0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0, 0], "
+                    "[0, 0, 1.0, 0, 0, 0], [0, 0, 0, 1.0, 0, 0], [0, 0, 0, 0, 1.0, 0], "
+                    "[0, 0, 0, 0, 0, 1.0]]\n"
+                ),
+            ),
+            ("R singular", "[scenario]\nR = [[0.0, 0.0], [0.0, 0.1]]\n"),
+            ("v_max 0", "[scenario]\nv_max = 0.0\n"),
+            ("unknown key", "horizon = 5\n"),
+            ("config is binary", BINARY),
+        ],
     ),
-    Case(
-        "plan dubins",
-        "lipschitz unknown",
-        D + " --config {d}/c.toml",
-        cfg('[scenario.btr]\nlipschitz = "fast"\n'),
-    ),
-    Case(
-        "plan dubins",
-        "light of 3 values",
-        D + " --config {d}/c.toml",
-        cfg("[scenario]\nlight = [1.0, 0.0, 0.0]\n"),
-    ),
-    Case(
-        "plan dubins",
-        "Q not PSD",
-        D + " --config {d}/c.toml",
-        cfg(
-            "[scenario]\nQ = [[-1.0, 0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0, 0], [0, 0, 1.0, 0, 0, 0], "
-            "[0, 0, 0, 1.0, 0, 0], [0, 0, 0, 0, 1.0, 0], [0, 0, 0, 0, 0, 1.0]]\n"
-        ),
-    ),
-    Case(
-        "plan dubins",
-        "R singular",
-        D + " --config {d}/c.toml",
-        cfg("[scenario]\nR = [[0.0, 0.0], [0.0, 0.1]]\n"),
-    ),
-    Case("plan dubins", "v_max 0", D + " --config {d}/c.toml", cfg("[scenario]\nv_max = 0.0\n")),
-    Case("plan dubins", "unknown key", D + " --config {d}/c.toml", cfg("horizon = 5\n")),
-    Case("plan dubins", "config is binary", D + " --config {d}/c.toml", cfg(BINARY)),
     Case("plan dubins", "config is a directory", D + " --config {d}"),
     Case("plan dubins", "--out is a file", "plan dubins --out {d}/c.toml", cfg("")),
     # ---------------------------------------------------------------------- plan rendezvous
@@ -1088,83 +862,41 @@ CASES: list[Case] = [
     Case("plan rendezvous", "--seed negative", Z + " --seed -3"),
     Case("plan rendezvous", "--envelope missing", Z + " --envelope {d}/none.json"),
     Case("plan rendezvous", "--envelope a directory", Z + " --envelope {d}"),
-    Case(
+    *family(
         "plan rendezvous",
-        "--envelope not JSON",
         Z + " --envelope {d}/env.json",
-        envelope(raw="nope"),
+        [
+            ("--envelope not JSON", envelope(raw="nope")),
+            ("--envelope b a scalar", envelope({"b": 0.5})),
+            ("--envelope fit a number", envelope({"fit": 1})),
+            (
+                "--envelope Q 1e308",
+                envelope({"Q": [[1e308 if i == j else 0.0 for j in range(6)] for i in range(6)]}),
+            ),
+            (
+                "--envelope in 3 coordinates",
+                envelope(
+                    {"state_dim": 3, "Q": [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]], "b": [0.0] * 3}
+                ),
+            ),
+            ("--envelope state_dim the string 6", envelope({"state_dim": "6"})),
+        ],
     ),
-    Case(
+    *family(
         "plan rendezvous",
-        "--envelope b a scalar",
-        Z + " --envelope {d}/env.json",
-        envelope({"b": 0.5}),
-    ),
-    Case(
-        "plan rendezvous",
-        "--envelope fit a number",
-        Z + " --envelope {d}/env.json",
-        envelope({"fit": 1}),
-    ),
-    Case(
-        "plan rendezvous",
-        "--envelope Q 1e308",
-        Z + " --envelope {d}/env.json",
-        envelope({"Q": [[1e308 if i == j else 0.0 for j in range(6)] for i in range(6)]}),
-    ),
-    Case(
-        "plan rendezvous",
-        "--envelope in 3 coordinates",
-        Z + " --envelope {d}/env.json",
-        envelope({"state_dim": 3, "Q": [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]], "b": [0.0] * 3}),
-    ),
-    Case(
-        "plan rendezvous",
-        "--envelope state_dim the string 6",
-        Z + " --envelope {d}/env.json",
-        envelope({"state_dim": "6"}),
-    ),
-    Case(
-        "plan rendezvous",
-        "scenario key unknown",
         Z + " --config {d}/c.toml",
-        cfg("[scenario]\norbit = 1\n"),
-    ),
-    Case(
-        "plan rendezvous",
-        "scvx key unknown",
-        Z + " --config {d}/c.toml",
-        cfg("[scvx]\nsolver = 1\n"),
-    ),
-    Case(
-        "plan rendezvous",
-        "scenario x0 of 3 values",
-        Z + " --config {d}/c.toml",
-        cfg("[scenario]\nx0 = [7.0, 20.0, 10.0]\n"),
-    ),
-    Case(
-        "plan rendezvous",
-        "scenario nodes 1",
-        Z + " --config {d}/c.toml",
-        cfg("[scenario]\nnodes = 1\n"),
-    ),
-    Case(
-        "plan rendezvous",
-        "scenario dt negative",
-        Z + " --config {d}/c.toml",
-        cfg("[scenario]\ndt = -2.0\n"),
-    ),
-    Case(
-        "plan rendezvous",
-        "scenario start inside the keep-out sphere",
-        Z + " --config {d}/c.toml",
-        cfg("[scenario]\nx0 = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]\n"),
-    ),
-    Case(
-        "plan rendezvous",
-        "envelope from the config missing",
-        Z + " --config {d}/c.toml",
-        cfg('envelope = "none.json"\n'),
+        [
+            ("scenario key unknown", "[scenario]\norbit = 1\n"),
+            ("scvx key unknown", "[scvx]\nsolver = 1\n"),
+            ("scenario x0 of 3 values", "[scenario]\nx0 = [7.0, 20.0, 10.0]\n"),
+            ("scenario nodes 1", "[scenario]\nnodes = 1\n"),
+            ("scenario dt negative", "[scenario]\ndt = -2.0\n"),
+            (
+                "scenario start inside the keep-out sphere",
+                "[scenario]\nx0 = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]\n",
+            ),
+            ("envelope from the config missing", 'envelope = "none.json"\n'),
+        ],
     ),
     Case("plan rendezvous", "--out is a file", "plan rendezvous --out {d}/c.toml", cfg("")),
     # ----------------------------------------------------------------------------- pipeline
@@ -1174,48 +906,19 @@ CASES: list[Case] = [
     Case("pipeline", "config missing", P + " --config {d}/none.toml"),
     Case("pipeline", "config is binary", P + " --config {d}/c.toml", cfg(BINARY)),
     Case("pipeline", "config is a directory", P + " --config {d}"),
-    Case("pipeline", "unknown key", P + " --config {d}/c.toml", cfg("stages = 3\n")),
-    Case(
+    *family(
         "pipeline",
-        "unknown measure key",
         P + " --config {d}/c.toml",
-        cfg("[measure]\nsamples = 3\n"),
-    ),
-    Case(
-        "pipeline",
-        "measure samples_per_state 0",
-        P + " --config {d}/c.toml",
-        cfg("[measure]\nsamples_per_state = 0\n"),
-    ),
-    Case(
-        "pipeline",
-        "measure grid kind unknown",
-        P + " --config {d}/c.toml",
-        cfg('[measure.grid]\nkind = "polar"\n'),
-    ),
-    Case(
-        "pipeline",
-        "plan lambda_obs negative",
-        P + " --config {d}/c.toml",
-        cfg("[plan]\nlambda_obs = [-1.0]\n"),
-    ),
-    Case(
-        "pipeline",
-        "evaluate mode unknown",
-        P + " --config {d}/c.toml",
-        cfg('[evaluate]\nmode = "fast"\n'),
-    ),
-    Case(
-        "pipeline",
-        "evaluate replan_interval 0",
-        P + " --config {d}/c.toml",
-        cfg("[evaluate]\nreplan_interval = 0\n"),
-    ),
-    Case(
-        "pipeline",
-        "camera fov 180",
-        P + " --config {d}/c.toml",
-        cfg("[scene.camera]\nfov_deg = 180.0\n"),
+        [
+            ("unknown key", "stages = 3\n"),
+            ("unknown measure key", "[measure]\nsamples = 3\n"),
+            ("measure samples_per_state 0", "[measure]\nsamples_per_state = 0\n"),
+            ("measure grid kind unknown", '[measure.grid]\nkind = "polar"\n'),
+            ("plan lambda_obs negative", "[plan]\nlambda_obs = [-1.0]\n"),
+            ("evaluate mode unknown", '[evaluate]\nmode = "fast"\n'),
+            ("evaluate replan_interval 0", "[evaluate]\nreplan_interval = 0\n"),
+            ("camera fov 180", "[scene.camera]\nfov_deg = 180.0\n"),
+        ],
     ),
     Case("pipeline", "--workers -1", P + " --workers -1"),
     Case("pipeline", "engine unknown", P + " --config {d}/c.toml", cfg('engine = "gpu"\n')),
@@ -1272,55 +975,48 @@ def far_keypoints() -> str:
 
 
 TARGET_CASES: list[Case] = [
-    Case(
+    *family(
         "render",
-        "target of an unknown format",
         R,
-        setup=target_config('target = "{d}/t.stl"\n', {"t.stl": "solid x\n"}),
-    ),
-    Case("render", "target file missing", R, setup=target_config('target = "{d}/none.obj"\n')),
-    Case(
-        "render",
-        "target mesh without faces",
-        R,
-        setup=target_config('target = "{d}/t.obj"\n', {"t.obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\n"}),
-    ),
-    Case(
-        "render",
-        "target keypoints file missing",
-        R,
-        setup=target_config(
-            f'target = "{WING}/single_wing.obj"\ntarget_keypoints = "{{d}}/none.json"\n'
-        ),
-    ),
-    Case(
-        "render",
-        "target primitives without keypoints",
-        R,
-        setup=target_config(
-            'target = "{d}/t.json"\n', {"t.json": '{"name": "x", "parts": [], "keypoints": []}'}
-        ),
-    ),
-    Case(
-        "render",
-        "target keypoint far from the surface",
-        R,
-        setup=target_config(
-            f'target = "{WING}/single_wing.obj"\ntarget_keypoints = "{{d}}/kp.json"\n',
-            {"kp.json": far_keypoints()},
-        ),
-    ),
-    Case(
-        "render",
-        "target scale degenerate (mm on a metre mesh)",
-        R,
-        setup=target_config(f'target = "{WING}/single_wing.obj"\ntarget_units = "mm"\n'),
-    ),
-    Case(
-        "render",
-        "target units unknown",
-        R,
-        setup=target_config(f'target = "{WING}/single_wing.obj"\ntarget_units = "inch"\n'),
+        [
+            (
+                "target of an unknown format",
+                target_config('target = "{d}/t.stl"\n', {"t.stl": "solid x\n"}),
+            ),
+            ("target file missing", target_config('target = "{d}/none.obj"\n')),
+            (
+                "target mesh without faces",
+                target_config('target = "{d}/t.obj"\n', {"t.obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\n"}),
+            ),
+            (
+                "target keypoints file missing",
+                target_config(
+                    f'target = "{WING}/single_wing.obj"\ntarget_keypoints = "{{d}}/none.json"\n'
+                ),
+            ),
+            (
+                "target primitives without keypoints",
+                target_config(
+                    'target = "{d}/t.json"\n',
+                    {"t.json": '{"name": "x", "parts": [], "keypoints": []}'},
+                ),
+            ),
+            (
+                "target keypoint far from the surface",
+                target_config(
+                    f'target = "{WING}/single_wing.obj"\ntarget_keypoints = "{{d}}/kp.json"\n',
+                    {"kp.json": far_keypoints()},
+                ),
+            ),
+            (
+                "target scale degenerate (mm on a metre mesh)",
+                target_config(f'target = "{WING}/single_wing.obj"\ntarget_units = "mm"\n'),
+            ),
+            (
+                "target units unknown",
+                target_config(f'target = "{WING}/single_wing.obj"\ntarget_units = "inch"\n'),
+            ),
+        ],
     ),
     Case("measure", "model trained on another target", M, cfg(MEASURE_SMOKE + WING_SCENE)),
     Case(
@@ -1338,38 +1034,25 @@ TARGET_CASES: list[Case] = [
         "config missing",
         "perception build --config {d}/none.toml --out {d}/out",
     ),
-    Case("perception build", "no phases", B, cfg("workers = 0\n")),
-    Case("perception build", "unknown phase key", B, cfg('[[phases]]\nname = "a"\nepochs = 3\n')),
-    Case("perception build", "phase name with a slash", B, cfg('[[phases]]\nname = "a/b"\n')),
-    Case(
+    *family(
         "perception build",
-        "two phases of one name",
         B,
-        cfg('[[phases]]\nname = "a"\n[[phases]]\nname = "a"\n'),
-    ),
-    Case(
-        "perception build",
-        "phase render config missing",
-        B,
-        cfg('[[phases]]\nname = "a"\nrender = "none.toml"\n'),
-    ),
-    Case(
-        "perception build",
-        "unknown render option in a phase",
-        B,
-        cfg('[[phases]]\nname = "a"\n[phases.render_options]\ncolour = 1\n'),
-    ),
-    Case(
-        "perception build",
-        "training seed is an eval seed",
-        B,
-        cfg('[[phases]]\nname = "a"\n[phases.render_options]\nroot_seed = 9101\n'),
-    ),
-    Case(
-        "perception build",
-        "target of an unknown format",
-        B,
-        cfg('[scene]\ntarget = "t.stl"\n[[phases]]\nname = "a"\n'),
+        [
+            ("no phases", "workers = 0\n"),
+            ("unknown phase key", '[[phases]]\nname = "a"\nepochs = 3\n'),
+            ("phase name with a slash", '[[phases]]\nname = "a/b"\n'),
+            ("two phases of one name", '[[phases]]\nname = "a"\n[[phases]]\nname = "a"\n'),
+            ("phase render config missing", '[[phases]]\nname = "a"\nrender = "none.toml"\n'),
+            (
+                "unknown render option in a phase",
+                '[[phases]]\nname = "a"\n[phases.render_options]\ncolour = 1\n',
+            ),
+            (
+                "training seed is an eval seed",
+                '[[phases]]\nname = "a"\n[phases.render_options]\nroot_seed = 9101\n',
+            ),
+            ("target of an unknown format", '[scene]\ntarget = "t.stl"\n[[phases]]\nname = "a"\n'),
+        ],
     ),
     Case(
         "perception build",
