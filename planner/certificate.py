@@ -83,7 +83,7 @@ import cvxpy as cp
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from planner.certificate_sdp import weighted_separation_sdp
+from planner.certificate_sdp import NodeTerms, weighted_separation_sdp
 from planner.dubins import DubinsCar
 from planner.model import LinearModel, Model
 from planner.observability import linearize, transition_products
@@ -112,7 +112,8 @@ def separation_multipliers(B: np.ndarray) -> np.ndarray:
     key = repr(B.shape).encode() + B.tobytes()
     if key not in _SEPARATION_CACHE:
         k = B.shape[0]
-        _, R, _ = weighted_separation_sdp(B, np.ones(k), np.zeros(k), 1.0, lower=np.ones(k))
+        terms = NodeTerms(B, np.ones(k), np.zeros(k))
+        _, R, _ = weighted_separation_sdp(terms, 1.0, lower=np.ones(k))
         _SEPARATION_CACHE[key] = project_multipliers(R, np.ones(k))
     return _SEPARATION_CACHE[key].copy()
 
@@ -339,41 +340,28 @@ def output_lipschitz(
     return None
 
 
-def weighted_bound(
-    B: np.ndarray,
-    caps: np.ndarray,
-    costs: np.ndarray,
-    eps: float,
-    G: np.ndarray | None = None,
-    H: np.ndarray | None = None,
-) -> tuple[float, np.ndarray, float, np.ndarray]:
+def weighted_bound(terms: NodeTerms, eps: float) -> tuple[float, np.ndarray, float, np.ndarray]:
     """The bound of steps 1-5 with ``(theta, R)`` from the SDP, projected and recomputed.
 
     Parameters
     ----------
-    B : ``[k, p, n]``; caps ``c_t``, costs ``a_t`` : ``[k]`` (``theta_t = 0`` where
-        ``c_t < 0``, see step 3b); eps : sphere radius.
-    G : ``[k, n]``, H : ``[k, n, n]`` per-node envelope terms of form (a), or ``None``.
+    terms : the per-node blocks, caps, costs and envelope terms (``theta_t = 0`` where
+        ``c_t < 0``, see step 3b; ``G``, ``H`` those of form (a) or ``None``).
+    eps : sphere radius.
 
     Returns
     -------
     ``(bound, theta: [k], lambda_min(K), d: [n])``.
     """
-    caps = np.asarray(caps, dtype=float)
-    costs = np.asarray(costs, dtype=float)
+    B, G, H = terms.B, terms.G, terms.H
+    caps = np.asarray(terms.caps, dtype=float)
+    costs = np.asarray(terms.costs, dtype=float)
     usable = caps >= 0
     theta = np.zeros(B.shape[0])
     R = np.zeros_like(B)
     if usable.any():
         sub = np.flatnonzero(usable)
-        th, Rs, _ = weighted_separation_sdp(
-            B[sub],
-            caps[sub],
-            costs[sub],
-            eps,
-            None if G is None else G[sub],
-            None if H is None else H[sub],
-        )
+        th, Rs, _ = weighted_separation_sdp(terms.subset(sub), eps)
         theta[sub] = np.clip(th, 0.0, 1.0)
         R[sub] = project_multipliers(Rs, caps[sub] * theta[sub])
     K = separation_matrix(B, R)
@@ -390,9 +378,32 @@ def weighted_bound(
     return value - uncertainty, theta, float(np.linalg.eigvalsh(K)[0]), d
 
 
-def plan_bound(
-    model: Model, sensor: Sensor, X: np.ndarray, U: np.ndarray, eps: float, form: str
-) -> Certificate:
+@dataclass(frozen=True)
+class _Plan:
+    """What every form of the bound needs of a plan ``X: [T+1, n]``, ``U: [T, m]``: the output
+    matrix ``C: [p, n]``, the transition products ``Phi: [T+1, n, n]``, the blocks ``B = C Phi:
+    [T+1, p, n]`` and ``2 Lambda_t: [T+1]``."""
+
+    model: Model
+    sensor: Sensor
+    X: np.ndarray
+    U: np.ndarray
+    C: np.ndarray
+    Phi: np.ndarray
+    B: np.ndarray
+    Lam2: np.ndarray
+
+
+def _plan(model: Model, sensor: Sensor, X: np.ndarray, U: np.ndarray) -> _Plan:
+    """The linearization of the plan (:class:`_Plan`), once for all forms."""
+    C = _output_matrix(model, X)
+    A, _ = linearize(model, X, U)
+    Phi = transition_products(A)
+    Lam2 = 2.0 * np.asarray(sensor.size(X), dtype=float)
+    return _Plan(model, sensor, X, U, C, Phi, C @ Phi, Lam2)
+
+
+def _form_bound(plan: _Plan, eps: float, form: str) -> Certificate:
     """The certificate of one form for the plan: ``"quadratic"`` (a) or ``"output"`` (b), both
     with weights from the SDP, or ``"output-every"``, form (b) with every ``theta_t = 1`` and
     ``R_t = kappa_min R0_t`` from the cached dynamics-only multipliers ``R0`` (no further SDP;
@@ -403,24 +414,20 @@ def plan_bound(
     ValueError
         When the form does not apply to the model and sensor.
     """
-    C = _output_matrix(model, X)
-    A, _ = linearize(model, X, U)
-    Phi = transition_products(A)
-    B = C @ Phi
-    Lam2 = 2.0 * np.asarray(sensor.size(X), dtype=float)
+    model, sensor, X, B, Lam2 = plan.model, plan.sensor, plan.X, plan.B, plan.Lam2
     if form == "quadratic" and isinstance(sensor, QuadraticSensor):
         if isinstance(model, LinearModel):
-            G, H = envelope_terms(sensor, X, Phi)
-            bound, theta, sep, d = weighted_bound(B, np.ones(X.shape[0]), Lam2, eps, G, H)
+            terms = NodeTerms(B, np.ones(X.shape[0]), Lam2, *envelope_terms(sensor, X, plan.Phi))
+            bound, theta, sep, d = weighted_bound(terms, eps)
             return Certificate(max(bound, 0.0), bound, eps, theta, form, sep, theta @ Lam2, d)
     if form in ("output", "output-every"):
-        rho = output_remainder_bound(model, X, U, eps)
-        ell = output_lipschitz(sensor, C, X, B, rho, eps)
+        rho = output_remainder_bound(model, X, plan.U, eps)
+        ell = output_lipschitz(sensor, plan.C, X, B, rho, eps)
         if ell is not None:
             kappa = 1.0 - ell
             costs = Lam2 + np.maximum(kappa, 0.0) * rho
             if form == "output":
-                bound, theta, sep, d = weighted_bound(B, kappa, costs, eps)
+                bound, theta, sep, d = weighted_bound(NodeTerms(B, kappa, costs), eps)
             else:  # theta = 1, R_t = kappa_min R0_t (||R_t|| <= kappa_min <= kappa_t)
                 theta = np.ones(X.shape[0])
                 k_min = float(np.min(kappa))
@@ -442,7 +449,8 @@ def certified_D_lower(
     Steps 1-5 of the module docstring. For a quadratic sensor on a linear model: the better of
     form (a) (exact changes of ``Lambda``; one SDP) and, where the envelope is output-only, the
     every-node form (b) (the surrogate's bound, from cached multipliers), so that the surrogate
-    never exceeds the reported bound. Otherwise form (b) with weights.
+    never exceeds the reported bound. Otherwise form (b) with weights. The plan's linearization
+    is shared by the forms.
 
     Parameters
     ----------
@@ -456,14 +464,13 @@ def certified_D_lower(
     """
     if not (np.isfinite(eps) and eps > 0):
         raise ValueError(f"epsilon must be positive and finite, got {eps}")
-    X = np.asarray(X, dtype=float)
-    U = np.asarray(U, dtype=float)
+    plan = _plan(model, sensor, np.asarray(X, dtype=float), np.asarray(U, dtype=float))
     if not (isinstance(sensor, QuadraticSensor) and isinstance(model, LinearModel)):
-        return plan_bound(model, sensor, X, U, eps, "output")
-    found = [plan_bound(model, sensor, X, U, eps, "quadratic")]
-    if output_envelope(sensor, _output_matrix(model, X)) is not None:
-        found.append(plan_bound(model, sensor, X, U, eps, "output-every"))
-    return max(found, key=lambda c: c.bound)
+        return _form_bound(plan, eps, "output")
+    forms = ["quadratic"]
+    if output_envelope(sensor, plan.C) is not None:
+        forms.append("output-every")
+    return max((_form_bound(plan, eps, form) for form in forms), key=lambda c: c.bound)
 
 
 class CertificateSurrogate:

@@ -20,6 +20,8 @@ candidate: :mod:`planner.certificate` projects it onto the constraints and recom
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import clarabel
 import numpy as np
 import scipy.sparse as sp
@@ -35,22 +37,40 @@ def _svec_rows(d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return i, j, np.where(i == j, 1.0, SQRT2)
 
 
+@dataclass(frozen=True)
+class NodeTerms:
+    """The per-node data of the SDP (module docstring) and of the bound it certifies.
+
+    Attributes
+    ----------
+    B : ``[k, p, n]`` the blocks ``C Phi_t``.
+    caps : ``[k]`` the caps ``c_t``.
+    costs : ``[k]`` the costs ``a_t``.
+    G : ``[k, n]``, H : ``[k, n, n]`` the envelope terms, or ``None`` (zero, form (b)).
+    """
+
+    B: np.ndarray
+    caps: np.ndarray
+    costs: np.ndarray
+    G: np.ndarray | None = None
+    H: np.ndarray | None = None
+
+    def subset(self, nodes: np.ndarray) -> NodeTerms:
+        """The terms of the nodes ``nodes: [k']`` (indices)."""
+        G = None if self.G is None else self.G[nodes]
+        H = None if self.H is None else self.H[nodes]
+        return NodeTerms(self.B[nodes], self.caps[nodes], self.costs[nodes], G, H)
+
+
 def weighted_separation_sdp(
-    B: np.ndarray,
-    caps: np.ndarray,
-    costs: np.ndarray,
-    eps: float,
-    G: np.ndarray | None = None,
-    H: np.ndarray | None = None,
-    lower: np.ndarray | None = None,
+    terms: NodeTerms, eps: float, lower: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, str]:
     """Solve the weighted separation SDP of the module docstring.
 
     Parameters
     ----------
-    B : ``[k, p, n]``; caps, costs : ``[k]`` (caps ``>= 0``).
+    terms : the nodes' blocks, caps (``>= 0``), costs and envelope terms.
     eps : sphere radius.
-    G : ``[k, n]``, H : ``[k, n, n]`` per-node envelope terms, or ``None`` (zero).
     lower : ``[k]`` lower bounds on ``theta`` (default 0).
 
     Returns
@@ -62,6 +82,7 @@ def weighted_separation_sdp(
     RuntimeError
         When the solver returns no finite answer.
     """
+    B, caps, costs, G, H = terms.B, terms.caps, terms.costs, terms.G, terms.H
     k, p, n = B.shape
     q = p + n
     nR = k * p * n

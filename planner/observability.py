@@ -7,9 +7,10 @@ Problem and notation. Along a trajectory ``X: [T+1, n]``, ``U: [T, m]`` of a mod
 
 * Degree of observability (Eq:obs_metric): ``D_O = inf_{||x0 - xbar0|| = eps} sum_t
   d_s(Y_xbar_t, Y_x_t)``, the worst tube distance over initial states on the ``eps``-sphere,
-  propagated with the *nonlinear* model and the same inputs. :func:`sampled_D_O` estimates it
-  by sampling that sphere and :func:`optimized_D_O` adds multi-start local minimization over it
-  (both are upper estimates of the infimum, the ground truth any lower bound must stay below).
+  propagated with the *nonlinear* model and the same inputs. :func:`optimized_D_O` estimates it
+  by sampling that sphere and, from the best samples, multi-start local minimization over it
+  (``starts=0``: sampling alone; both are upper estimates of the infimum, the ground truth any
+  lower bound must stay below).
   Output sets are balls of radius ``Lambda``, so ``d_s`` is exact. The certified bound that is
   positive for the rendezvous plans is in :mod:`planner.certificate`.
 * Lower bound (Eq:Obs_lb2), with ``r_t = s2(t) eps`` and ``s2(t) = sigma_max(Phi_t)``::
@@ -210,38 +211,6 @@ def tube_distance(sensor: Sensor, model: Model, X_ref: np.ndarray, X: np.ndarray
     return np.sum(np.maximum(gap, 0.0), axis=0)
 
 
-def sampled_D_O(
-    model: Model,
-    sensor: Sensor,
-    X: np.ndarray,
-    U: np.ndarray,
-    eps: float,
-    n_samples: int = 2000,
-    seed: int = 0,
-) -> float:
-    """Sampled degree of observability ``D_O`` (Eq:obs_metric).
-
-    Initial states ``x0 = X[0] + eps d`` with ``d`` on the unit sphere: ``n_samples`` seeded
-    uniform directions plus the ``+-`` right singular vectors of the stacked observability
-    matrix ``O_T`` (where the linearized worst case lies), propagated with the nonlinear model
-    under ``U``. Returns the smallest tube distance found (``>=`` the true infimum).
-
-    Parameters
-    ----------
-    X : ``[T+1, n]`` reference trajectory (must be ``model.rollout(X[0], U)``).
-    U : ``[T, m]`` its inputs.
-    eps : sphere radius (``> 0``).
-    """
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0]))
-    A, C = linearize(model, X, U)
-    CPhi = C @ transition_products(A)
-    V = np.linalg.svd(CPhi.reshape(-1, X.shape[1]))[2]  # rows: right singular vectors
-    D = rng.standard_normal((n_samples, X.shape[1]))
-    D = np.concatenate([D / np.linalg.norm(D, axis=1, keepdims=True), V, -V])
-    Xs = model.rollout(X[0] + eps * D, U)  # [T+1, S, n]
-    return float(np.min(tube_distance(sensor, model, X, Xs)))
-
-
 def _tube_of_directions(
     model: Model, sensor: Sensor, X: np.ndarray, U: np.ndarray, Phi: np.ndarray
 ):
@@ -270,9 +239,10 @@ def optimized_D_O(
 ) -> tuple[float, np.ndarray]:
     """Degree of observability ``D_O`` (Eq:obs_metric) by sampling plus local minimization.
 
-    The directions of :func:`sampled_D_O` (``n_samples`` seeded uniform ones and the ``+-`` right
-    singular vectors of ``O_T``) and ``extra`` are evaluated; from the ``starts`` best, Powell's
-    method minimizes the tube distance at ``X[0] + eps z / ||z||`` over ``z``. The result is the
+    ``n_samples`` seeded uniform directions, the ``+-`` right singular vectors of the stacked
+    observability matrix ``O_T`` (where the linearized worst case lies) and ``extra`` are
+    evaluated; from the ``starts`` best (``0``: the sampled estimate alone), Powell's method
+    minimizes the tube distance at ``X[0] + eps z / ||z||`` over ``z``. The result is the
     smallest tube distance found, an upper estimate of the infimum (exact up to the optimizer
     when the best basin was sampled).
 

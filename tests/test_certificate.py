@@ -17,7 +17,7 @@ from planner.certificate import (
     separation_multipliers,
     sphere_quadratic_bound,
 )
-from planner.certificate_sdp import weighted_separation_sdp
+from planner.certificate_sdp import NodeTerms, weighted_separation_sdp
 from planner.cw import ClohessyWiltshire
 from planner.dubins import DubinsCar
 from planner.observability import (
@@ -167,7 +167,7 @@ def test_node_weights_only_raise_the_bound() -> None:
         G, H = envelope_terms(sensor, X, Phi)
         costs = 2.0 * sensor.size(X)
         ones = np.ones(X.shape[0])
-        _, R, _ = weighted_separation_sdp(B, ones, costs, eps, G, H, lower=ones)
+        _, R, _ = weighted_separation_sdp(NodeTerms(B, ones, costs, G, H), eps, lower=ones)
         K = separation_matrix(B, project_multipliers(R, ones))
         M = K / eps - H.sum(axis=0)
         every = sphere_quadratic_bound(M, G.sum(axis=0), eps).value - costs.sum()

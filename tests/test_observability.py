@@ -13,7 +13,6 @@ from planner.observability import (
     linearize,
     observability_factors,
     optimized_D_O,
-    sampled_D_O,
     surrogate_cvx,
     transition_products,
     tube_distance,
@@ -73,7 +72,7 @@ def test_lower_bound_below_sampled_degree_of_observability() -> None:
     paper_exceeds = 0
     for model, sensor, X, U, eps in _cases():
         A, C = linearize(model, X, U)
-        D_O = sampled_D_O(model, sensor, X, U, eps, n_samples=500)
+        D_O, _ = optimized_D_O(model, sensor, X, U, eps, n_samples=500, starts=0)
         for method in ("ball", "exact"):
             bound = D_lower(sensor, X, A, C, eps, "stacked", method)
             assert 0.0 <= bound <= D_O, (type(model).__name__, eps, method)
@@ -142,7 +141,7 @@ def test_optimized_D_O_improves_on_sampling_and_stays_on_the_sphere() -> None:
         (model, quad, (X, U), 0.5),
         (model, quad, (X, U), 2.0),
     ):
-        sampled = sampled_D_O(m, sensor, Xc, Uc, eps, n_samples=300)
+        sampled, _ = optimized_D_O(m, sensor, Xc, Uc, eps, n_samples=300, starts=0)
         value, d = optimized_D_O(m, sensor, Xc, Uc, eps, n_samples=300, starts=3)
         assert np.linalg.norm(d) == pytest.approx(eps)
         assert value <= sampled + 1e-12
