@@ -6,8 +6,8 @@ both); it must hold at least ``min_well_lit`` well-lit samples (Sun angle below 
 :func:`check_test_size`, counted before anything is rendered), and the well-lit group is judged
 against :data:`EVAL_TARGETS` (:func:`eval_targets`). A validation set (``--validation``) may use
 selection seeds and gets no verdict. :func:`eval_summary` and :func:`eval_record` lay out an
-eval run's ``summary.json`` and ``record.json`` (its jobs in :func:`seed_dir`), :func:`eval_line`
-is its one-line result. See docs/perception.md.
+eval run's (:class:`EvalRun`) ``summary.json`` and ``record.json`` (its jobs in
+:func:`seed_dir`), :func:`eval_line` is its one-line result. See docs/perception.md.
 """
 
 from __future__ import annotations
@@ -190,59 +190,66 @@ def seed_dir(out: Path, seed: int) -> Path:
     return Path(out) / "measurements" / f"seed-{seed}"
 
 
-def eval_record(
-    cfg: EvalConfig,
-    config: dict[str, Any],
-    model: Path,
-    n_rows: int,
-    metrics: dict[str, Any],
-    command: str,
-    validation: bool,
-) -> dict[str, Any]:
+@dataclass(frozen=True)
+class EvalRun:
+    """An evaluation as its records report it: the options ``cfg`` (``config``: the same as a
+    JSON-ready dictionary), the ``model`` file, whether the set is a ``validation`` one, and the
+    ``metrics`` of its pooled rows (:func:`perception.evaluate.scene_metrics`)."""
+
+    cfg: EvalConfig
+    config: dict[str, Any]
+    model: Path
+    validation: bool
+    metrics: dict[str, Any]
+
+    @property
+    def protocol(self) -> str:
+        """``"validation"`` or ``"test"``."""
+        return "validation" if self.validation else "test"
+
+    def targets(self) -> dict[str, Any]:
+        """:func:`eval_targets` of the well-lit group."""
+        return eval_targets(self.metrics["well_lit"], self.validation)
+
+
+def eval_record(run: EvalRun, n_rows: int, command: str) -> dict[str, Any]:
     """``record.json``: the metrics and targets with what produced them, without paths or
-    timings (the layout of ``data/models/*.eval.json``; same command, same bytes). ``config`` is
-    ``cfg`` as a JSON-ready dictionary, ``command`` the command that reproduces the record."""
+    timings (the layout of ``data/models/*.eval.json``; same command, same bytes); ``n_rows``
+    samples were pooled, ``command`` is the command that reproduces the record."""
     from perception.measure import file_sha256
 
     return {
-        "protocol": "validation" if validation else "test",
-        **metrics,
-        "targets": eval_targets(metrics["well_lit"], validation),
+        "protocol": run.protocol,
+        **run.metrics,
+        "targets": run.targets(),
         "source": {
             "command": command,
-            "eval_root_seeds": list(cfg.root_seeds),
+            "eval_root_seeds": list(run.cfg.root_seeds),
             "rows": n_rows,
-            "n_boot": cfg.n_boot,
-            "level": cfg.level,
-            "model_sha256": file_sha256(model),
-            "scene_sun": config["scene"]["sun"],
-            "pnp": config["pnp"],
-            "detector": config["detector"],
+            "n_boot": run.cfg.n_boot,
+            "level": run.cfg.level,
+            "model_sha256": file_sha256(run.model),
+            "scene_sun": run.config["scene"]["sun"],
+            "pnp": run.config["pnp"],
+            "detector": run.config["detector"],
         },
     }
 
 
 def eval_summary(
-    cfg: EvalConfig,
-    config: dict[str, Any],
-    version: str,
-    model: Path,
-    info: Any,
-    results: dict[int, Any],
-    out: Path,
-    validation: bool,
+    run: EvalRun, version: str, info: Any, results: dict[int, Any], out: Path
 ) -> dict[str, Any]:
-    """``summary.json`` of ``perception eval`` without the metrics: the version, the options
-    (``config``: ``cfg`` as a JSON-ready dictionary), the model and its provenance (``info``),
-    and the eval set (``results``: root seed -> :class:`render.job.JobResult` of its job under
-    ``out``)."""
+    """``summary.json`` of ``perception eval``: the version, the options, the model and its
+    provenance (``info``), the eval set (``results``: root seed -> :class:`render.job.JobResult`
+    of its job under ``out``), then the metrics and targets."""
     from perception.provenance import model_provenance
 
+    cfg = run.cfg
     return {
         "version": version,
-        "protocol": "validation" if validation else "test",
-        "config": config,
-        "model": str(model),
+        "protocol": run.protocol,
+        "config": run.config,
+        "model": str(run.model),
         "model_provenance": model_provenance(info),
         "eval_set": {
             "root_seeds": list(cfg.root_seeds),
@@ -258,4 +265,6 @@ def eval_summary(
                 for s, r in results.items()
             },
         },
+        **run.metrics,
+        "targets": run.targets(),
     }

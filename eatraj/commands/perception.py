@@ -205,7 +205,7 @@ def _measure_seeds(cfg: EvalConfig, model: Path, out: Path) -> tuple[dict[int, A
 def eval_handler(args: argparse.Namespace) -> int:
     """Check the seeds and the test set's size, render the set of each root seed with the
     measurement job, pool them and summarise the errors with their intervals."""
-    from perception.eval_protocol import check_eval_seeds, check_test_size, eval_targets
+    from perception.eval_protocol import EvalRun, check_eval_seeds, check_test_size
     from perception.evaluate import scene_metrics
     from perception.figures import errors_figure
     from perception.weights import load_weights
@@ -226,17 +226,13 @@ def eval_handler(args: argparse.Namespace) -> int:
         n_boot=cfg.n_boot,
         level=cfg.level,
     )
-    targets = {"targets": eval_targets(metrics["well_lit"], args.validation)}
-    config = to_dict(cfg)
-    version = package_version()
-    run_set = eval_summary(cfg, config, version, model, info, results, args.out, args.validation)
-    summary = run_set | metrics | targets
+    evaluation = EvalRun(cfg, to_dict(cfg), model, args.validation, metrics)
+    summary = eval_summary(evaluation, package_version(), info, results, args.out)
     command = _eval_command(args)
     with RunWriter(args.out) as run:
         errors_figure(rows, (cfg.lit_deg, cfg.dark_deg), run.path("errors.png"))
         run.write_json("summary.json", summary)
-        record = eval_record(cfg, config, model, len(rows), metrics, command, args.validation)
-        run.write_json("record.json", record)
+        run.write_json("record.json", eval_record(evaluation, len(rows), command))
     print(eval_line(summary, len(rows), args.out))
     return 0
 
