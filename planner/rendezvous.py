@@ -272,6 +272,8 @@ class Rendezvous:
 
     Attribute ``loop_start``: ``None`` (the margin's recursion starts from ``P0`` at node 0), or a
     replan's :class:`planner.margin.LoopStart`, set by :mod:`planner.replan` before each solve.
+    Attribute ``margin_loop``: the :class:`planner.margin.MarginLoop` of ``loop`` and
+    ``sensor_error`` (both read-only properties of it), whose LQR gains are cached per horizon.
     """
 
     def __init__(
@@ -302,13 +304,24 @@ class Rendezvous:
         self._W = np.diag([*sc.q_position, sc.q_velocity, sc.q_velocity, sc.q_velocity])
         self.lambda_obs = cp.Parameter(nonneg=True, value=0.0, name="lambda_obs")
         self.settings = settings
-        self.loop = ClosedLoopConfig() if loop is None else loop
-        self.sensor_error = sensor_error
-        self.margin_loop = MarginLoop(self.model, self.sensor, self.loop, sensor_error)
+        self.margin_loop = MarginLoop(
+            self.model, self.sensor, ClosedLoopConfig() if loop is None else loop, sensor_error
+        )
         self.free_start = free_start
         self.loop_start: LoopStart | None = None  # a replan's margin start (planner.replan)
         self.solver = self._make_solver(self._cost_cvx)
         self._task_solver: SCvx | None = None
+
+    @property
+    def loop(self) -> ClosedLoopConfig:
+        """The closed loop of the chance margin, :attr:`margin_loop`'s (read-only, so that its
+        cached LQR gains are always this loop's)."""
+        return self.margin_loop.cfg
+
+    @property
+    def sensor_error(self) -> RadialError:
+        """The sensor's error model of the chance margin, :attr:`margin_loop`'s."""
+        return self.margin_loop.error
 
     def _make_solver(self, cost) -> SCvx:
         """SCvx on this scenario with the convex cost ``cost`` (compiled here)."""
