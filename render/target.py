@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +41,10 @@ KEYPOINT_TOLERANCE_M = 0.02
 RADIUS_RANGE_M = (0.05, 100.0)
 """Plausible bounding radius (m) of a target; outside it the scale is taken as degenerate."""
 DEFAULT_KEYPOINT_COUNT = 11
+STAMP_WINDOW_NS = 2_000_000_000
+"""A file's cached version is its modification time and size; one modified less than this long
+ago (2 s, the coarsest common timestamp granularity) could change again within the same
+timestamp tick at the same size, so its version also holds its content's SHA-256."""
 
 
 @dataclass(frozen=True)
@@ -297,14 +302,23 @@ def _load_cached(path: str, keypoints: str | None, units: str, count: int, stamp
 
 
 def _stamp(*paths: Path | None) -> tuple:
-    out = []
-    for p in paths:
-        try:
-            st = Path(p).stat() if p is not None else None
-            out.append(None if st is None else (st.st_mtime_ns, st.st_size))
-        except OSError:
-            out.append(None)
-    return tuple(out)
+    """The version of each file: ``(mtime_ns, size)``, and the SHA-256 of its content for a
+    file modified less than :data:`STAMP_WINDOW_NS` ago (``None``: no file)."""
+    now = time.time_ns()
+    return tuple(None if p is None else _file_stamp(Path(p), now) for p in paths)
+
+
+def _file_stamp(path: Path, now: int) -> tuple | None:
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    if now - st.st_mtime_ns >= STAMP_WINDOW_NS:
+        return st.st_mtime_ns, st.st_size
+    try:
+        return st.st_mtime_ns, st.st_size, hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return st.st_mtime_ns, st.st_size
 
 
 def load_target(
@@ -352,8 +366,8 @@ def _named(path: Path) -> list[Path]:
 @functools.lru_cache(maxsize=64)
 def _named_files(path: str, stamp: tuple) -> tuple[Path, ...]:
     """The material files an OBJ file names, or the meshes a URDF file names (``()`` for a file
-    that cannot be read or parsed); cached per ``stamp``, the file's modification time and size,
-    so that a load whose files did not change reads none of them."""
+    that cannot be read or parsed); cached per ``stamp``, the file's version (:func:`_stamp`), so
+    that a load whose files did not change reads none of them."""
     file = Path(path)
     try:
         if file.suffix.lower() == ".urdf":

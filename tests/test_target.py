@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +20,7 @@ from perception.network import KeypointNet
 from perception.weights import ModelInfo, read_info, save_weights
 from render.mesh import choose_keypoints, point_triangle_distance, read_obj
 from render.scene import SceneConfig
-from render.target import DEFAULT_TARGET, load_target
+from render.target import DEFAULT_TARGET, STAMP_WINDOW_NS, load_target
 
 REPO = Path(__file__).resolve().parents[1]
 WING = REPO / "data" / "target" / "single_wing"
@@ -125,6 +127,9 @@ def test_a_cached_load_reads_no_file_and_sees_a_changed_material(
         '<robot name="sat"><link name="body"><visual>'
         '<geometry><mesh filename="single_wing.obj"/></geometry></visual></link></robot>'
     )
+    settled = time.time_ns() - 2 * STAMP_WINDOW_NS  # files this old are versioned by a stat alone
+    for f in tmp_path.iterdir():
+        os.utime(f, ns=(settled, settled))
     first = {p: load_target(tmp_path / p, KEYPOINTS) for p in ("single_wing.obj", "sat.urdf")}
 
     def no_read(*args: object, **kwargs: object) -> None:
@@ -142,6 +147,20 @@ def test_a_cached_load_reads_no_file_and_sees_a_changed_material(
         again = load_target(tmp_path / p, KEYPOINTS)
         assert again.sha256 != target.sha256
         assert {part.rgba[:3] for part in again.parts} >= {(0.1, 0.2, 0.3)}
+
+
+def test_a_same_size_rewrite_within_a_timestamp_tick_is_seen(tmp_path: Path) -> None:
+    # On a file system with coarse timestamps a rewrite soon after a load can keep the file's
+    # modification time (restored here) and size: its content then tells the versions apart.
+    for name in ("single_wing.obj", "single_wing.mtl", "keypoints.json"):
+        shutil.copy(WING / name, tmp_path / name)
+    kp = tmp_path / "keypoints.json"
+    first = load_target(tmp_path / "single_wing.obj", kp)
+    before = kp.stat()
+    kp.write_text(kp.read_text().replace('"single-wing"', '"single-wang"'))
+    os.utime(kp, ns=(before.st_atime_ns, before.st_mtime_ns))
+    assert (kp.stat().st_mtime_ns, kp.stat().st_size) == (before.st_mtime_ns, before.st_size)
+    assert load_target(tmp_path / "single_wing.obj", kp).sha256 != first.sha256
 
 
 @pytest.mark.parametrize(
