@@ -78,9 +78,7 @@ def rendezvous(repeats: int) -> dict[str, object]:
     rz = Rendezvous(RendezvousScenario(), default_envelope(), RENDEZVOUS_SCVX)
     x0 = np.asarray(rz.scenario.x0)
     rz.lambda_obs.value = 1.0
-    U0 = np.zeros((rz.T, 3))
-    hold = rz.scenario.initial_reference == "hold"
-    X_ref = np.tile(x0, (rz.T + 1, 1)) if hold else rz.model.rollout(x0, U0)
+    X_ref, U0 = rz.initial_reference(x0)
     solver = rz.solver_for(1.0)
     solver.solve(x0, X_ref, U0)
     cpu, wall, iterations = [], [], []

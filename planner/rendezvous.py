@@ -432,6 +432,15 @@ class Rendezvous:
             )
         return x0
 
+    def initial_reference(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The first SCvx reference from ``x0: [6]`` (the scenario's ``initial_reference``):
+        ``X_ref: [T+1, 6]``, ``x0`` at every node (``"hold"``) or its unforced rollout
+        (``"drift"``), and ``U_ref: [T, 3]``, zero."""
+        U_ref = np.zeros((self.T, 3))
+        if self.scenario.initial_reference == "hold":
+            return np.tile(x0, (self.T + 1, 1)), U_ref
+        return self.model.rollout(x0, U_ref), U_ref
+
     def plan(self, lambda_obs: float, x0: np.ndarray | None = None) -> RendezvousPlan:
         """Plan with SCvx from the scenario's initial reference; ``x0`` defaults to its own.
 
@@ -446,12 +455,7 @@ class Rendezvous:
             raise ValueError(f"lambda_obs must be finite and >= 0, got {lambda_obs}")
         x0 = self.check_start(self.scenario.x0 if x0 is None else x0)
         self.lambda_obs.value = float(lambda_obs)
-        U0 = np.zeros((self.T, 3))
-        if self.scenario.initial_reference == "hold":
-            X_ref = np.tile(x0, (self.T + 1, 1))
-        else:
-            X_ref = self.model.rollout(x0, U0)
-        result = self.solver_for(float(lambda_obs)).solve(x0, X_ref, U0)
+        result = self.solver_for(float(lambda_obs)).solve(x0, *self.initial_reference(x0))
         X = self.model.rollout(x0, result.U)
         P = X[:, :3]
         return RendezvousPlan(
