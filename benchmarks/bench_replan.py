@@ -38,16 +38,17 @@ from planner.trajectories import read_trajectories
 def per_rollout(f: Flight) -> dict[str, np.ndarray]:
     """Terminal position error (against the plan's end, and against the roll-out's own nominal's
     end), the shift of the nominal's end, keep-out violation and depth, delta-v: ``[R]`` each
-    (the paired differences need the roll-outs; :meth:`Flight.metrics` has only their means)."""
-    T = f.T
-    min_range = f.min_range_step.min(axis=1)
+    (the paired differences need the roll-outs: :meth:`Flight.per_rollout`'s, and the nominals'
+    ends, which :meth:`Flight.metrics` does not measure)."""
+    T, m = f.T, f.per_rollout()
+    depth = f.d - m["min_distance_m"]
     return {
-        "terminal_m": np.linalg.norm(f.X_true[:, T, :3] - f.Xbar[T, :3], axis=-1),
+        "terminal_m": m["terminal_position_error_m"],
         "terminal_to_nominal_m": np.linalg.norm(f.X_true[:, T, :3] - f.Xnom[:, T, :3], axis=-1),
         "end_shift_m": np.linalg.norm(f.Xnom[:, T, :3] - f.Xbar[T, :3], axis=-1),
-        "violated": (f.d - min_range > 0).astype(float),
-        "depth_m": np.maximum(f.d - min_range, 0.0),
-        "delta_v_mps": f.model.dt * np.linalg.norm(f.U_act, axis=-1).sum(axis=1),
+        "violated": (depth > 0).astype(float),
+        "depth_m": np.maximum(depth, 0.0),
+        "delta_v_mps": m["delta_v_mps"],
     }
 
 

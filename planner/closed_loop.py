@@ -355,35 +355,51 @@ class Flight:
         if self.shadow is not None:
             self.shadow.propagate(t, u)
 
+    def _estimation_errors(self) -> np.ndarray:
+        """``||xhat_t - x_t||: [R, T+1]`` over the full state."""
+        return np.linalg.norm(self.Xhat - self.X_true, axis=-1)
+
+    def per_rollout(self) -> dict[str, np.ndarray]:
+        """The per-roll-out values, ``[R]`` each, that :meth:`metrics` averages (module
+        docstring): terminal position and velocity error against ``xbar_T``, terminal position
+        estimation error, minimum true distance to the target, delta-v used, mean (over nodes)
+        and max estimation error."""
+        T = self.T
+        err = self._estimation_errors()
+        return {
+            "terminal_position_error_m": np.linalg.norm(
+                self.X_true[:, T, :3] - self.Xbar[T, :3], axis=-1
+            ),
+            "terminal_velocity_error_mps": np.linalg.norm(
+                self.X_true[:, T, 3:] - self.Xbar[T, 3:], axis=-1
+            ),
+            "terminal_estimation_error_m": np.linalg.norm(
+                self.Xhat[:, T, :3] - self.X_true[:, T, :3], axis=-1
+            ),
+            "min_distance_m": (
+                self.min_range_step.min(axis=1)
+                if T
+                else np.linalg.norm(self.X_true[:, 0, :3], axis=-1)
+            ),
+            "delta_v_mps": self.model.dt * np.linalg.norm(self.U_act, axis=-1).sum(axis=1),
+            "mean_estimation_error": err.mean(axis=1),
+            "max_estimation_error_per_rollout": err.max(axis=1),
+        }
+
     def metrics(self) -> dict[str, Any]:
-        """The per-plan metrics of the module docstring (JSON-ready)."""
-        R, T, dt = self.R, self.T, self.model.dt
-        dpT = np.linalg.norm(self.X_true[:, T, :3] - self.Xbar[T, :3], axis=-1)
-        dvT = np.linalg.norm(self.X_true[:, T, 3:] - self.Xbar[T, 3:], axis=-1)
-        min_range = (
-            self.min_range_step.min(axis=1) if T else np.linalg.norm(self.X_true[:, 0, :3], axis=-1)
-        )
+        """The per-plan metrics of the module docstring (JSON-ready): the means of
+        :meth:`per_rollout` with their standard errors, and the counts and shares."""
+        R, dt = self.R, self.model.dt
+        per = self.per_rollout()
+        min_range = per["min_distance_m"]
         depth = self.d - min_range
         violated = depth > 0
-        dv = dt * np.linalg.norm(self.U_act, axis=-1).sum(axis=1)
-        err = np.linalg.norm(self.Xhat - self.X_true, axis=-1)  # [R, T+1]
         present = ~np.isnan(self.Y).any(axis=-1)
         Lam = self.sensor.size(self.X_true)
         z = np.linalg.norm(self.Y - self.X_true[..., :3], axis=-1)
         inside = (z <= Lam) & present
         out: dict[str, Any] = {"rollouts": R}
-        for key, v in (
-            ("terminal_position_error_m", dpT),
-            ("terminal_velocity_error_mps", dvT),
-            (
-                "terminal_estimation_error_m",
-                np.linalg.norm(self.Xhat[:, T, :3] - self.X_true[:, T, :3], axis=-1),
-            ),
-            ("min_distance_m", min_range),
-            ("delta_v_mps", dv),
-            ("mean_estimation_error", err.mean(axis=1)),
-            ("max_estimation_error_per_rollout", err.max(axis=1)),
-        ):
+        for key, v in per.items():
             out[key], out[key + "_se"] = _mean_se(v)
         out |= {
             "min_distance_min_m": float(min_range.min()),
@@ -392,7 +408,7 @@ class Flight:
             "keepout_depth_max_m": float(depth.max()) if violated.any() else 0.0,
             "keepout_depth_mean_m": float(depth[violated].mean()) if violated.any() else 0.0,
             "planned_delta_v_mps": float(dt * np.linalg.norm(self.Ubar, axis=-1).sum()),
-            "max_estimation_error": float(err.max()),
+            "max_estimation_error": float(per["max_estimation_error_per_rollout"].max()),
             "measurements": int(present.size),
             "missing": int((~present).sum()),
             "gated": int(self.gated.sum()),
@@ -402,6 +418,7 @@ class Flight:
         if self.replan is not None:
             out |= {"replan_interval": self.replan.interval} | replan_cost(self.replans)
         if self.shadow is not None:
+            err = self._estimation_errors()
             err_u = np.linalg.norm(self.Xhat_ungated - self.X_true, axis=-1)
             out["ungated_mean_estimation_error"], out["ungated_mean_estimation_error_se"] = (
                 _mean_se(err_u.mean(axis=1))
@@ -435,7 +452,7 @@ class Flight:
         """Per-node curves ``[T+1]`` for the report: error mean / max, NEES mean, distance to
         the keep-out sphere (``||p|| - d``: mean, min over roll-outs; between-node minimum for
         each step attached to its start node)."""
-        err = np.linalg.norm(self.Xhat - self.X_true, axis=-1)
+        err = self._estimation_errors()
         dist = np.linalg.norm(self.X_true[..., :3], axis=-1) - self.d
         dist_min = dist.copy()
         dist_min[:, :-1] = np.minimum(dist[:, :-1], self.min_range_step - self.d)
