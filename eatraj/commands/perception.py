@@ -30,7 +30,16 @@ from eatraj import package_version
 from eatraj.config import config_hash, to_dict
 from eatraj.job_options import add_command, add_group, add_schema_flags, resolve_job
 from eatraj.perception_build import register_build
-from perception.eval_protocol import EvalConfig, eval_line, eval_record, eval_summary, seed_dir
+from perception.eval_protocol import (
+    EvalConfig,
+    EvalRun,
+    check_eval_seeds,
+    check_test_size,
+    eval_line,
+    eval_record,
+    eval_summary,
+    seed_dir,
+)
 from perception.options import TrainConfig
 from perception.shipped import DEFAULT_MODEL
 from render.outputs import RunWriter
@@ -205,7 +214,6 @@ def _measure_seeds(cfg: EvalConfig, model: Path, out: Path) -> tuple[dict[int, A
 def eval_handler(args: argparse.Namespace) -> int:
     """Check the seeds and the test set's size, render the set of each root seed with the
     measurement job, pool them and summarise the errors with their intervals."""
-    from perception.eval_protocol import EvalRun, check_eval_seeds, check_test_size
     from perception.evaluate import scene_metrics
     from perception.figures import errors_figure
     from perception.weights import load_weights
