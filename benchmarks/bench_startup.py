@@ -8,8 +8,11 @@ Measures, with the console script next to this interpreter (``<venv>/bin/eatraj`
 * ``eatraj plan rendezvous --lambda-obs 1 --rollouts 1 --no-figures --out DIR`` as a process
   (wall, and CPU seconds of the child from ``resource.getrusage(RUSAGE_CHILDREN)``);
 * the same command in this warm interpreter (``eatraj.cli.main([...])`` after one warm-up call,
-  so imports are paid once and every call builds, compiles and plans anew), wall and CPU;
-* the ratio process / in-process (issue 22: at most 2).
+  so imports are paid once and every call builds, compiles and plans anew), wall and CPU, twice:
+  with the process-wide cache of the certificate's separation multipliers
+  (``planner.certificate.separation_multipliers``, one SDP per dynamics) emptied before each
+  call, which is the work one command does, and with it kept (a long-lived library user's case);
+* the ratio process / in-process (issue 22: at most 2), against each.
 
 Processes and in-process calls alternate, so both see the same load; medians are printed.
 Nothing is asserted: machines are noisy (and the CPU columns are the load-robust ones).
@@ -63,10 +66,15 @@ def process(argv: Sequence[str], expect: int = 0) -> tuple[float, float]:
     return wall, cpu
 
 
-def in_process(argv: Sequence[str]) -> tuple[float, float]:
-    """Run ``eatraj.cli.main(ARGV)`` in this interpreter: (wall s, CPU s); its log is muted."""
+def in_process(argv: Sequence[str], fresh: bool = True) -> tuple[float, float]:
+    """Run ``eatraj.cli.main(ARGV)`` in this interpreter: (wall s, CPU s); its log is muted.
+    ``fresh``: empty the separation-multiplier cache first, so the call solves the SDP that
+    every new process solves (otherwise a repeat reuses the warm-up's answer)."""
     from eatraj.cli import main
+    from planner import certificate
 
+    if fresh:
+        certificate._SEPARATION_CACHE.clear()
     sink = io.StringIO()
     cpu, wall = time.process_time(), time.perf_counter()
     with contextlib.redirect_stderr(sink):
@@ -95,12 +103,13 @@ def main() -> None:
         helps = [process(["--help"]) for _ in range(args.help_runs)]
         bads = [process([*BAD, str(root / f"bad{i}")], expect=1) for i in range(args.help_runs)]
         in_process([*PLAN, str(root / "warm-up")])  # imports and first compile paid here
-        procs, inproc = [], []
-        for i in range(args.repeats):  # alternating, so that both see the same load
+        procs, inproc, cached = [], [], []
+        for i in range(args.repeats):  # alternating, so that all three see the same load
             procs.append(process([*PLAN, str(root / f"p{i}")]))
             inproc.append(in_process([*PLAN, str(root / f"i{i}")]))
+            cached.append(in_process([*PLAN, str(root / f"c{i}")], fresh=False))
     (hw, hc), (bw, bc) = _median(helps), _median(bads)
-    (pw, pc), (iw, ic) = _median(procs), _median(inproc)
+    (pw, pc), (iw, ic), (cw, cc) = _median(procs), _median(inproc), _median(cached)
     print(
         f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; eatraj = {console_script()}"
     )
@@ -109,10 +118,10 @@ def main() -> None:
     print(f"| `eatraj --help` | {hw:.2f} | {hc:.2f} | {_runs(helps)} |")
     print(f"| bad input (`{' '.join(BAD)} DIR`) | {bw:.2f} | {bc:.2f} | {_runs(bads)} |")
     print(f"| `eatraj {' '.join(PLAN)} DIR`, process | {pw:.2f} | {pc:.2f} | {_runs(procs)} |")
-    print(
-        f"| the same in-process (`eatraj.cli.main`, warm) | {iw:.2f} | {ic:.2f} | {_runs(inproc)} |"
-    )
+    print(f"| the same in-process (`eatraj.cli.main`) | {iw:.2f} | {ic:.2f} | {_runs(inproc)} |")
+    print(f"| in-process, separation multipliers cached | {cw:.2f} | {cc:.2f} | {_runs(cached)} |")
     print(f"ratio process / in-process: wall {pw / iw:.2f}, CPU {pc / ic:.2f} (target <= 2)")
+    print(f"ratio process / in-process with the cache: wall {pw / cw:.2f}, CPU {pc / cc:.2f}")
 
 
 if __name__ == "__main__":
