@@ -15,6 +15,7 @@ holding another build or unrelated files is refused (:func:`check_run_dir`).
 from __future__ import annotations
 
 import json
+import re
 import sys
 import time
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from perception.build import eta_seconds, stage_weights
-from render.manifest import atomic_write
+from render.manifest import TMP_PREFIX, atomic_write, remove_dead_writes
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,22 @@ def check_seeds(training_seeds: list[int], eval_seeds: list[int]) -> None:
         raise ValueError(
             f"eval root seed {shared[0]} is also a training set's root seed; evaluate on fresh seeds"
         )
+
+
+_JSON_TEMPORARY = re.compile(r"^\.tmp-(done|build|keypoints)\.json\.(?P<pid>\d+)$")
+"""Temporaries of the build's own JSON files (:func:`write_json`): ``.tmp-<file>.<pid>``."""
+
+
+def remove_dead_json_temporaries(out: Path, phases: list[PhaseRun]) -> list[Path]:
+    """Remove what a killed build left of its JSON writes in ``out`` and the phase folders
+    (regular files named as :func:`write_json` names them, whose writer is gone); returns them."""
+    folders = [Path(out), *(p.dir for p in phases)]
+    return [
+        path
+        for folder in folders
+        if folder.is_dir()
+        for path in remove_dead_writes(folder, TMP_PREFIX, _JSON_TEMPORARY, folders=False)
+    ]
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
@@ -168,6 +185,7 @@ def run_curriculum(
         [p.train.epochs for p in phases],
         plan.eval_rows if plan.evaluation is not None else 0,
     )
+    remove_dead_json_temporaries(out, phases)
     progress, seconds = Progress(stages), {}
     for kind, i, weight in stages:
         label = "eval" if kind == "eval" else f"phase {phases[i].name} {kind}"

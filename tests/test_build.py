@@ -118,3 +118,29 @@ def test_phase_options_round_trip_through_toml_and_the_run_dir_is_checked(tmp_pa
     check_seeds([301, 302], [9101])
     with pytest.raises(ValueError, match="eval root seed 302"):
         check_seeds([301, 302], [302, 9101])
+
+
+def test_a_killed_builds_json_temporaries_are_removed_and_nothing_else(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+    from types import SimpleNamespace
+
+    from perception.curriculum import remove_dead_json_temporaries
+
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    phase = tmp_path / "phase-a"
+    phase.mkdir()
+    dead_top = tmp_path / f".tmp-build.json.{proc.pid}"
+    dead_phase = phase / f".tmp-done.json.{proc.pid}"
+    alive = phase / f".tmp-done.json.{os.getpid()}"
+    user = tmp_path / f".tmp-notes.json.{proc.pid}"
+    for path in (dead_top, dead_phase, alive, user):
+        path.write_text("{")
+    link = tmp_path / f".tmp-keypoints.json.{proc.pid + 1}"
+    link.symlink_to(user)
+    removed = remove_dead_json_temporaries(tmp_path, [SimpleNamespace(dir=phase)])
+    assert sorted(removed) == sorted([dead_top, dead_phase])
+    assert not dead_top.exists() and not dead_phase.exists()
+    assert alive.exists() and user.exists() and link.is_symlink()
