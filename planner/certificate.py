@@ -353,9 +353,7 @@ def weighted_bound(terms: NodeTerms, eps: float) -> tuple[float, np.ndarray, flo
     -------
     ``(bound, theta: [k], lambda_min(K), d: [n])``.
     """
-    B, G, H = terms.B, terms.G, terms.H
-    caps = np.asarray(terms.caps, dtype=float)
-    costs = np.asarray(terms.costs, dtype=float)
+    B, G, H, caps, costs = terms.B, terms.G, terms.H, terms.caps, terms.costs
     usable = caps >= 0
     theta = np.zeros(B.shape[0])
     R = np.zeros_like(B)

@@ -55,6 +55,10 @@ class NodeTerms:
     G: np.ndarray | None = None
     H: np.ndarray | None = None
 
+    def __post_init__(self) -> None:
+        for name in ("B", "caps", "costs"):  # float arrays, whatever the caller passed
+            object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=float))
+
     def subset(self, nodes: np.ndarray) -> NodeTerms:
         """The terms of the nodes ``nodes: [k']`` (indices)."""
         G = None if self.G is None else self.G[nodes]
