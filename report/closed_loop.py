@@ -27,14 +27,11 @@ from scipy.stats import chi2  # noqa: E402
 
 from planner.evaluation import Z_95, lower_level  # noqa: E402
 from planner.kalman import gate_threshold  # noqa: E402
+from report.format import fmt  # noqa: E402
 from report.verdicts import VERDICTS  # noqa: E402
 
 SOURCES = {"envelope": "(a) envelope sets", "perception": "(b) rendered sensor"}
 ELLIPSE_LEVEL = 0.95
-
-
-def _fmt(value: float | None, digits: int = 3) -> str:
-    return "n/a" if value is None or not math.isfinite(value) else f"{value:.{digits}g}"
 
 
 def _colors(n: int) -> np.ndarray:
@@ -135,7 +132,7 @@ def plot_error_nees(path: Path, series: pd.DataFrame, bands: dict[str, list], dp
 
 
 def _pm(m: dict[str, Any], key: str, digits: int = 3) -> str:
-    return f"{_fmt(m[key], digits)} +- {_fmt(m[key + '_se'], 2)}"
+    return f"{fmt(m[key], digits)} +- {fmt(m[key + '_se'], 2)}"
 
 
 def comparison_sentences(ev: dict[str, Any], source: str) -> list[str]:
@@ -155,8 +152,8 @@ def comparison_sentences(ev: dict[str, Any], source: str) -> list[str]:
             verdict = VERDICTS[lower_level(d)]
             parts.append(
                 f"{what} {_pm(a, key)} against {_pm(b, key)}, difference "
-                f"{_fmt(d['difference'], 3)} +- {_fmt(d['standard_error'], 2)} "
-                f"({_fmt(d['ratio'], 3)} SE): {verdict}"
+                f"{fmt(d['difference'], 3)} +- {fmt(d['standard_error'], 2)} "
+                f"({fmt(d['ratio'], 3)} SE): {verdict}"
             )
         out.append(
             f"lambda_obs = {lam:g} vs {base:g} ({a['rollouts']} roll-outs each): "
@@ -176,9 +173,9 @@ def precision_note(ev: dict[str, Any]) -> str:
     per = {p["lambda_obs"]: p["closed_loop"]["perception"] for p in ev["plans"]}
     d = c["terminal_position_error_m"]
     terms = ", ".join(
-        f"lambda_obs = {v:g}: terminal error {_fmt(per[v]['terminal_position_error_m'], 3)} m, "
+        f"lambda_obs = {v:g}: terminal error {fmt(per[v]['terminal_position_error_m'], 3)} m, "
         f"position estimation error at the last node "
-        f"{_fmt(per[v]['terminal_estimation_error_m'], 3)} m"
+        f"{fmt(per[v]['terminal_estimation_error_m'], 3)} m"
         for v in (base, lam)
     )
     level = lower_level(d)
@@ -190,13 +187,13 @@ def precision_note(ev: dict[str, Any]) -> str:
         )
         return (
             f"With the rendered sensor in the loop the lambda_obs = {lam:g} plan arrives more "
-            f"precisely than lambda_obs = {base:g} by {_fmt(d['difference'], 3)} m "
-            f"({_fmt(d['ratio'], 3)} SE: {how}) ({terms})."
+            f"precisely than lambda_obs = {base:g} by {fmt(d['difference'], 3)} m "
+            f"({fmt(d['ratio'], 3)} SE: {how}) ({terms})."
         )
     return (
         f"With the rendered sensor in the loop the lambda_obs = {lam:g} plan does NOT arrive more "
-        f"precisely than lambda_obs = {base:g}: difference {_fmt(d['difference'], 3)} m +- "
-        f"{_fmt(d['standard_error'], 2)} ({_fmt(d['ratio'], 3)} SE). The controller acts on the "
+        f"precisely than lambda_obs = {base:g}: difference {fmt(d['difference'], 3)} m +- "
+        f"{fmt(d['standard_error'], 2)} ({fmt(d['ratio'], 3)} SE). The controller acts on the "
         f"estimate, so the terminal error follows the estimation error near the end ({terms})."
     )
 
@@ -209,13 +206,13 @@ def gating_sentence(ev: dict[str, Any]) -> str:
     for p in ev["plans"]:
         m = p["closed_loop"]["perception"]
         parts.append(
-            f"lambda_obs = {p['lambda_obs']:g}: {_fmt(m['max_estimation_error'], 3)} gated vs "
-            f"{_fmt(m['ungated_max_estimation_error'], 3)} ungated ({m['gated']} of "
+            f"lambda_obs = {p['lambda_obs']:g}: {fmt(m['max_estimation_error'], 3)} gated vs "
+            f"{fmt(m['ungated_max_estimation_error'], 3)} ungated ({m['gated']} of "
             f"{m['measurements']} measurements gated, {m['missing']} rejected by PnP; at the "
-            f"gated nodes {_fmt(m.get('error_at_gated_max'), 3)} vs "
-            f"{_fmt(m.get('ungated_error_at_gated_max'), 3)}; the gate moved the estimate by at "
-            f"most {_fmt(m.get('gating_effect_max'), 3)}; largest accepted d^2 "
-            f"{_fmt(m['max_used_d2'], 4)})"
+            f"gated nodes {fmt(m.get('error_at_gated_max'), 3)} vs "
+            f"{fmt(m.get('ungated_error_at_gated_max'), 3)}; the gate moved the estimate by at "
+            f"most {fmt(m.get('gating_effect_max'), 3)}; largest accepted d^2 "
+            f"{fmt(m['max_used_d2'], 4)})"
         )
     threshold = gate_threshold(ev["gate_probability"])
     return (
@@ -252,7 +249,7 @@ def metrics_rows(ev: dict[str, Any]) -> list[list[Any]]:
             m = p["closed_loop"][source]
             band = m.get("nees_band_95")
             nees = (
-                f"{_fmt(m['nees_mean'], 3)} [{_fmt(band[0], 3)}, {_fmt(band[1], 3)}]"
+                f"{fmt(m['nees_mean'], 3)} [{fmt(band[0], 3)}, {fmt(band[1], 3)}]"
                 if band
                 else "n/a"
             )
@@ -262,15 +259,15 @@ def metrics_rows(ev: dict[str, Any]) -> list[list[Any]]:
                     label,
                     _pm(m, "terminal_position_error_m"),
                     _pm(m, "terminal_velocity_error_mps"),
-                    _fmt(m["min_distance_min_m"], 4),
+                    fmt(m["min_distance_min_m"], 4),
                     f"{m['keepout_violations']} / {m['rollouts']}",
-                    _fmt(m["keepout_depth_max_m"], 3),
-                    f"{_fmt(m['delta_v_mps'], 4)} / {_fmt(m['planned_delta_v_mps'], 4)}",
+                    fmt(m["keepout_depth_max_m"], 3),
+                    f"{fmt(m['delta_v_mps'], 4)} / {fmt(m['planned_delta_v_mps'], 4)}",
                     _pm(m, "mean_estimation_error"),
-                    _fmt(m["max_estimation_error"], 3),
-                    _fmt(m.get("ungated_max_estimation_error"), 3),
+                    fmt(m["max_estimation_error"], 3),
+                    fmt(m.get("ungated_max_estimation_error"), 3),
                     nees,
-                    _fmt(m["inside_share"], 4),
+                    fmt(m["inside_share"], 4),
                     m["gated"],
                     m["missing"],
                 ]

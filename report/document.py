@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import base64
 import html
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
+
+from report.format import fmt
 
 
 class RunDirectory(Protocol):
@@ -29,11 +30,7 @@ class RunDirectory(Protocol):
 
 
 def _cell(value: Any) -> str:
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            return "n/a"
-        return f"{value:.4g}"
-    return str(value)
+    return fmt(value, 4) if isinstance(value, float) else str(value)
 
 
 @dataclass

@@ -12,7 +12,6 @@ and the SCvx histories. Matplotlib with the Agg backend.
 from __future__ import annotations
 
 import json
-import math
 import shutil
 from pathlib import Path
 from typing import Any
@@ -31,6 +30,7 @@ from report import closed_loop as closed_loop_report  # noqa: E402
 from report import safe_keepout  # noqa: E402
 from report.document import Report, RunDirectory  # noqa: E402
 from report.figures import draw_keepout_and_sun, plot_scvx_history  # noqa: E402
+from report.format import fmt  # noqa: E402
 from report.verdicts import VERDICTS  # noqa: E402
 
 SOURCES = {"envelope": "(a) envelope output sets", "perception": "(b) perception in the loop"}
@@ -87,10 +87,6 @@ def headline(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def _fmt(value: float, digits: int = 3) -> str:
-    return "n/a" if value is None or not math.isfinite(value) else f"{value:.{digits}g}"
-
-
 def comparison_text(results: dict[str, dict[str, Any]], source: str) -> str:
     """One plain sentence per ``lambda_obs > baseline`` comparison of the mean errors."""
     evals = {e["lambda_obs"]: e[source] for e in results["evaluate"]["plans"]}
@@ -100,11 +96,11 @@ def comparison_text(results: dict[str, dict[str, Any]], source: str) -> str:
         a, b = evals[lam], evals[base]
         verdict = VERDICTS[lower_level(c)]
         parts.append(
-            f"lambda_obs = {lam:g}: mean error {_fmt(a['mean_error'], 4)} +- "
-            f"{_fmt(a['mean_error_se'], 2)} against {_fmt(b['mean_error'], 4)} +- "
-            f"{_fmt(b['mean_error_se'], 2)} for lambda_obs = {base:g} ({a['rollouts']} roll-outs "
-            f"each); difference {_fmt(c['difference'], 3)}, standard error of the difference "
-            f"{_fmt(c['standard_error'], 2)} ({_fmt(c['ratio'], 3)} SE): {verdict}."
+            f"lambda_obs = {lam:g}: mean error {fmt(a['mean_error'], 4)} +- "
+            f"{fmt(a['mean_error_se'], 2)} against {fmt(b['mean_error'], 4)} +- "
+            f"{fmt(b['mean_error_se'], 2)} for lambda_obs = {base:g} ({a['rollouts']} roll-outs "
+            f"each); difference {fmt(c['difference'], 3)}, standard error of the difference "
+            f"{fmt(c['standard_error'], 2)} ({fmt(c['ratio'], 3)} SE): {verdict}."
         )
     return " ".join(parts)
 
@@ -120,10 +116,10 @@ def verdict_text(head: dict[str, Any]) -> str:
     rows = {r["lambda_obs"]: r for r in head["per_lambda_obs"]}
     numbers = (
         f"with perception in the loop the mean estimation error is "
-        f"{_fmt(rows[lam]['perception_mean_error'], 4)} for lambda_obs = {lam:g} and "
-        f"{_fmt(rows[base]['perception_mean_error'], 4)} for lambda_obs = {base:g}, a "
-        f"difference of {_fmt(seen['difference'], 3)} against a standard error of "
-        f"{_fmt(seen['standard_error'], 2)}"
+        f"{fmt(rows[lam]['perception_mean_error'], 4)} for lambda_obs = {lam:g} and "
+        f"{fmt(rows[base]['perception_mean_error'], 4)} for lambda_obs = {base:g}, a "
+        f"difference of {fmt(seen['difference'], 3)} against a standard error of "
+        f"{fmt(seen['standard_error'], 2)}"
     )
     level, predicted = lower_level(seen), lower_level(pred)
     claim = {
@@ -143,8 +139,8 @@ def verdict_text(head: dict[str, Any]) -> str:
             f"envelope's sets: {VERDICTS[predicted]})"
         )
     return (
-        f"{claim}: {numbers} ({_fmt(seen['ratio'], 3)} SE); with the envelope's output sets "
-        f"the difference is {_fmt(pred['difference'], 3)} ({_fmt(pred['ratio'], 3)} SE), "
+        f"{claim}: {numbers} ({fmt(seen['ratio'], 3)} SE); with the envelope's output sets "
+        f"the difference is {fmt(pred['difference'], 3)} ({fmt(pred['ratio'], 3)} SE), "
         f"{agree}."
     )
 
@@ -395,11 +391,11 @@ def envelope_text(env: dict[str, Any], ms: dict[str, Any]) -> list[str]:
         f"Measurement job: {ms['samples']} samples over {ms['states']} states (acceptance "
         f"{ms['acceptance']:.4f}). Envelope estimator '{env['estimator']}', "
         f"coordinates {env['coords']} (dropped: {env['dropped_coords']}): state coverage "
-        f"train {_fmt(env['coverage_train'], 4)}, held-out "
-        f"{_fmt(env['coverage_holdout'], 4)}; sample coverage train "
-        f"{_fmt(env['sample_coverage_train'], 4)}, held-out "
-        f"{_fmt(env['sample_coverage_holdout'], 4)}; min eig Q "
-        f"{_fmt(env['min_eig_Q'], 3)}."
+        f"train {fmt(env['coverage_train'], 4)}, held-out "
+        f"{fmt(env['coverage_holdout'], 4)}; sample coverage train "
+        f"{fmt(env['sample_coverage_train'], 4)}, held-out "
+        f"{fmt(env['sample_coverage_holdout'], 4)}; min eig Q "
+        f"{fmt(env['min_eig_Q'], 3)}."
     )
     note = statistic_note(env["estimator"])
     return [job] if note is None else [job, note]
