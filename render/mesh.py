@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -144,6 +146,57 @@ def _vector(text: str | None, n: int, default: list[float], where: str) -> list[
     return default if text is None else _floats(text.split(), n, where)
 
 
+def _urdf_root(path: Path) -> ET.Element:
+    try:
+        return ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise ValueError(f"target {path} is not valid URDF (XML): {exc}") from exc
+
+
+class _MeshVisual(NamedTuple):
+    """A URDF ``<visual>`` with a ``<geometry><mesh>``: its position ``index`` among the file's
+    visuals, ``where`` (the prefix of its error lines), the elements, and the OBJ ``file`` the
+    mesh names (relative to the URDF file, ``file://`` dropped)."""
+
+    index: int
+    where: str
+    visual: ET.Element
+    mesh: ET.Element
+    file: Path
+
+
+def _mesh_visuals(root: ET.Element, path: Path) -> Iterator[_MeshVisual]:
+    """The mesh visuals of the URDF tree ``root`` (read from ``path``), in order.
+
+    Raises
+    ------
+    ValueError
+        When it reaches a visual whose mesh is not an OBJ file.
+    """
+    for k, visual in enumerate(root.iter("visual")):
+        mesh = visual.find("geometry/mesh")
+        if mesh is None:
+            continue
+        where = f"target {path} visual {k}"
+        name = mesh.get("filename", "").removeprefix("file://")
+        file = path.parent / name
+        if file.suffix.lower() != ".obj":
+            raise ValueError(f"{where}: mesh {name!r} is not an OBJ file (give .obj meshes)")
+        yield _MeshVisual(k, where, visual, mesh, file)
+
+
+def urdf_meshes(path: Path) -> list[Path]:
+    """The OBJ files of a URDF file's mesh visuals, in order (the meshes :func:`read_urdf` reads).
+
+    Raises
+    ------
+    ValueError
+        If the file is not XML or names a mesh that is not an OBJ file.
+    """
+    path = Path(path)
+    return [v.file for v in _mesh_visuals(_urdf_root(path), path)]
+
+
 def read_urdf(path: Path, units: float = 1.0, files: list[Path] | None = None) -> list[MeshGroup]:
     """The OBJ meshes of a URDF file's ``<visual>`` elements, placed in the body frame.
 
@@ -156,25 +209,14 @@ def read_urdf(path: Path, units: float = 1.0, files: list[Path] | None = None) -
         If the file is not XML, has no mesh visual, or names a mesh that is not an OBJ file.
     """
     path = Path(path)
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as exc:
-        raise ValueError(f"target {path} is not valid URDF (XML): {exc}") from exc
+    root = _urdf_root(path)
     colors = {
         m.get("name"): m.find("color").get("rgba")
         for m in root.iter("material")
         if m.find("color") is not None
     }
     groups: list[MeshGroup] = []
-    for k, visual in enumerate(root.iter("visual")):
-        mesh = visual.find("geometry/mesh")
-        if mesh is None:
-            continue
-        where = f"target {path} visual {k}"
-        name = mesh.get("filename", "").removeprefix("file://")
-        file = path.parent / name
-        if file.suffix.lower() != ".obj":
-            raise ValueError(f"{where}: mesh {name!r} is not an OBJ file (give .obj meshes)")
+    for k, where, visual, mesh, file in _mesh_visuals(root, path):
         origin = visual.find("origin")
         xyz = _vector(None if origin is None else origin.get("xyz"), 3, [0.0] * 3, where)
         rpy = _vector(None if origin is None else origin.get("rpy"), 3, [0.0] * 3, where)

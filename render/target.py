@@ -23,13 +23,19 @@ import functools
 import hashlib
 import json
 import time
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from render.mesh import MeshGroup, choose_keypoints, point_triangle_distance, read_obj, read_urdf
+from render.mesh import (
+    MeshGroup,
+    choose_keypoints,
+    point_triangle_distance,
+    read_obj,
+    read_urdf,
+    urdf_meshes,
+)
 
 DEFAULT_TARGET = Path(__file__).resolve().parent.parent / "data" / "target" / "target.json"
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
@@ -365,14 +371,12 @@ def _named(path: Path) -> list[Path]:
 
 @functools.lru_cache(maxsize=64)
 def _named_files(path: str, stamp: tuple) -> tuple[Path, ...]:
-    """The material files an OBJ file names, or the meshes a URDF file names (``()`` for a file
-    that cannot be read or parsed); cached per ``stamp``, the file's version (:func:`_stamp`), so
-    that a load whose files did not change reads none of them."""
+    """The material files an OBJ file names, or the meshes of a URDF file's visuals
+    (:func:`render.mesh.urdf_meshes`); ``()`` for a file that cannot be read or is refused (the
+    load then says why). Cached per ``stamp``, the file's version (:func:`_stamp`), so that a
+    load whose files did not change reads none of them."""
     file = Path(path)
     try:
-        if file.suffix.lower() == ".urdf":
-            names = [m.get("filename", "") for m in ET.parse(file).getroot().iter("mesh")]
-            return tuple(file.parent / n.removeprefix("file://") for n in names)
-        return tuple(_mtl_files(file))
-    except (OSError, ET.ParseError):
+        return tuple(urdf_meshes(file) if file.suffix.lower() == ".urdf" else _mtl_files(file))
+    except (OSError, ValueError):
         return ()

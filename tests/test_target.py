@@ -18,7 +18,7 @@ from perception.measure import MeasureTask
 from perception.model_target import TARGET_FIELD, check_model_target
 from perception.network import KeypointNet
 from perception.weights import ModelInfo, read_info, save_weights
-from render.mesh import choose_keypoints, point_triangle_distance, read_obj
+from render.mesh import choose_keypoints, point_triangle_distance, read_obj, read_urdf, urdf_meshes
 from render.scene import SceneConfig
 from render.target import DEFAULT_TARGET, STAMP_WINDOW_NS, load_target
 
@@ -118,6 +118,30 @@ def test_urdf_places_its_obj_meshes(tmp_path: Path) -> None:
     assert len(urdf.parts) == 4 and urdf.parts[0].rgba == obj.parts[0].rgba
 
 
+def test_urdf_meshes_are_the_meshes_read_urdf_reads(tmp_path: Path) -> None:
+    # One parser of a URDF's mesh names: the cache's side files (urdf_meshes) are the files the
+    # load reads, not a collision mesh or a visual without a mesh; both refuse a non-OBJ mesh alike.
+    for name in ("single_wing.obj", "single_wing.mtl"):
+        shutil.copy(WING / name, tmp_path / name)
+    urdf = tmp_path / "sat.urdf"
+    urdf.write_text(
+        '<robot name="sat"><link name="body"><visual><geometry><box size="1 1 1"/></geometry>'
+        '</visual><collision><geometry><mesh filename="hull.stl"/></geometry></collision>'
+        '<visual><geometry><mesh filename="file://single_wing.obj"/></geometry></visual>'
+        "</link></robot>"
+    )
+    files: list[Path] = []
+    groups = read_urdf(urdf, 1.0, files)
+    assert urdf_meshes(urdf) == files == [tmp_path / "single_wing.obj"]
+    assert {g.name.split(":")[0] for g in groups} == {"1"}
+    urdf.write_text(urdf.read_text().replace("file://single_wing.obj", "wing.dae"))
+    with pytest.raises(ValueError, match="visual 1: mesh 'wing.dae' is not an OBJ file") as a:
+        urdf_meshes(urdf)
+    with pytest.raises(ValueError) as b:
+        read_urdf(urdf)
+    assert str(a.value) == str(b.value)
+
+
 def test_a_cached_load_reads_no_file_and_sees_a_changed_material(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -138,7 +162,7 @@ def test_a_cached_load_reads_no_file_and_sees_a_changed_material(
     with monkeypatch.context() as m:
         m.setattr(Path, "read_text", no_read)
         m.setattr(Path, "read_bytes", no_read)
-        m.setattr("render.target.ET.parse", no_read)
+        m.setattr("render.mesh.ET.parse", no_read)
         for p, target in first.items():
             assert load_target(tmp_path / p, KEYPOINTS) is target
     mtl = tmp_path / "single_wing.mtl"
