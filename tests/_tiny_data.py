@@ -3,7 +3,9 @@
 ``render_tiny(out)`` renders 3 states x 2 samples (128 x 128, in-process, about a second);
 ``run_cli(argv, capsys)`` runs ``eatraj.cli.main`` in-process with the console script's
 logging (a stream handler on stderr) and returns ``(exit code, stdout, stderr lines)``;
-``cli_argv(*args)`` is the command line of the same call in a separate process.
+``cli_argv(*args)`` is the command line of the same call in a separate process;
+``error_line(argv, capsys)`` asserts that a bad call exits 1 with one ``eatraj COMMAND: error:``
+line on stderr and returns it.
 """
 
 from __future__ import annotations
@@ -57,12 +59,18 @@ def run_cli(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, s
     return rc, captured.out, [line for line in captured.err.splitlines() if line.strip()]
 
 
-def error_line(argv: list, capsys: pytest.CaptureFixture[str]) -> str:
-    """``main(argv)`` on a bad input: exit 1 and exactly one line on stderr, which is returned."""
+def error_line(argv: list, capsys: pytest.CaptureFixture[str], command: str | None = None) -> str:
+    """``main(argv)`` on a bad input: exit 1 and exactly one line on stderr, which is returned;
+    it reads ``eatraj COMMAND: error: ...`` (``command``: by default the words of ``argv``
+    before its first option, e.g. ``perception train``; give it for a positional argument)."""
+    argv = [str(a) for a in argv]
+    if command is None:
+        flag = next((k for k, a in enumerate(argv) if a.startswith("-")), len(argv))
+        command = " ".join(argv[:flag])
     capsys.readouterr()
-    assert main([str(a) for a in argv]) == 1
+    assert main(argv) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1, err
+    assert len(err) == 1 and err[0].startswith(f"eatraj {command}: error: "), err
     return err[0]
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from _tiny_data import error_line
 
 from eatraj.cli import main
 from render.job import JobSpec, ShardOutput, Task, WorkItem, load_images, read_rows, run_job
@@ -154,13 +155,6 @@ def test_custom_task_over_an_explicit_state_list(
         JobSpec(np.zeros((0, 6)), 1, 0)
 
 
-def _error_line(capsys: pytest.CaptureFixture[str]) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1, err
-    assert err[0].startswith("eatraj render: error: ")
-    return err[0]
-
-
 def test_bad_inputs_fail_with_one_line_and_leave_outputs_intact(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -178,22 +172,22 @@ def test_bad_inputs_fail_with_one_line_and_leave_outputs_intact(
     }
     for message, text in cases.items():
         bad = _config(tmp_path, text, "bad.toml")
-        assert main(["render", "--config", str(bad), "--out", str(out), "--workers", "0"]) == 1
-        assert message in _error_line(capsys)
+        assert message in error_line(
+            ["render", "--config", bad, "--out", out, "--workers", "0"], capsys
+        )
         assert _snapshot(out) == before
     fresh = tmp_path / "fresh"
     bad = _config(tmp_path, cases["inside the target"], "bad.toml")
-    assert main(["render", "--config", str(bad), "--out", str(fresh)]) == 1
-    _error_line(capsys)
+    error_line(["render", "--config", bad, "--out", fresh], capsys)
     assert not fresh.exists()
     blocker = tmp_path / "a-file"
     blocker.write_text("not a directory")
-    code = main(["render", "--config", str(good), "--out", str(blocker / "sub"), "--workers", "0"])
-    assert code == 1 and "cannot write to output directory" in _error_line(capsys)
+    argv = ["render", "--config", good, "--out", blocker / "sub", "--workers", "0"]
+    assert "cannot write to output directory" in error_line(argv, capsys)
     assert blocker.read_text() == "not a directory"
     other = tmp_path / "other"
     other.mkdir()
     (other / "summary.json").write_text("{}")
-    assert main(["render", "--config", str(good), "--out", str(other), "--workers", "0"]) == 1
-    assert "no dataset manifest" in _error_line(capsys)
+    argv = ["render", "--config", good, "--out", other, "--workers", "0"]
+    assert "no dataset manifest" in error_line(argv, capsys)
     assert _snapshot(other) == {"summary.json": hashlib.sha256(b"{}").hexdigest()}

@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from _tiny_data import error_line
 
 from eatraj.cli import main
 from perception.dataset import load_render_dataset
@@ -34,12 +35,6 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )
     run_job(RenderTask(), JobSpec(states, 4, root_seed=3, shard_size=16), out, workers=0)
     return out
-
-
-def _one_error_line(capsys: pytest.CaptureFixture, command: str) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith(f"eatraj {command}: error: "), err
-    return err[0]
 
 
 def test_training_smoke_loss_falls_on_rendered_images(tiny_dataset: Path, tmp_path: Path) -> None:
@@ -68,9 +63,7 @@ def test_train_command_writes_model_and_resumes(tiny_dataset: Path, tmp_path: Pa
     again = json.loads((out / "summary.json").read_text())
     assert again["epochs"] == 1 and again["history"] == summary["history"]
     # Different seed in the same directory: refused.
-    capsys.readouterr()
-    assert main([*args, "--seed", "9"]) == 1
-    assert "different configuration" in _one_error_line(capsys, "perception train")
+    assert "different configuration" in error_line([*args, "--seed", "9"], capsys)
 
 
 def test_bad_inputs_give_one_error_line(tiny_dataset: Path, tmp_path: Path, capsys) -> None:
@@ -89,24 +82,24 @@ def test_bad_inputs_give_one_error_line(tiny_dataset: Path, tmp_path: Path, caps
         manifest["shards"][str(k)]["sha256"] = digest
     (unlabeled / "manifest.json").write_text(json.dumps(manifest))
     out = tmp_path / "out"
-    assert main(["perception", "train", "--data", str(unlabeled), "--out", str(out)]) == 1
-    assert "no keypoint labels" in _one_error_line(capsys, "perception train")
+    argv = ["perception", "train", "--data", unlabeled, "--out", out]
+    assert "no keypoint labels" in error_line(argv, capsys)
     assert not out.exists() or not any(out.iterdir())
 
     corrupted = tmp_path / "corrupted.safetensors"
     corrupted.write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{bad json")
-    assert main(["perception", "eval", "--model", str(corrupted), "--out", str(out)]) == 1
-    assert "not a readable safetensors" in _one_error_line(capsys, "perception eval")
+    argv = ["perception", "eval", "--model", corrupted, "--out", out]
+    assert "not a readable safetensors" in error_line(argv, capsys)
 
     wrong_arch = tmp_path / "wrong.safetensors"
     save_weights(wrong_arch, KeypointNet(11), ModelInfo("unet-9", tuple("abcdefghijk"), (128, 128)))
-    assert main(["measure", "--model", str(wrong_arch), "--out", str(out)]) == 1
-    assert "architecture 'unet-9'" in _one_error_line(capsys, "measure")
+    argv = ["measure", "--model", wrong_arch, "--out", out]
+    assert "architecture 'unet-9'" in error_line(argv, capsys)
 
     small = tmp_path / "small.safetensors"
     save_weights(
         small, KeypointNet(11), ModelInfo("keypoint-cnn-v1", load_target().keypoint_names, (64, 64))
     )
-    assert main(["perception", "eval", "--model", str(small), "--out", str(out)]) == 1
-    assert "expects 64 x 64 images" in _one_error_line(capsys, "perception eval")
+    argv = ["perception", "eval", "--model", small, "--out", out]
+    assert "expects 64 x 64 images" in error_line(argv, capsys)
     assert not out.exists() or not any(out.iterdir())
