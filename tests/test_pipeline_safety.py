@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from _tiny_data import error_line
 
 from eatraj.cli import main
 from eatraj.pipeline import STAGES
@@ -42,12 +43,9 @@ def _refused(
     capsys: pytest.CaptureFixture, message: str, config: Path, out: Path, *argv: str
 ) -> None:
     """``eatraj pipeline --config CONFIG --out OUT ARGV`` exits 1 with one error line that
-    says ``message``."""
-    capsys.readouterr()
-    assert main(["pipeline", "--config", str(config), "--out", str(out), *argv]) == 1
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("eatraj pipeline: error: "), err
-    assert message in err[0], err
+    says ``message`` (:func:`_tiny_data.error_line`)."""
+    line = error_line(["pipeline", "--config", config, "--out", out, *argv], capsys)
+    assert message in line, line
 
 
 @pytest.fixture
