@@ -5,7 +5,7 @@
 logging (a stream handler on stderr) and returns ``(exit code, stdout, stderr lines)``;
 ``cli_argv(*args)`` is the command line of the same call in a separate process;
 ``error_line(argv, capsys)`` asserts that a bad call exits 1 with one ``eatraj COMMAND: error:``
-line on stderr and returns it.
+line on stderr and returns it; ``dead_pid()`` is the id of a process that has ended.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import subprocess
 import sys
 from pathlib import Path
 
@@ -39,6 +40,13 @@ TINY_RENDER = tiny_job(2, 2, 5, TINY_STATES)
 def cli_argv(*args: object) -> list[str]:
     """The argv of ``python -m eatraj.cli ARGS`` (a separate process)."""
     return [sys.executable, "-m", "eatraj.cli", *map(str, args)]
+
+
+def dead_pid() -> int:
+    """The process id of a child that has already exited (for "left by a killed writer" files)."""
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
 
 
 def run_cli(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, list[str]]:

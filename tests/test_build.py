@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 import pytest
+from _tiny_data import dead_pid
 
 from eatraj.cli import main
 from perception.build import eta_seconds, merge, stage_weights
@@ -122,23 +123,20 @@ def test_phase_options_round_trip_through_toml_and_the_run_dir_is_checked(tmp_pa
 
 def test_a_killed_builds_json_temporaries_are_removed_and_nothing_else(tmp_path: Path) -> None:
     import os
-    import subprocess
-    import sys
     from types import SimpleNamespace
 
     from perception.curriculum import remove_dead_json_temporaries
 
-    proc = subprocess.Popen([sys.executable, "-c", "pass"])
-    proc.wait()
+    pid = dead_pid()
     phase = tmp_path / "phase-a"
     phase.mkdir()
-    dead_top = tmp_path / f".tmp-build.json.{proc.pid}"
-    dead_phase = phase / f".tmp-done.json.{proc.pid}"
+    dead_top = tmp_path / f".tmp-build.json.{pid}"
+    dead_phase = phase / f".tmp-done.json.{pid}"
     alive = phase / f".tmp-done.json.{os.getpid()}"
-    user = tmp_path / f".tmp-notes.json.{proc.pid}"
+    user = tmp_path / f".tmp-notes.json.{pid}"
     for path in (dead_top, dead_phase, alive, user):
         path.write_text("{")
-    link = tmp_path / f".tmp-keypoints.json.{proc.pid + 1}"
+    link = tmp_path / f".tmp-keypoints.json.{pid + 1}"
     link.symlink_to(user)
     removed = remove_dead_json_temporaries(tmp_path, [SimpleNamespace(dir=phase)])
     assert sorted(removed) == sorted([dead_top, dead_phase])

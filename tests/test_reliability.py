@@ -14,7 +14,15 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from _tiny_data import TINY_RENDER, cli_argv, render_tiny, rewrite_manifest_sha, run_cli, snapshot
+from _tiny_data import (
+    TINY_RENDER,
+    cli_argv,
+    dead_pid,
+    render_tiny,
+    rewrite_manifest_sha,
+    run_cli,
+    snapshot,
+)
 from safetensors.torch import save_file
 
 from eatraj.limits import check_rollouts
@@ -87,17 +95,11 @@ def test_images_are_checked_confined_and_decoded_in_one_line(tmp_path, capsys) -
         load_images(ds, read_rows(ds))
 
 
-def _dead_pid() -> int:
-    proc = subprocess.Popen([sys.executable, "-c", "pass"])
-    proc.wait()
-    return proc.pid
-
-
 def test_resume_removes_only_dead_temporaries_of_this_program(tmp_path, capsys) -> None:
     ds = render_tiny(tmp_path / "ds", capsys)
     live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
-        dead = ds / f".tmp-shard-00000.parquet.{_dead_pid()}"
+        dead = ds / f".tmp-shard-00000.parquet.{dead_pid()}"
         alive = ds / f".tmp-shard-00001.parquet.{live.pid}"
         user = ds / ".tmp-my-notes.txt"
         for path in (dead, alive, user):
