@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from planner.model import Model
-from planner.observer import MonteCarloResult, error_statistics, estimate
+from planner.observer import MonteCarloResult, error_cov_trace, error_statistics, estimate
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -170,13 +170,12 @@ def loop_scalars(flight: Flight, metrics: dict[str, Any]) -> dict[str, float]:
     error with its standard error, max error, trace of the final error covariance, share of
     missing measurements."""
     E = flight.Xhat[:, -1] - flight.X_true[:, -1]
-    R = E.shape[0]
     return {
-        "rollouts": int(R),
+        "rollouts": int(E.shape[0]),
         "mean_error": metrics["mean_estimation_error"],
         "mean_error_se": metrics["mean_estimation_error_se"],
         "max_error": metrics["max_estimation_error"],
-        "final_cov_trace": float(np.sum(np.var(E, axis=0, ddof=1 if R > 1 else 0))),
+        "final_cov_trace": float(error_cov_trace(E)),
         "missing_share": metrics["missing"] / metrics["measurements"],
     }
 

@@ -20,6 +20,7 @@ import pandas as pd
 
 from planner import evaluation
 from planner.model import Model
+from planner.observer import error_cov_trace, sample_measurements
 from planner.trajectories import Trajectory
 
 SOURCES = ("envelope", "perception")
@@ -107,8 +108,7 @@ def closed_loop_series(lam: float, source: str, t: np.ndarray, flight: Any) -> p
     """Per-node curves of one flown plan and source (replay's columns plus the loop's); the
     covariance trace is that of the roll-outs' estimation errors ``Xhat - X_true``."""
     curves = flight.series()
-    E = flight.Xhat - flight.X_true
-    cov_trace = np.sum(np.var(E, axis=0, ddof=1 if flight.R > 1 else 0), axis=-1)
+    cov_trace = error_cov_trace(flight.Xhat - flight.X_true)
     return pd.DataFrame(
         {"lambda_obs": lam, "source": source, "t": t, "cov_trace": cov_trace} | curves
     )
@@ -182,8 +182,6 @@ def replay_entries(
     (:func:`planner.evaluation.measurements_from_rows`), ``Lambda_rows: [N]`` the envelope at the
     rows' true states.
     """
-    from planner.observer import sample_measurements
-
     sensor, rollouts, seed = envelope_source
     plan_of_row = rows["state_index"].to_numpy(int) // len(runs[0].X)
     by_run: dict[str, list] = {source: [] for source in SOURCES}

@@ -199,12 +199,18 @@ class MonteCarloResult:
         }
 
 
+def error_cov_trace(E: np.ndarray) -> np.ndarray:
+    """Trace of the sample covariance over roll-outs of the errors ``E: [R, ..., n]`` ->
+    ``[...]`` (unbiased; the plain variance for ``R = 1``)."""
+    return np.sum(np.var(E, axis=0, ddof=1 if E.shape[0] > 1 else 0), axis=-1)
+
+
 def error_statistics(Xhat: np.ndarray, X_true: np.ndarray, dt: float) -> MonteCarloResult:
     """Statistics of ``e = Xhat - X_true``; ``Xhat: [R, T+1, n]``, ``X_true: [(R,) T+1, n]``."""
     E = Xhat - X_true
     norms = np.linalg.norm(E, axis=-1)  # [R, T+1]
     R = E.shape[0]
-    cov_trace = np.sum(np.var(E, axis=0, ddof=1 if R > 1 else 0), axis=-1)
+    cov_trace = error_cov_trace(E)
     return MonteCarloResult(
         err_mean=norms.mean(axis=0),
         err_max=norms.max(axis=0),
