@@ -23,6 +23,7 @@ import functools
 import hashlib
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -307,14 +308,16 @@ def _load_cached(path: str, keypoints: str | None, units: str, count: int, stamp
     return _load(Path(path), None if keypoints is None else Path(keypoints), units, count)
 
 
-def _stamp(*paths: Path | None) -> tuple:
-    """The version of each file: ``(mtime_ns, size)``, and the SHA-256 of its content for a
-    file modified less than :data:`STAMP_WINDOW_NS` ago (``None``: no file)."""
+def _versions() -> Callable[[Path], tuple | None]:
+    """A file's version for one load (:func:`_file_stamp` at one ``now``), memoized so that a
+    file the key names twice (a URDF, its meshes) is stat'ed, or hashed, once per load."""
     now = time.time_ns()
-    return tuple(None if p is None else _file_stamp(Path(p), now) for p in paths)
+    return functools.cache(lambda path: _file_stamp(path, now))
 
 
 def _file_stamp(path: Path, now: int) -> tuple | None:
+    """The version of a file: ``(mtime_ns, size)``, and the SHA-256 of its content for a file
+    modified less than :data:`STAMP_WINDOW_NS` before ``now`` (``None``: no file)."""
     try:
         st = path.stat()
     except OSError:
@@ -349,32 +352,34 @@ def load_target(
     if not 4 <= keypoint_count <= 64:
         raise ValueError(f"target_keypoint_count must be in 4..64, got {keypoint_count}")
     kp = None if keypoints is None else str(keypoints)
-    stamp = _stamp(Path(path), keypoints, *_side_files(Path(path)))
+    version = _versions()
+    files = [Path(path), None if kp is None else Path(kp), *_side_files(Path(path), version)]
+    stamp = tuple(None if f is None else version(f) for f in files)
     return _load_cached(str(path), kp, units, keypoint_count, stamp)
 
 
-def _side_files(path: Path) -> list[Path]:
+def _side_files(path: Path, version: Callable[[Path], tuple | None]) -> list[Path]:
     """Files a target reads besides itself that can change (materials; a URDF's meshes and
-    their materials), each file's list read once per version of it (:func:`_named_files`)."""
+    their materials), each file's list read once per ``version`` of it (:func:`_named_files`)."""
     if path.suffix.lower() == ".obj":
-        return _named(path)
+        return _named(path, version)
     if path.suffix.lower() == ".urdf":
-        meshes = _named(path)
-        return meshes + [m for f in meshes if f.is_file() for m in _named(f)]
+        meshes = _named(path, version)
+        return meshes + [m for f in meshes if f.is_file() for m in _named(f, version)]
     return []
 
 
-def _named(path: Path) -> list[Path]:
-    """The files ``path`` names (:func:`_named_files` of its current version)."""
-    return list(_named_files(str(path), _stamp(path)))
+def _named(path: Path, version: Callable[[Path], tuple | None]) -> list[Path]:
+    """The files ``path`` names (:func:`_named_files` of its current ``version``)."""
+    return list(_named_files(str(path), version(path)))
 
 
 @functools.lru_cache(maxsize=64)
-def _named_files(path: str, stamp: tuple) -> tuple[Path, ...]:
+def _named_files(path: str, stamp: tuple | None) -> tuple[Path, ...]:
     """The material files an OBJ file names, or the meshes of a URDF file's visuals
     (:func:`render.mesh.urdf_meshes`); ``()`` for a file that cannot be read or is refused (the
-    load then says why). Cached per ``stamp``, the file's version (:func:`_stamp`), so that a
-    load whose files did not change reads none of them."""
+    load then says why). Cached per ``stamp``, the file's version (:func:`_file_stamp`), so
+    that a load whose files did not change reads none of them."""
     file = Path(path)
     try:
         return tuple(urdf_meshes(file) if file.suffix.lower() == ".urdf" else _mtl_files(file))
