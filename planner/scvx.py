@@ -429,16 +429,15 @@ class SCvx:
             at = [
                 X_lin if (X_lin is not None and con.concave) else Xbar for con in self.constraints
             ]
+            jacs = [con.jac(Xc) for con, Xc in zip(self.constraints, at, strict=True)]
             gbar = np.concatenate(
                 [
-                    con.g(Xc) - np.einsum("tqj,tj->tq", con.jac(Xc), Xc)
-                    for con, Xc in zip(self.constraints, at, strict=True)
+                    con.g(Xc) - np.einsum("tqj,tj->tq", J, Xc)
+                    for con, Xc, J in zip(self.constraints, at, jacs, strict=True)
                 ],
                 axis=1,
             )
-            G = np.concatenate(
-                [con.jac(Xc) for con, Xc in zip(self.constraints, at, strict=True)], axis=1
-            )  # [T+1, q, n]
+            G = np.concatenate(jacs, axis=1)  # [T+1, q, n]
             self.g_offset.value = gbar + margin
             for j, Gj in self.G_cols.items():
                 Gj.value = G[:, :, j] * xs[j]
