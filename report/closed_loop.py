@@ -27,15 +27,12 @@ from scipy.stats import chi2  # noqa: E402
 
 from planner.evaluation import Z_95, lower_level  # noqa: E402
 from planner.kalman import gate_threshold  # noqa: E402
+from report.figures import plan_colors  # noqa: E402
 from report.format import fmt  # noqa: E402
 from report.verdicts import VERDICTS  # noqa: E402
 
 SOURCES = {"envelope": "(a) envelope sets", "perception": "(b) rendered sensor"}
 ELLIPSE_LEVEL = 0.95
-
-
-def _colors(n: int) -> np.ndarray:
-    return plt.cm.RdPu(np.linspace(0.35, 1.0, n))
 
 
 def _ellipse(ax: Any, P: np.ndarray, color: Any, style: str) -> None:
@@ -55,7 +52,7 @@ def plot_terminal(path: Path, terminal: pd.DataFrame, dpi: int) -> None:
     """Terminal deviation from the plan's end per plan: rendered-sensor roll-outs (dots) with
     their 95 % ellipse (solid) and the envelope roll-outs' ellipse (dashed); x-y and y-z."""
     lambdas = sorted(terminal["lambda_obs"].unique())
-    colors = _colors(len(lambdas))
+    colors = plan_colors(len(lambdas))
     fig, axes = plt.subplots(
         2, len(lambdas), figsize=(3.4 * len(lambdas), 6.4), constrained_layout=True, squeeze=False
     )
@@ -85,7 +82,7 @@ def plot_keepout(path: Path, series: pd.DataFrame, dpi: int) -> None:
     the between-node sub-steps), per source."""
     fig, axes = plt.subplots(1, 2, figsize=(12, 4), constrained_layout=True, sharey=True)
     lambdas = sorted(series["lambda_obs"].unique())
-    colors = dict(zip(lambdas, _colors(len(lambdas)), strict=True))
+    colors = dict(zip(lambdas, plan_colors(len(lambdas)), strict=True))
     for ax, (source, title) in zip(axes, SOURCES.items(), strict=True):
         part = series[series["source"] == source]
         for lam, group in part.groupby("lambda_obs", sort=True):
@@ -111,7 +108,7 @@ def plot_error_nees(path: Path, series: pd.DataFrame, bands: dict[str, list], dp
     panel shows each source's 95 % band for its roll-out count."""
     fig, axes = plt.subplots(1, 2, figsize=(12, 4), constrained_layout=True)
     lambdas = sorted(series["lambda_obs"].unique())
-    colors = dict(zip(lambdas, _colors(len(lambdas)), strict=True))
+    colors = dict(zip(lambdas, plan_colors(len(lambdas)), strict=True))
     for source, style in (("perception", "-"), ("envelope", "--")):
         part = series[series["source"] == source]
         for lam, group in part.groupby("lambda_obs", sort=True):
@@ -285,9 +282,11 @@ def setup_sentence(ev: dict[str, Any]) -> str:
     return "The truth follows the plan, the observer starts at x_0."
 
 
-def write_section(report: Any, run: Any, out: Path, ev: dict[str, Any], dpi: int) -> None:
-    """Append the closed-loop section to ``report``; figures go to ``run.path(...)``."""
-    series = pd.read_parquet(out / "evaluate" / "series.parquet")
+def write_section(
+    report: Any, run: Any, out: Path, ev: dict[str, Any], series: pd.DataFrame, dpi: int
+) -> None:
+    """Append the closed-loop section to ``report``; figures go to ``run.path(...)``.
+    ``series`` is ``evaluate/series.parquet`` (the caller has read it)."""
     terminal = pd.read_parquet(out / "evaluate" / "terminal.parquet")
     report.heading("Closed-loop guidance")
     report.paragraph(

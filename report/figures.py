@@ -9,6 +9,17 @@ from typing import Any
 import numpy as np
 
 
+def plan_colors(n: int) -> np.ndarray:
+    """``[n, 4]`` RGBA colours of ``n`` plans in sweep order: the report's one colour scale
+    (``RdPu`` from 0.35 to 1)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt.cm.RdPu(np.linspace(0.35, 1.0, n))
+
+
 def save_error_figures(
     errors_png: Path,
     covariance_png: Path,

@@ -29,7 +29,7 @@ from planner.rendezvous_scenario import RendezvousScenario  # noqa: E402
 from report import closed_loop as closed_loop_report  # noqa: E402
 from report import safe_keepout  # noqa: E402
 from report.document import Report, RunDirectory  # noqa: E402
-from report.figures import draw_keepout_and_sun, plot_scvx_history  # noqa: E402
+from report.figures import draw_keepout_and_sun, plan_colors, plot_scvx_history  # noqa: E402
 from report.format import fmt  # noqa: E402
 from report.verdicts import VERDICTS  # noqa: E402
 
@@ -145,16 +145,12 @@ def verdict_text(head: dict[str, Any]) -> str:
     )
 
 
-def _colors(n: int) -> np.ndarray:
-    return plt.cm.RdPu(np.linspace(0.35, 1.0, n))
-
-
 def plot_trajectories(
     path: Path, frame: pd.DataFrame, scenario: RendezvousScenario, dpi: int
 ) -> None:
     """3D trajectories with the keep-out sphere and the Sun, the x-y view, and the Sun angle."""
     runs = list(frame.groupby("run", sort=True))
-    colors = _colors(len(runs))
+    colors = plan_colors(len(runs))
     d, s = scenario.keepout_radius, scenario.sun_unit
     fig = plt.figure(figsize=(15, 4.8), constrained_layout=True)
     ax3 = fig.add_subplot(1, 3, 1, projection="3d")
@@ -196,7 +192,7 @@ def plot_errors(path: Path, series: pd.DataFrame, dpi: int) -> None:
     evaluation."""
     fig, axes = plt.subplots(2, 2, figsize=(12, 7.5), constrained_layout=True, sharex=True)
     lambdas = sorted(series["lambda_obs"].unique())
-    colors = dict(zip(lambdas, _colors(len(lambdas)), strict=True))
+    colors = dict(zip(lambdas, plan_colors(len(lambdas)), strict=True))
     for col, (source, title) in enumerate(SOURCES.items()):
         part = series[series["source"] == source]
         for lam, group in part.groupby("lambda_obs", sort=True):
@@ -219,7 +215,7 @@ def plot_measurements(path: Path, meas: pd.DataFrame, dpi: int) -> None:
     the acceptance and error along time with ``Lambda`` (right)."""
     fig, (ax, ax_t) = plt.subplots(1, 2, figsize=(12, 4.6), constrained_layout=True)
     lambdas = sorted(meas["lambda_obs"].unique())
-    colors = dict(zip(lambdas, _colors(len(lambdas)), strict=True))
+    colors = dict(zip(lambdas, plan_colors(len(lambdas)), strict=True))
     ok = meas[meas["ok"] & (meas["z_norm"] > 0)]
     for lam in lambdas:
         part = ok[ok["lambda_obs"] == lam]
@@ -423,17 +419,18 @@ def _closed_loop_section(
     report: Report, run: RunDirectory, out: Path, ev: dict[str, Any], dpi: int
 ) -> None:
     report.heading("Closed loop over time")
+    series = pd.read_parquet(out / "evaluate" / "series.parquet")
     path = run.path("errors.png")
-    plot_errors(path, pd.read_parquet(out / "evaluate" / "series.parquet"), dpi)
+    plot_errors(path, series, dpi)
     report.figure(path, "Estimation error and covariance trace over time, (a) and (b)")
     if ev.get("mode") == "closed_loop":
-        closed_loop_report.write_section(report, run, out, ev, dpi)
+        closed_loop_report.write_section(report, run, out, ev, series, dpi)
 
 
 def _scvx_section(report: Report, run: RunDirectory, plans: list[dict[str, Any]], dpi: int) -> None:
     report.heading("SCvx")
     path = run.path("scvx_history.png")
-    colors = _colors(len(plans))
+    colors = plan_colors(len(plans))
     histories = [
         (f"lambda_obs = {p['lambda_obs']:g}", c, p["history"])
         for p, c in zip(plans, colors, strict=True)

@@ -12,7 +12,12 @@ from typing import Any
 import numpy as np
 
 from report.document import RunDirectory
-from report.figures import draw_keepout_and_sun, plot_scvx_history, save_error_figures
+from report.figures import (
+    draw_keepout_and_sun,
+    plan_colors,
+    plot_scvx_history,
+    save_error_figures,
+)
 
 
 def _error_figures(
@@ -37,7 +42,7 @@ def dubins_figures(run: RunDirectory, sc: Any, runs: Sequence[Any]) -> None:
     import matplotlib.pyplot as plt
 
     sensor = sc.sensor()
-    colors = plt.cm.RdPu(np.linspace(0.35, 1.0, len(runs)))
+    colors = plan_colors(len(runs))
     colors[0] = (0, 0, 0, 1)
     labels = [
         f"gamma = {r.btr.gamma:g}" + (" (nominal)" if i == 0 else "") for i, r in enumerate(runs)
@@ -89,7 +94,7 @@ def rendezvous_figures(run: RunDirectory, sc: Any, plans: Sequence[Any]) -> None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colors = plt.cm.RdPu(np.linspace(0.35, 1.0, len(plans)))
+    colors = plan_colors(len(plans))
     labels = [f"lambda_obs = {p.lambda_obs:g}" for p in plans]
     time = np.arange(plans[0].X.shape[0]) * sc.dt
 

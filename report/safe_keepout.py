@@ -92,7 +92,7 @@ def delta_sentence(plans: list[dict[str, Any]], ev: dict[str, Any], delta: float
         above = [
             f"{p['lambda_obs']:g}"
             for p, m in metrics
-            if clopper_pearson(m["keepout_violations"], m["rollouts"])[0] > delta
+            if share_interval(m["keepout_violations"], m["rollouts"])[1] > delta
         ]
         held = (
             "every plan's interval reaches delta or below"
