@@ -1,8 +1,8 @@
 """Per-stage wall time of ``eatraj pipeline``, fresh and re-run (stage skipping).
 
-Runs the pipeline on a config (default: the embedded default) into a fresh directory, prints
-each stage's wall seconds and the jobs' sample rates, then runs it again unchanged and prints the
-re-run time. Measures only; asserts nothing.
+Runs the pipeline on a config (default: the embedded default) into a fresh directory (``--out``
+must be new or empty; nothing is removed), prints each stage's wall seconds and the jobs' sample
+rates, then runs it again unchanged and prints the re-run time. Measures only; asserts nothing.
 
     python benchmarks/bench_pipeline.py [--config FILE] [--workers N] [--out DIR]
 """
@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 import tempfile
 import time
@@ -32,7 +31,8 @@ def bench(config: Path | None, workers: int | None, out: Path) -> None:
     args = ["pipeline", "--out", str(out)]
     args += ["--config", str(config)] if config else []
     args += ["--workers", str(workers)] if workers is not None else []
-    shutil.rmtree(out, ignore_errors=True)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        sys.exit(f"bench_pipeline: --out {out} is not a new or empty directory (nothing removed)")
     fresh = _run(args)
     summary = json.loads((out / "summary.json").read_text())
     measure = json.loads((out / "measure" / "stage.json").read_text())["summary"]

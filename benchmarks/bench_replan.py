@@ -61,7 +61,8 @@ def flights(args, runs, model, sensor, cfg, replanner, seed: int, N: int | None)
     for k, run in runs:
         lam = run.labels["lambda_obs"]
         policy = None if N is None else replanner.policy(lam, N)
-        f = Flight(model, run.X, run.U, sensor, cfg, args.rollouts, seed, k, 10.0, replan=policy)
+        d = replanner.scenario.keepout_radius
+        f = Flight(model, run.X, run.U, sensor, cfg, args.rollouts, seed, k, d, replan=policy)
         fly([f], EnvelopeMeasure(sensor, args.rollouts, run.X.shape[0], seed, k))
         out.append(f)
     return out

@@ -28,8 +28,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import binomtest
 
+from envelope.diagnostics import clopper_pearson
 from envelope.envelope_file import load_envelope
 from planner.closed_loop import ClosedLoopConfig, EnvelopeMeasure, Flight, fly
 from planner.rendezvous import Rendezvous
@@ -42,7 +42,7 @@ PARTS = ("margin_dispersion_final", "margin_bias_final")
 def row(label: str, plan: dict, m: dict) -> str:
     """One markdown row from a plan summary and closed-loop metrics."""
     R, v = m["rollouts"], m["keepout_violations"]
-    ci = binomtest(v, R).proportion_ci(0.95, method="exact")
+    lo, hi = clopper_pearson(v, R)
     iters = f"{plan['iterations']}" + ("" if plan["converged"] else " (cap)")
     margin = f"{plan.get('chance_margin_final') or 0:.4f}"
     if plan.get("margin_bias_final") is not None:
@@ -52,7 +52,7 @@ def row(label: str, plan: dict, m: dict) -> str:
         f"{np.linalg.norm(plan['final_position']):.4f} | {margin} | "
         f"{m['planned_delta_v_mps']:.3f} / {m['delta_v_mps']:.3f} | "
         f"{m['terminal_position_error_m']:.4f} +- {m['terminal_position_error_m_se']:.4f} | "
-        f"{v} / {R} | {v / R:.4f} [{ci.low:.4f}, {ci.high:.4f}] | {m['keepout_depth_max_m']:.3f} |"
+        f"{v} / {R} | {v / R:.4f} [{lo:.4f}, {hi:.4f}] | {m['keepout_depth_max_m']:.3f} |"
     )
 
 
@@ -64,7 +64,8 @@ def plans(seed: int, rollouts: int) -> None:
         rz = Rendezvous(RendezvousScenario(keepout_delta=delta), env, loop=cfg)
         for k, lam in enumerate(WEIGHTS):
             p = rz.plan(lam)
-            f = Flight(rz.model, p.X, p.U, rz.sensor, cfg, rollouts, seed, k, 10.0)
+            d = rz.scenario.keepout_radius
+            f = Flight(rz.model, p.X, p.U, rz.sensor, cfg, rollouts, seed, k, d)
             fly([f], EnvelopeMeasure(rz.sensor, rollouts, p.X.shape[0], seed, k))
             print(row(f"{delta} (a) envelope", p.summary(), f.metrics()), flush=True)
 
