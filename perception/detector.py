@@ -112,17 +112,6 @@ class KeypointDetector:
         self.config = config or DetectorConfig()
         self.twin = _twins(self.info)
 
-    @classmethod
-    def from_network(
-        cls, net: torch.nn.Module, info: ModelInfo, config: DetectorConfig | None = None
-    ) -> KeypointDetector:
-        """Wrap an in-memory network (e.g. right after training)."""
-        self = cls.__new__(cls)
-        self.net, self.info = to_inference(net), info
-        self.config = config or DetectorConfig()
-        self.twin = _twins(info)
-        return self
-
     @property
     def image_size(self) -> tuple[int, int]:
         """``(height, width)`` the network expects."""
