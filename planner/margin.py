@@ -181,13 +181,18 @@ class LoopStart:
 
 
 def _recursion(
-    loop: MarginLoop, X: np.ndarray, U: np.ndarray, start: LoopStart | None
-) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    loop: MarginLoop,
+    X: np.ndarray,
+    U: np.ndarray,
+    start: LoopStart | None,
+    response: bool = True,
+) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]]:
     """The recursions of the module docstring along ``X: [T+1, 6]``, ``U: [T, 3]``: per node
     ``t``, after its correction, ``(t, J, P, D, mean)`` with ``J: [2n, 2n]`` the covariance of
     ``[dx_t, e_t]``, ``P: [n, n]`` the filter's, ``D: [2n, 3 (T+1)]`` the response to the
-    biases ``b_s`` of its nodes and ``mean: [2n]`` that to ``b_s = n_s Lambda_s`` of every node
-    so far (``start``'s nodes included).
+    biases ``b_s`` of its nodes (``None`` unless ``response``: the largest part of the work)
+    and ``mean: [2n]`` that to ``b_s = n_s Lambda_s`` of every node so far (``start``'s nodes
+    included).
 
     From ``start`` node 0 is the replanning node: its correction is ``start``'s, not redone."""
     model, cfg = loop.model, loop.cfg
@@ -209,7 +214,7 @@ def _recursion(
         mean = np.zeros(2 * n)
     else:
         J, P, mean = start.J.copy(), start.P.copy(), start.mean.copy()
-    D = np.zeros((2 * n, 3 * (T + 1)))  # d [dx, e^-] / d [b_0 .. b_T]
+    D = np.zeros((2 * n, 3 * (T + 1))) if response else None  # d [dx, e^-] / d [b_0 .. b_T]
     Id = np.eye(n)
     Gv = np.vstack([B, -B])
     M = np.eye(2 * n)  # the correction, blockdiag(I, I - L C); its lower block set per node
@@ -223,8 +228,9 @@ def _recursion(
             M[n:, n:] = IKC
             J = M @ J @ M.T
             J[n:, n:] += L @ R_eps[t] @ L.T
-            D = M @ D
-            D[n:, 3 * t : 3 * t + 3] += L
+            if D is not None:
+                D = M @ D
+                D[n:, 3 * t : 3 * t + 3] += L
             mean = M @ mean
             mean[n:] += L @ (normals[t] * Lam[t])
             P = IKC @ P @ IKC.T + r[t] * (L @ L.T)
@@ -234,7 +240,7 @@ def _recursion(
         BK = B @ K[t]
         F[:n, :n], F[:n, n:] = A - BK, -BK
         J = F @ J @ F.T + Gv @ W_eta[t] @ Gv.T
-        D = F @ D
+        D = None if D is None else F @ D
         mean = F @ mean
         P = A @ P @ A.T + B @ W_eta[t] @ B.T
         J, P = 0.5 * (J + J.T), 0.5 * (P + P.T)
@@ -246,26 +252,31 @@ def loop_start(loop: MarginLoop, X: np.ndarray, U: np.ndarray, t: int) -> LoopSt
     gains are those of ``T``): the margin's start of a replan at ``t``."""
     if not 0 <= t <= U.shape[0]:
         raise ValueError(f"replanning node {t} outside 0..{U.shape[0]}")
-    for s, J, P, _, mean in _recursion(loop, X, U, None):
+    for s, J, P, _, mean in _recursion(loop, X, U, None, response=False):
         if s == t:
             return LoopStart(J.copy(), P.copy(), mean.copy(), X.shape[0])
     raise AssertionError("unreachable")
 
 
 def _response(
-    loop: MarginLoop, X: np.ndarray, U: np.ndarray, start: LoopStart | None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`closed_loop_response` and ``mu: [T+1]``, ``n_t'`` times the position's mean per
-    unit ``beta`` of all the biases ``b_s = n_s Lambda_s`` so far, ``start.mean``'s included
-    (without ``start`` it is ``G @ Lambda``)."""
+    loop: MarginLoop,
+    X: np.ndarray,
+    U: np.ndarray,
+    start: LoopStart | None,
+    response: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """:func:`closed_loop_response` (``G`` is ``None`` unless ``response``) and ``mu: [T+1]``,
+    ``n_t'`` times the position's mean per unit ``beta`` of all the biases ``b_s = n_s
+    Lambda_s`` so far, ``start.mean``'s included (without ``start`` it is ``G @ Lambda``)."""
     T = U.shape[0]
     normals = _normals(X)
     Sigma = np.empty((T + 1, 3, 3))
-    G = np.empty((T + 1, T + 1))
+    G = np.empty((T + 1, T + 1)) if response else None
     mu = np.empty(T + 1)
-    for t, J, _, D, mean in _recursion(loop, X, U, start):
+    for t, J, _, D, mean in _recursion(loop, X, U, start, response):
         Sigma[t] = J[:3, :3]
-        G[t] = np.einsum("i,isj,sj->s", normals[t], D[:3].reshape(3, T + 1, 3), normals)
+        if G is not None:
+            G[t] = np.einsum("i,isj,sj->s", normals[t], D[:3].reshape(3, T + 1, 3), normals)
         mu[t] = normals[t] @ mean[:3]
     return Sigma, G, mu
 
@@ -316,10 +327,16 @@ def margin_terms(
     (:class:`LoopStart`) the quantile is the whole plan's (``T + 1 = start.nodes``) and the bias
     part adds the response to the biases before the replan (``start.mean``)."""
     z = node_quantile(delta, X.shape[0] if start is None else start.nodes)
-    Sigma, G, mu = _response(loop, X, U, start)
+    # The bias part is c_b |G Lambda| of a plan with a bias, else c_b |mu| (mu = G Lambda
+    # without a start, to round-off; with c_b = 0 it is 0): only the first needs G.
+    from_G = start is None and loop.error.bias > 0
+    Sigma, G, mu = _response(loop, X, U, start, response=from_G)
     s = chance_margin(Sigma, _normals(X), 1.0)
-    Lam = np.maximum(loop.sensor.size(X), loop.cfg.min_Lambda)
-    bias = loop.error.bias * np.abs(G @ Lam if start is None else mu)
+    if from_G:
+        Lam = np.maximum(loop.sensor.size(X), loop.cfg.min_Lambda)
+        bias = loop.error.bias * np.abs(G @ Lam)
+    else:
+        bias = loop.error.bias * np.abs(mu)
     return z * _neighbour_max(s), _neighbour_max(bias)
 
 
