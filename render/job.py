@@ -36,6 +36,7 @@ import numpy as np
 import pandas as pd
 
 from render.engines import make_engine
+from render.grids import states_from_grid
 from render.limits import JobLimits, check_job, check_loaded_images
 from render.manifest import (
     Dataset,
@@ -131,8 +132,6 @@ class JobSpec:
 def grid_spec(cfg: Any, root_seed: int | None = None) -> JobSpec:
     """The :class:`JobSpec` of a job config: its grid's states, samples per state,
     ``root_seed`` (default the config's) and shard size."""
-    from render.grids import states_from_grid
-
     seed = cfg.root_seed if root_seed is None else root_seed
     return JobSpec(states_from_grid(cfg.grid), cfg.samples_per_state, seed, cfg.shard_size)
 
