@@ -144,9 +144,9 @@ def closed_loop_entries(
 ) -> tuple[list[dict[str, Any]], list[pd.DataFrame], list[pd.DataFrame]]:
     """The summary's entry of every flown plan, and its series and terminal frames per source.
 
-    ``times[k]: [T+1]`` are plan ``k``'s node times in seconds, ``flown[source][k]`` the flight of plan ``k``,
-    ``metrics[source][k]`` its metrics, ``rows`` the rendered measurements and
-    ``Lambda_rows: [N]`` the envelope at their true states.
+    ``times[k]: [T+1]`` are plan ``k``'s node times in seconds, ``flown[source][k]`` the
+    flight of plan ``k``, ``metrics[source][k]`` its metrics, ``rows`` the rendered
+    measurements and ``Lambda_rows: [N]`` the envelope at their true states.
     """
     plan_of_row = rows["state_index"].to_numpy(int) // len(times[0])
     series, terminal, per_plan = [], [], []

@@ -40,13 +40,14 @@ e_t)``, ``x_{t+1} = A x_t + B (u_t + eta_t)``, ``eta_t`` the execution error plu
 
 with ``dx_0 = e0``, ``e^-_0 = -e0``, ``e0 ~ N(0, P0)``, ``cov(eta_t) = Sigma_u(ubar_t) +
 sigma_a^2 I``, ``cov(z_t)`` that of the sensor error model, ``r_t = max(Lambda(xbar_t),
-min_Lambda)^2 / 5``, and the gain ``L_t`` of the filter's own covariance recursion (:mod:`planner.kalman`, whose predicted
-covariance is driven by the same ``r_t``). The joint covariance of ``[dx_t, e_t]`` follows
-exactly; ``Sigma_t`` is its position block. The LQR gains ``K_t`` are those of
-:mod:`planner.lqr` with the :class:`planner.closed_loop.ClosedLoopConfig` weights; they do not
-depend on the plan, so :class:`MarginLoop` (the loop's model, sensor, settings and error model)
-computes them once per horizon. The margin depends on the plan through ``Lambda(xbar_t)`` (a
-plan that keeps the envelope small is dispersed less) and through the normals.
+min_Lambda)^2 / 5``, and the gain ``L_t`` of the filter's own covariance recursion
+(:mod:`planner.kalman`, whose predicted covariance is driven by the same ``r_t``). The joint
+covariance of ``[dx_t, e_t]`` follows exactly; ``Sigma_t`` is its position block. The LQR gains
+``K_t`` are those of :mod:`planner.lqr` with the :class:`planner.closed_loop.ClosedLoopConfig`
+weights; they do not depend on the plan, so :class:`MarginLoop` (the loop's model, sensor,
+settings and error model) computes them once per horizon. The margin depends on the plan
+through ``Lambda(xbar_t)`` (a plan that keeps the envelope small is dispersed less) and through
+the normals.
 
 Between the nodes (:func:`keepout_margin`), node ``t`` takes the largest standard deviation of
 the nodes of its two steps, ``max(s_{t-1}, s_t, s_{t+1})``, so that a step's interior is held by
@@ -118,7 +119,8 @@ def chance_margin(Sigma: np.ndarray, normals: np.ndarray, z: float) -> np.ndarra
 
 
 def _normals(X: np.ndarray) -> np.ndarray:
-    """Outward unit normals of the sphere at the nominal positions: ``X: [T+1, 6]`` -> ``[T+1, 3]``."""
+    """Outward unit normals of the sphere at the nominal positions: ``X: [T+1, 6]`` ->
+    ``[T+1, 3]``."""
     P = X[:, :3]
     return P / np.maximum(np.linalg.norm(P, axis=-1, keepdims=True), 1e-300)
 

@@ -77,7 +77,8 @@ class RadialError:
 
 
 BALL = RadialError()
-"""The envelope's uniform-ball noise (``c_b = 0``, ``kappa = 1/5``): the margin of the ball model."""
+"""The envelope's uniform-ball noise (``c_b = 0``, ``kappa = 1/5``): the margin of the ball
+model."""
 
 
 def radial_components(P: np.ndarray, Z: np.ndarray, Lambda: np.ndarray) -> tuple[np.ndarray, ...]:
