@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from eatraj import stage_outputs
 from eatraj.config import config_hash
 from eatraj.pipeline_config import PipelineConfig
 from perception.options import DetectorConfig, PnPConfig
@@ -37,7 +38,7 @@ class Sensor:
 def _sha256(path: Path, what: str) -> str:
     if not path.is_file():
         raise OSError(f"{what} not found: {path}")
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    return stage_outputs.sha256(path)
 
 
 @dataclass(frozen=True)
