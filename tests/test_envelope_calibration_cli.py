@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _tiny_data import error_line
 
 from eatraj.cli import main
 from envelope.envelope_file import load_envelope
@@ -80,11 +81,8 @@ def test_bad_calibration_input(
     message: str,
 ) -> None:
     out = tmp_path / "run"
-    capsys.readouterr()
-    assert main(_fit(dataset, out, "--coords", "x0", "x1", "x2", *extra)) == 1
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("eatraj envelope fit: error: "), err
-    assert message in err[0], err[0]
+    line = error_line(_fit(dataset, out, "--coords", "x0", "x1", "x2", *extra), capsys)
+    assert message in line, line
     assert not out.exists() or not any(p.is_file() for p in out.rglob("*"))
 
 

@@ -10,6 +10,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from _tiny_data import error_line
 
 from eatraj.cli import main
 from envelope.envelope_file import load_envelope
@@ -38,12 +39,10 @@ def sun_dataset(tmp_path_factory: pytest.TempPathFactory, grid: np.ndarray) -> P
 
 
 def _fails(argv: list[str], capsys: pytest.CaptureFixture[str], out: Path, message: str) -> None:
-    """The command exits 1 with one stderr line naming the problem and writes no result."""
-    capsys.readouterr()
-    assert main(argv) == 1
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("eatraj envelope fit: error: "), err
-    assert message in err[0], err[0]
+    """The command exits 1 with one stderr line naming the problem (:func:`_tiny_data.error_line`)
+    and writes no result."""
+    line = error_line(argv, capsys)
+    assert message in line, line
     assert not out.exists() or not any(p.is_file() for p in out.rglob("*"))
 
 
