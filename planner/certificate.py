@@ -413,11 +413,11 @@ def _form_bound(plan: _Plan, eps: float, form: str) -> Certificate:
         When the form does not apply to the model and sensor.
     """
     model, sensor, X, B, Lam2 = plan.model, plan.sensor, plan.X, plan.B, plan.Lam2
-    if form == "quadratic" and isinstance(sensor, QuadraticSensor):
-        if isinstance(model, LinearModel):
-            terms = NodeTerms(B, np.ones(X.shape[0]), Lam2, *envelope_terms(sensor, X, plan.Phi))
-            bound, theta, sep, d = weighted_bound(terms, eps)
-            return Certificate(max(bound, 0.0), bound, eps, theta, form, sep, theta @ Lam2, d)
+    quadratic = isinstance(sensor, QuadraticSensor) and isinstance(model, LinearModel)
+    if form == "quadratic" and quadratic:
+        terms = NodeTerms(B, np.ones(X.shape[0]), Lam2, *envelope_terms(sensor, X, plan.Phi))
+        bound, theta, sep, d = weighted_bound(terms, eps)
+        return Certificate(max(bound, 0.0), bound, eps, theta, form, sep, theta @ Lam2, d)
     if form in ("output", "output-every"):
         rho = output_remainder_bound(model, X, plan.U, eps)
         ell = output_lipschitz(sensor, plan.C, X, B, rho, eps)
