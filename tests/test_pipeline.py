@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from _tiny_data import config_error
+from _tiny_data import config_error, error_line
 
 from eatraj.cli import main
 from eatraj.pipeline import STAGES
@@ -123,21 +123,17 @@ def test_bad_input_stops_at_its_stage_and_keeps_earlier_outputs(
     cfg = _config(
         tmp_path, {"[plan.scenario]\n": "[plan.scenario]\nx0 = [5.0, 2.0, 1.0, 0, 0, 0]\n"}
     )
-    capsys.readouterr()
-    assert main(["pipeline", "--config", str(cfg), "--out", str(out)]) == 1
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1
-    assert err[0].startswith("eatraj pipeline: error: stage plan: initial position")
-    assert "keep-out sphere" in err[0]
+    line = error_line(["pipeline", "--config", cfg, "--out", out], capsys)
+    assert line.startswith("eatraj pipeline: error: stage plan: initial position")
+    assert "keep-out sphere" in line
     assert {s: (out / s / "stage.json").read_text() for s in kept} == kept
     assert not (out / "plan" / "stage.json").exists() and not (out / "summary.json").exists()
 
 
 def test_bad_grid_stops_at_measure(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     cfg = _config(tmp_path, {"range_m = [10.0, 25.0]": "range_m = [1.0, 25.0]"})
-    assert main(["pipeline", "--config", str(cfg), "--out", str(tmp_path / "run")]) == 1
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("eatraj pipeline: error: stage measure: ")
+    line = error_line(["pipeline", "--config", cfg, "--out", tmp_path / "run"], capsys)
+    assert line.startswith("eatraj pipeline: error: stage measure: ")
 
 
 @pytest.mark.parametrize(
@@ -166,10 +162,7 @@ def test_bad_closed_loop_config_names_the_key(
     text = TINY.read_text().replace("[report]\n", line + "\n[report]\n")
     cfg = tmp_path / "bad.toml"
     cfg.write_text(text)
-    capsys.readouterr()
-    assert main(["pipeline", "--config", str(cfg), "--out", str(out)]) == 1
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("eatraj pipeline: error: ") and key in err[0]
+    assert key in error_line(["pipeline", "--config", cfg, "--out", out], capsys)
     assert {s: (out / s / "stage.json").read_text() for s in STAGES} == kept
 
 
