@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from _tiny_data import error_line
 
 from eatraj.cli import main
 from perception.network import KeypointNet
@@ -82,9 +83,7 @@ def test_measure_refuses_a_truncated_model(model: Path, tmp_path: Path, capsys) 
     bad.write_bytes(model.read_bytes()[:5000])
     out = tmp_path / "m"
     cfg = _config(tmp_path)
-    assert main(["measure", "--config", str(cfg), "--model", str(bad), "--out", str(out)]) == 1
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("eatraj measure: error: ")
+    error_line(["measure", "--config", cfg, "--model", bad, "--out", out], capsys)
     assert not out.exists()
 
 
