@@ -93,9 +93,13 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+PID_LIMIT = 1 << 31
+"""Process ids are below this (``pid_t`` is a signed 32-bit integer) and above 0."""
+
+
 def pid_alive(pid: int) -> bool:
     """Whether a process ``pid`` exists on this machine (``kill(pid, 0)``)."""
-    if pid <= 0:
+    if not 0 < pid < PID_LIMIT:
         return False
     try:
         os.kill(pid, 0)
@@ -181,14 +185,15 @@ def remove_dead_writes(
     out: Path, prefix: str, pattern: re.Pattern[str], folders: bool
 ) -> list[Path]:
     """Remove what writers whose process is gone left in ``out``: the entries named ``prefix...``
-    that match ``pattern`` (its group ``pid``: the writer's process id) and are real folders
-    (``folders``, removed with their contents) or regular files; links and other names are left
-    alone. Returns the removed paths."""
+    that match ``pattern`` (its group ``pid``: the writer's process id, a number this program
+    writes, :func:`_writer_pid`) and are real folders (``folders``, removed with their contents)
+    or regular files; links and other names are left alone. Returns the removed paths."""
     removed = []
     for path in sorted(Path(out).glob(f"{prefix}*")):
         match = pattern.match(path.name)
+        pid = None if match is None else _writer_pid(match["pid"])
         kind_ok = path.is_dir() if folders else path.is_file()
-        if match is None or path.is_symlink() or not kind_ok or pid_alive(int(match["pid"])):
+        if pid is None or path.is_symlink() or not kind_ok or pid_alive(pid):
             continue
         if folders:
             shutil.rmtree(path, ignore_errors=True)
@@ -196,6 +201,15 @@ def remove_dead_writes(
             path.unlink(missing_ok=True)
         removed.append(path)
     return removed
+
+
+def _writer_pid(text: str) -> int | None:
+    """The process id a name's ``text`` gives, ``None`` unless it is one this program writes
+    (``os.getpid()`` in ASCII digits: a number in ``1 .. PID_LIMIT - 1``)."""
+    if not (text.isascii() and text.isdigit()):
+        return None
+    pid = int(text)
+    return pid if 0 < pid < PID_LIMIT else None
 
 
 def remove_dead_temporaries(out: Path) -> list[Path]:

@@ -1,0 +1,56 @@
+"""What the clean-up of dead writers (render.manifest.remove_dead_writes) may remove.
+
+It removes only names this program writes: ``.staging-<pid>-<random>`` folders and
+``.tmp-<file>.<pid>`` files whose ``pid`` is a process id this program could have had (a
+positive 32-bit number in ASCII digits) and whose process is gone. A name with any other
+number is a user's, is left alone and does not stop the command.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from render.manifest import pid_alive, remove_dead_temporaries
+from render.outputs import RunWriter, remove_dead_staging
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+NOT_PIDS = ("0", "2147483648", "99999999999999999999999", "\u0663\u0664\u0665\u0666\u0667")
+"""Numbers no writer of this program had: zero, beyond a 32-bit pid, non-ASCII digits."""
+
+
+def test_pid_alive_is_false_for_numbers_no_process_has() -> None:
+    assert pid_alive(0) is False and pid_alive(2**31) is False and pid_alive(10**30) is False
+
+
+def test_staging_folders_named_with_a_number_no_writer_had_are_left(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    users = [out / f".staging-{n}-abcd1234" for n in NOT_PIDS]
+    for folder in users:
+        folder.mkdir()
+        (folder / "notes.txt").write_text("the user's")
+    dead = out / f".staging-{_dead_pid()}-abcd1234"
+    dead.mkdir()
+    with RunWriter(out) as run:  # the clean-up ran without an error
+        run.write_text("result.txt", "done")
+    assert (out / "result.txt").read_text() == "done" and not dead.exists()
+    assert all((f / "notes.txt").read_text() == "the user's" for f in users)
+    assert remove_dead_staging(out) == []
+
+
+def test_temporaries_named_with_a_number_no_writer_had_are_left(tmp_path: Path) -> None:
+    users = [tmp_path / f".tmp-manifest.json.{n}" for n in NOT_PIDS]
+    for path in users:
+        path.write_text("the user's")
+    dead = tmp_path / f".tmp-manifest.json.{_dead_pid()}"
+    dead.write_text("x")
+    assert remove_dead_temporaries(tmp_path) == [dead]
+    assert all(p.read_text() == "the user's" for p in users)
