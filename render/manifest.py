@@ -49,7 +49,8 @@ MANIFEST = "manifest.json"
 FORMAT = "eatraj-dataset/1"
 TMP_PREFIX = ".tmp-"
 _TEMPORARY = re.compile(
-    r"^\.tmp-(manifest\.json|shard-\d{5,}\.parquet|shard-\d{5,}\.images\.npz)\.(?P<pid>\d+)$"
+    r"^\.tmp-(manifest\.json|shard-\d{5,}\.parquet|shard-\d{5,}\.images\.npz)\.(?P<pid>\d+)$",
+    re.ASCII,
 )
 """Names of this program's temporaries: ``.tmp-<file>.<pid of the writer>``."""
 

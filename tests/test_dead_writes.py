@@ -54,3 +54,12 @@ def test_temporaries_named_with_a_number_no_writer_had_are_left(tmp_path: Path) 
     dead.write_text("x")
     assert remove_dead_temporaries(tmp_path) == [dead]
     assert all(p.read_text() == "the user's" for p in users)
+
+
+def test_a_temporary_with_a_non_ascii_shard_number_is_left(tmp_path: Path) -> None:
+    pid = _dead_pid()
+    user = tmp_path / f".tmp-shard-\u0660\u0660\u0660\u0660\u0660.parquet.{pid}"
+    user.write_text("the user's")
+    dead = tmp_path / f".tmp-shard-00000.parquet.{pid}"
+    dead.write_text("x")
+    assert remove_dead_temporaries(tmp_path) == [dead] and user.read_text() == "the user's"
