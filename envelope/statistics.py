@@ -110,7 +110,13 @@ class EstimatorSettings:
     psi2_seed: int = 0
 
     def __post_init__(self) -> None:
-        levels = ("quantile_level", "bound_level", "bound_confidence", "psi2_alpha", "psi2_confidence")
+        levels = (
+            "quantile_level",
+            "bound_level",
+            "bound_confidence",
+            "psi2_alpha",
+            "psi2_confidence",
+        )
         check_fields(self, levels, open_unit, "must lie in (0, 1)")
         check_fields(self, ("psi2_resamples",), at_least_one, "must be at least 1")
 

@@ -191,7 +191,7 @@ def remove_dead_writes(
     or regular files; links and other names are left alone. Returns the removed paths."""
     removed = []
     for path in sorted(Path(out).glob(f"{prefix}*")):
-        match = pattern.match(path.name)
+        match = pattern.fullmatch(path.name)  # all of it: ``$`` also matches before a final newline
         pid = None if match is None else _writer_pid(match["pid"])
         kind_ok = path.is_dir() if folders else path.is_file()
         if pid is None or path.is_symlink() or not kind_ok or pid_alive(pid):

@@ -63,3 +63,15 @@ def test_a_temporary_with_a_non_ascii_shard_number_is_left(tmp_path: Path) -> No
     dead = tmp_path / f".tmp-shard-00000.parquet.{pid}"
     dead.write_text("x")
     assert remove_dead_temporaries(tmp_path) == [dead] and user.read_text() == "the user's"
+
+
+def test_a_name_with_a_trailing_newline_is_left(tmp_path: Path) -> None:
+    # A regular expression's ``$`` also matches before a final newline: the whole name counts.
+    pid = _dead_pid()
+    folder = tmp_path / f".staging-{pid}-abcd1234\n"
+    folder.mkdir()
+    (folder / "notes.txt").write_text("the user's")
+    temporary = tmp_path / f".tmp-manifest.json.{pid}\n"
+    temporary.write_text("the user's")
+    assert remove_dead_staging(tmp_path) == [] and remove_dead_temporaries(tmp_path) == []
+    assert (folder / "notes.txt").is_file() and temporary.is_file()
