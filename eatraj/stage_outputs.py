@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 IGNORED_PREFIXES = (".staging-", ".tmp-", ".stage.json.")
@@ -87,13 +87,14 @@ def first_damaged(stage_dir: Path, outputs: dict[str, str]) -> str | None:
     return None
 
 
-def remove_stale(stage_dir: Path, stale: Iterable[str]) -> None:
-    """Remove the recorded files ``stale`` (relative paths) and the folders they leave empty;
-    links, non-files and anything outside ``stage_dir`` are left alone."""
+def remove_stale(stage_dir: Path, stale: Mapping[str, str]) -> None:
+    """Remove the recorded files ``stale`` (relative path -> the SHA-256 recorded when the stage
+    wrote it) that still hold those bytes, and the folders they leave empty; a file changed
+    since (a user's), links, non-files and anything outside ``stage_dir`` are left alone."""
     folders = set()
-    for rel in stale:
+    for rel, digest in stale.items():
         path = _inside_without_links(stage_dir, rel)
-        if path is not None and path.is_file():
+        if path is not None and path.is_file() and sha256(path) == digest:
             path.unlink()
             folders |= {p for p in path.parents if stage_dir in p.parents}
     for folder in sorted(folders, key=lambda p: len(p.parts), reverse=True):

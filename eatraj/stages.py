@@ -114,7 +114,9 @@ def _run_stage(
     jobs = stage.job_dirs(stage_dir) if stage.job_dirs is not None else []
     after = stage_outputs.snapshot(stage_dir, MARKER)
     outputs = stage_outputs.written(stage_dir, before, after, jobs)
-    stage_outputs.remove_stale(stage_dir, set(previous) - set(outputs))
+    stage_outputs.remove_stale(
+        stage_dir, {rel: digest for rel, digest in previous.items() if rel not in outputs}
+    )
     record = {"key": key, "seconds": seconds, "summary": summary, "outputs": outputs}
     _write_marker(stage_dir, record)
     return record

@@ -223,3 +223,33 @@ def test_a_new_stage_is_one_module_and_one_list_entry(
     assert ran == ["hello", "report"]  # the earlier stages are reused, the report follows
     assert (out / "hello" / "hello.txt").read_text() == "4 plans"
     assert "| hello |" in (out / "report" / "report.md").read_text()  # stage times table
+
+
+@pytest.mark.parametrize("kind", ["another command's", "link", "damaged"])
+def test_a_summary_json_the_pipeline_did_not_write_is_refused_and_kept(
+    kind: str, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    target = tmp_path / "elsewhere.json"
+    target.write_text('{"command": "plan rendezvous"}\n')
+    summary = out / "summary.json"
+    if kind == "link":
+        summary.symlink_to(target)
+    else:
+        summary.write_text(target.read_text() if kind == "another command's" else '{"stag')
+    before = summary.read_bytes() if kind != "link" else None
+    _refused(capsys, "summary.json there is not a pipeline run's summary", TINY, out)
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    if kind == "link":
+        assert summary.is_symlink() and target.read_text() == '{"command": "plan rendezvous"}\n'
+    else:
+        assert summary.read_bytes() == before
+
+
+def test_the_previous_runs_summary_is_replaced(out: Path, capsys) -> None:
+    first = json.loads((out / "summary.json").read_text())
+    assert main(["pipeline", "--config", str(TINY), "--out", str(out)]) == 0
+    again = json.loads((out / "summary.json").read_text())
+    assert again["per_lambda_obs"] == first["per_lambda_obs"]
+    assert all(s["skipped"] for s in again["stages"].values())

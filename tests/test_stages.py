@@ -112,3 +112,19 @@ def test_a_linked_stage_directory_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="is a symbolic link"):
         run_chain(_chain([]), tmp_path / "out")
     assert list(elsewhere.iterdir()) == []
+
+
+def test_a_stale_output_that_a_user_replaced_is_kept(tmp_path: Path) -> None:
+    def writer(names: list[str]) -> Stage:
+        def run(stage_dir: Path, results: dict) -> dict:
+            for name in names:
+                (stage_dir / name).write_text(name)
+            return {}
+
+        return Stage("only", _Cfg(len(names)), run)
+
+    run_chain([writer(["a.txt", "b.txt"])], tmp_path)
+    (tmp_path / "only" / "a.txt").write_text("the user's own notes")
+    run_chain([writer(["c.txt"])], tmp_path)  # a.txt and b.txt are stale now
+    assert (tmp_path / "only" / "a.txt").read_text() == "the user's own notes"
+    assert not (tmp_path / "only" / "b.txt").exists()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import json
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +36,36 @@ def build_stages(cfg: PipelineConfig, out: Path) -> list[Stage]:
     return [dataclasses.replace(module.stage(ctx), job_dirs=ctx.job_dirs) for module in modules]
 
 
+SUMMARY = "summary.json"
+REPORT_FILES = {"markdown": "report/report.md", "html": "report/report.html"}
+"""The ``report`` entry of every pipeline ``summary.json`` (how a run's own summary is known)."""
+
+
+def check_summary(out: Path) -> None:
+    """Refuse an ``out`` whose ``summary.json`` this program's pipeline did not write (another
+    command's, a link, unreadable): a run removes its previous summary when it starts.
+
+    Raises
+    ------
+    ValueError
+        Naming the file.
+    """
+    path = Path(out) / SUMMARY
+    if not path.exists() and not path.is_symlink():
+        return
+    data = None
+    if path.is_file() and not path.is_symlink():
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, ValueError):
+            data = None
+    if not (isinstance(data, dict) and data.get("report") == REPORT_FILES):
+        raise ValueError(
+            f"--out {out}: {SUMMARY} there is not a pipeline run's summary (another command's "
+            "output, a link or a damaged file); move it or choose another --out"
+        )
+
+
 def _stage_records(records: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
     return {
         name: {
@@ -50,26 +81,29 @@ def _stage_records(records: dict[str, dict[str, Any]]) -> dict[str, dict[str, An
 def run_pipeline(cfg: PipelineConfig, out: Path, from_stage: str | None = None) -> dict[str, Any]:
     """Run (or resume) the pipeline into ``out``; write and return ``out/summary.json``.
 
-    The checks come first (stage directories that are links, the model files); then ``out`` is
-    locked for the run (:func:`render.manifest.directory_lock`: a second pipeline into the same
-    ``out`` is refused while this one runs) and the previous ``summary.json`` removed.
+    The checks come first (stage directories that are links, a ``summary.json`` that is not a
+    pipeline run's, the model files); then ``out`` is locked for the run
+    (:func:`render.manifest.directory_lock`: a second pipeline into the same ``out`` is refused
+    while this one runs) and the previous run's ``summary.json`` removed.
 
     Raises
     ------
     ValueError
-        For an unknown ``from_stage``, a link where a stage directory belongs, an ``out`` in
-        use by another run; :class:`eatraj.stages.StageError` (a ``ValueError``) naming the
+        For an unknown ``from_stage``, a link where a stage directory belongs, a
+        ``summary.json`` that is not a pipeline run's, an ``out`` in use by another run; :class:`eatraj.stages.StageError` (a ``ValueError``) naming the
         stage that failed, with the outputs of the earlier stages kept.
     """
     out = Path(out)
     check_stage_dirs(out, pipeline.STAGES)
+    check_summary(out)
     stages = build_stages(cfg, out)
     with directory_lock(out):
-        (out / "summary.json").unlink(missing_ok=True)  # it would describe an earlier run
+        check_summary(out)  # again under the lock: only the pipeline's own summary is removed
+        (out / SUMMARY).unlink(missing_ok=True)  # it would describe an earlier run
         records = run_chain(stages, out, from_stage)
         summary = _summary(cfg, records)
         with RunWriter(out) as writer:
-            writer.write_json("summary.json", summary)
+            writer.write_json(SUMMARY, summary)
     return summary
 
 
@@ -80,6 +114,6 @@ def _summary(cfg: PipelineConfig, records: dict[str, dict[str, Any]]) -> dict[st
         "config": to_dict(cfg),
         "stages": stages,
         "total_seconds": sum(s["seconds"] for s in stages.values()),
-        "report": {"markdown": "report/report.md", "html": "report/report.html"},
+        "report": REPORT_FILES,
         **headline({name: rec["summary"] for name, rec in records.items()}),
     }
