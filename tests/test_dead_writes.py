@@ -8,19 +8,12 @@ number is a user's, is left alone and does not stop the command.
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
+
+from _tiny_data import dead_pid
 
 from render.manifest import pid_alive, remove_dead_temporaries
 from render.outputs import RunWriter, remove_dead_staging
-
-
-def _dead_pid() -> int:
-    proc = subprocess.Popen([sys.executable, "-c", "pass"])
-    proc.wait()
-    return proc.pid
-
 
 NOT_PIDS = ("0", "2147483648", "99999999999999999999999", "\u0663\u0664\u0665\u0666\u0667")
 """Numbers no writer of this program had: zero, beyond a 32-bit pid, non-ASCII digits."""
@@ -37,7 +30,7 @@ def test_staging_folders_named_with_a_number_no_writer_had_are_left(tmp_path: Pa
     for folder in users:
         folder.mkdir()
         (folder / "notes.txt").write_text("the user's")
-    dead = out / f".staging-{_dead_pid()}-abcd1234"
+    dead = out / f".staging-{dead_pid()}-abcd1234"
     dead.mkdir()
     with RunWriter(out) as run:  # the clean-up ran without an error
         run.write_text("result.txt", "done")
@@ -50,14 +43,14 @@ def test_temporaries_named_with_a_number_no_writer_had_are_left(tmp_path: Path) 
     users = [tmp_path / f".tmp-manifest.json.{n}" for n in NOT_PIDS]
     for path in users:
         path.write_text("the user's")
-    dead = tmp_path / f".tmp-manifest.json.{_dead_pid()}"
+    dead = tmp_path / f".tmp-manifest.json.{dead_pid()}"
     dead.write_text("x")
     assert remove_dead_temporaries(tmp_path) == [dead]
     assert all(p.read_text() == "the user's" for p in users)
 
 
 def test_a_temporary_with_a_non_ascii_shard_number_is_left(tmp_path: Path) -> None:
-    pid = _dead_pid()
+    pid = dead_pid()
     user = tmp_path / f".tmp-shard-\u0660\u0660\u0660\u0660\u0660.parquet.{pid}"
     user.write_text("the user's")
     dead = tmp_path / f".tmp-shard-00000.parquet.{pid}"
@@ -67,7 +60,7 @@ def test_a_temporary_with_a_non_ascii_shard_number_is_left(tmp_path: Path) -> No
 
 def test_a_name_with_a_trailing_newline_is_left(tmp_path: Path) -> None:
     # A regular expression's ``$`` also matches before a final newline: the whole name counts.
-    pid = _dead_pid()
+    pid = dead_pid()
     folder = tmp_path / f".staging-{pid}-abcd1234\n"
     folder.mkdir()
     (folder / "notes.txt").write_text("the user's")
