@@ -4,11 +4,15 @@ Measures, on the default scenario (150 nodes):
 
 * the whole run: building and compiling the subproblem plus every SCvx iteration until
   convergence (a fresh :class:`planner.rendezvous.Rendezvous` per repeat), wall and CPU time;
-* per iteration: the solver call (Clarabel), cvxpy (applying the parameters, unpacking) and
+* per iteration: the solver call, cvxpy (applying the parameters, unpacking; none for
+  ``RICCATI``) and
   the rest of the Python work (linearization, merit, bookkeeping); "overhead" is everything
   but the solver call;
 * the other weights of the sweep (one run each, on one compiled problem);
-* the default solver path (QOCO first) against Clarabel first, alternating in one process;
+* the default solver path (``RICCATI`` first) against QOCO first and Clarabel first,
+  alternating in one process: the SCvx plan (``SCvxResult.seconds``: every iteration until the
+  certified stop) and the whole :meth:`~planner.rendezvous.Rendezvous.plan` (which also solves
+  the certificate's SDP of the reported ``D_lower``);
 * for scale, in the same process: a straightforward implementation that rebuilds the convex
   subproblem every iteration from per-node Python loops (the style of the research script in
   baselines.md: 47 s for 21 iterations there), timed over a few iterations.
@@ -48,7 +52,10 @@ def compare_solvers(repeats: int, lambda_obs: float = 1.0) -> None:
     problem each, one warm-up plan each, then ``repeats`` timed plans alternating between them
     so that both see the same load."""
     paths = {
-        "QOCO, then Clarabel, SCS (default)": RENDEZVOUS_SCVX,
+        "RICCATI, then QOCO, Clarabel, SCS (default)": RENDEZVOUS_SCVX,
+        "QOCO, then Clarabel, SCS": replace(
+            RENDEZVOUS_SCVX, solver="QOCO", fallback_solvers=("CLARABEL", "SCS")
+        ),
         "Clarabel, then SCS": replace(
             RENDEZVOUS_SCVX, solver="CLARABEL", fallback_solvers=("SCS",)
         ),
@@ -66,19 +73,22 @@ def compare_solvers(repeats: int, lambda_obs: float = 1.0) -> None:
             results[name].append((time.perf_counter() - start, plan))
     print(
         f"\n| solver path (lambda_obs = {lambda_obs:g}, compiled problem reused, {repeats} "
-        "alternating repeats) | plan wall s (median, min) | iterations | ms per subproblem "
-        "(solver call, median) | solvers used | final Sun angle |"
+        "alternating repeats) | SCvx plan s (median, min) | whole `plan()` s, with the "
+        "certificate (median) | iterations | ms per subproblem (solver call, median) | "
+        "solvers used | final Sun angle |"
     )
-    print("| --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for name, runs in results.items():
         walls = [w for w, _ in runs]
+        scvx = [p.scvx.seconds for _, p in runs]
         plan = runs[0][1]
         h = plan.scvx.history
         used = sorted({e["solver"] for _, p in runs for e in p.scvx.history})
         print(
-            f"| {name} | {statistics.median(walls):.3f}, {min(walls):.3f} | "
-            f"{plan.scvx.iterations} | {np.median([e['solve_seconds'] for e in h]) * 1e3:.1f} | "
-            f"{', '.join(used)} | {plan.final_sun_angle_deg:.3f} deg |"
+            f"| {name} | {statistics.median(scvx):.3f}, {min(scvx):.3f} | "
+            f"{statistics.median(walls):.3f} | {plan.scvx.iterations} | "
+            f"{np.median([e['solve_seconds'] for e in h]) * 1e3:.1f} | "
+            f"{', '.join(used)} | {plan.final_sun_angle_deg:.4f} deg |"
         )
 
 

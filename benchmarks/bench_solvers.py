@@ -1,4 +1,6 @@
-"""The identical compiled SCvx subproblem of the rendezvous on every installed conic/QP solver.
+"""The identical SCvx subproblem of the rendezvous on every installed conic/QP solver and on
+the structured interior-point method ``RICCATI`` (:mod:`planner.riccati_ipm`, fed the same
+parameter values without cvxpy).
 
 Instances: the SCvx references of converged ``lambda_obs`` plans, captured iteration by
 iteration: every iteration of the default scenario's plan, and the first and last iteration
@@ -29,8 +31,9 @@ import numpy as np
 from convex.solve import SolvePathError, StatusPolicy, solve_path, solver_options
 from planner.rendezvous import Rendezvous, RendezvousScenario, default_envelope
 from planner.rendezvous_scenario import random_starts
+from planner.stage_cost import RICCATI
 
-CANDIDATES = ("CLARABEL", "QOCO", "ECOS", "SCS", "PIQP", "OSQP")
+CANDIDATES = (RICCATI, "CLARABEL", "QOCO", "ECOS", "SCS", "PIQP", "OSQP")
 
 
 def capture(rz: Rendezvous, lam: float, x0: np.ndarray, which: str) -> list[dict]:
@@ -39,9 +42,9 @@ def capture(rz: Rendezvous, lam: float, x0: np.ndarray, which: str) -> list[dict
     seen: list[dict] = []
     original = solver._solve_subproblem
 
-    def record(iteration: int):
+    def record(iteration: int, cost):
         seen.append({p: np.copy(p.value) for p in solver._problem("CLARABEL").parameters()})
-        return original(iteration)
+        return original(iteration, cost)
 
     solver._solve_subproblem = record
     try:
@@ -49,6 +52,32 @@ def capture(rz: Rendezvous, lam: float, x0: np.ndarray, which: str) -> list[dict
     finally:
         solver._solve_subproblem = original
     return seen if which == "all" else [seen[0], seen[-1]]
+
+
+def riccati_row(base, instances: list[dict], ref_obj: list, ref_U: list) -> None:
+    """The structured solver's row: the same parameter values, solved by
+    :meth:`planner.scvx.SCvx._solve_native` (no warm start: an interior-point method)."""
+    cost = base._stage_cost()
+    ms, iters, failures, obj_err, u_err = [], [], 0, [], []
+    for i, values in enumerate(instances):
+        for p in base._problem("CLARABEL").parameters():
+            p.value = values[p]
+        sol, _ = base._solve_native(cost)
+        if sol is None:
+            failures += 1
+            continue
+        ms.append(sol.report.solve_seconds * 1e3)
+        iters.append(sol.report.iterations)
+        obj_err.append(abs(sol.value - ref_obj[i]) / max(abs(ref_obj[i]), 1e-12))
+        u_err.append(float(np.abs(sol.Uh - ref_U[i]).max()))
+    if not ms:
+        print(f"| {RICCATI} | - | - | - | {failures} / {len(instances)} | - | - |")
+        return
+    print(
+        f"| {RICCATI} | {np.median(ms):.1f} | {np.percentile(ms, 90):.1f} | "
+        f"{int(np.median(iters))} | {failures} / {len(instances)} | {max(obj_err):.1e} | "
+        f"{max(u_err):.1e} |"
+    )
 
 
 def main() -> None:
@@ -65,7 +94,7 @@ def main() -> None:
     n_default = len(instances)
     for x0 in random_starts(args.starts, args.seed):
         instances += capture(rz, args.lambda_obs, x0, "ends")
-    installed = set(cp.installed_solvers())
+    installed = {*cp.installed_solvers(), RICCATI}
     solvers = [s for s in args.solvers if s in installed]
     base = rz.solver_for(args.lambda_obs)
     U = base.Uh  # scaled inputs: differences are in units of u_scale
@@ -95,6 +124,9 @@ def main() -> None:
     )
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for name in solvers:
+        if name == RICCATI:
+            riccati_row(base, instances, ref_obj, ref_U)
+            continue
         problem = cp.Problem(base._objective, base._constraints)
         opts = solver_options(name)
         if name == "CLARABEL":

@@ -514,12 +514,12 @@ class CertificateSurrogate:
             np.linalg.eigvalsh(separation_matrix(B, separation_multipliers(B)))[0]
         )
         sigma1 = float(max(np.linalg.eigvalsh(self.Q_y)[-1], 0.0))
-        self._reach = sigma1 * np.linalg.norm(B, ord=2, axis=(1, 2)) * eps  # [T+1]
+        self.reach = sigma1 * np.linalg.norm(B, ord=2, axis=(1, 2)) * eps  # [T+1]
 
     def kappa(self, X: np.ndarray) -> float:
         """``kappa(X)``; ``X: [T+1, n]``."""
         g = 2.0 * (X @ self.C.T) @ self.Q_y + self.b_y
-        return 1.0 - float(np.max(np.linalg.norm(g, axis=1) + self._reach))
+        return 1.0 - float(np.max(np.linalg.norm(g, axis=1) + self.reach))
 
     def value(self, X: np.ndarray) -> float:
         """``Dhat(X)`` (no clip; a valid bound when ``kappa(X) >= 0``); ``X: [T+1, n]``."""
@@ -529,5 +529,5 @@ class CertificateSurrogate:
     def cvx(self, X: cp.Expression) -> cp.Expression:
         """``Dhat`` as a concave cvxpy expression of ``X: [T+1, n]`` (no parameters)."""
         g = 2.0 * (X @ self.C.T) @ self.Q_y + self.b_y[None, :]
-        kappa = 1.0 - cp.max(cp.norm(g, 2, axis=1) + self._reach)
+        kappa = 1.0 - cp.max(cp.norm(g, 2, axis=1) + self.reach)
         return self.separation * self.eps * kappa - 2.0 * cp.sum(self.sensor.size_cvx(X))

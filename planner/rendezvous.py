@@ -88,6 +88,7 @@ from planner.scvx import SCvx, SCvxResult, free_start
 from planner.scvx_settings import SCvxSettings
 from planner.sensor_error import BALL, RadialError
 from planner.sensors import QuadraticSensor
+from planner.stage_cost import StageCost
 
 
 def default_envelope(
@@ -309,7 +310,7 @@ class Rendezvous:
         )
         self.free_start = free_start
         self.loop_start: LoopStart | None = None  # a replan's margin start (planner.replan)
-        self.solver = self._make_solver(self._cost_cvx)
+        self.solver = self._make_solver(self._cost_cvx, self._stage_cost)
         self._task_solver: SCvx | None = None
 
     @property
@@ -323,8 +324,10 @@ class Rendezvous:
         """The sensor's error model of the chance margin, :attr:`margin_loop`'s."""
         return self.margin_loop.error
 
-    def _make_solver(self, cost) -> SCvx:
-        """SCvx on this scenario with the convex cost ``cost`` (compiled here)."""
+    def _make_solver(self, cost, stage_cost) -> SCvx:
+        """SCvx on this scenario with the convex cost ``cost`` (compiled here) and its
+        stage-wise form ``stage_cost`` (used where the form has one: no ``max_range``, and the
+        certificate surrogate for ``lambda_obs > 0``)."""
         sc = self.scenario
         L_p, L_v, L_u = scales(sc)
         tighten = intersample_tightening(self.model, sc.keepout_radius)
@@ -347,6 +350,44 @@ class Rendezvous:
             self.settings,
             x_scale=np.array([L_p] * 3 + [L_v] * 3),
             u_scale=np.full(3, L_u),
+            stage_cost=stage_cost if self._stage_wise(stage_cost) else None,
+        )
+
+    def _stage_wise(self, stage_cost) -> bool:
+        """Whether ``stage_cost`` writes this scenario's cost: no ``max_range`` cones, and for
+        the full cost the certificate surrogate (the other forms sum per-node norms)."""
+        if self.scenario.max_range is not None:
+            return False
+        return stage_cost == self._task_stage_cost or self._certificate is not None
+
+    def _task_stage_cost(self) -> StageCost:
+        """:meth:`_task_cvx` stage-wise (:class:`planner.stage_cost.StageCost`)."""
+        sc = self.scenario
+        return StageCost(
+            Q=2.0 * sc.lambda1 * self._W,
+            q=np.zeros(6),
+            R=2.0 * sc.lambda1 * sc.r_input * np.eye(3),
+        )
+
+    def _stage_cost(self) -> StageCost:
+        """:meth:`_cost_cvx` stage-wise for ``bound_form = "certificate"`` at the current
+        ``lambda_obs``: ``-lambda2 lambda_obs Dhat`` adds ``2 w Lambda(x_t)`` per node (``Q = F F'``
+        of the sensor's convex form) and ``w s eps max_t(||g_y(x_t)|| + reach_t)``, with
+        ``w = lambda2 lambda_obs``."""
+        sc, cert, sensor = self.scenario, self._certificate, self.sensor
+        task = self._task_stage_cost()
+        w = sc.lambda2 * float(self.lambda_obs.value)
+        Q_s = sensor.F @ sensor.F.T
+        sep_eps = cert.separation * cert.eps
+        return StageCost(
+            Q=task.Q + 4.0 * w * Q_s,
+            q=2.0 * w * sensor.b,
+            R=task.R,
+            constant=2.0 * w * (self.T + 1) * sensor.c - w * sep_eps,
+            M=2.0 * cert.Q_y.T @ cert.C,
+            m0=np.asarray(cert.b_y, dtype=float),
+            reach=cert.reach,
+            c_mu=w * sep_eps,
         )
 
     def solver_for(self, lambda_obs: float) -> SCvx:
@@ -358,7 +399,7 @@ class Rendezvous:
         if lambda_obs > 0:
             return self.solver
         if self._task_solver is None:
-            self._task_solver = self._make_solver(self._task_cvx)
+            self._task_solver = self._make_solver(self._task_cvx, self._task_stage_cost)
         return self._task_solver
 
     # -------------------------------------------------------------- costs

@@ -21,15 +21,17 @@ RENDEZVOUS_SCVX = SCvxSettings(
     tol_cost=1e-7,
     tol_step=1e-6,
     max_iterations=100,
-    solver="QOCO",
-    fallback_solvers=("CLARABEL", "SCS"),
+    solver="RICCATI",
+    fallback_solvers=("QOCO", "CLARABEL", "SCS"),
 )
 """SCvx settings of the scenario: ``lambda3 = 1e3``; the trust region is in units of the
 input scale (:func:`scales`); ``tol_step = 1e-6`` puts the end point within 1e-6 scales of the
 limit (23 um here; 2.3 mm on a task 100 times larger, where 1e-5 left it 8 mm from an
-independent optimum). QOCO first: on the identical compiled subproblem it took 0.44
-of Clarabel's time with no failures in 110 instances (``benchmarks/bench_solvers.py``);
-Clarabel, then SCS, take over when it does not end ``optimal``."""
+independent optimum). The structured interior-point method ``RICCATI``
+(:mod:`planner.riccati_ipm`) first, where the cost comes stage-wise; QOCO (0.44 of Clarabel's
+time on the identical compiled subproblem, no failures in 110 instances,
+``benchmarks/bench_solvers.py``), Clarabel, then SCS take over when it does not end
+``optimal`` or cannot take the subproblem."""
 
 
 @dataclass(frozen=True)

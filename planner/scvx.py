@@ -90,6 +90,7 @@ import cvxpy as cp
 import numpy as np
 
 from convex.solve import (
+    SolvePathError,
     SolveReport,
     StatusPolicy,
     check_solvers,
@@ -99,6 +100,7 @@ from convex.solve import (
 from planner.model import LinearModel, Model
 from planner.scvx_rules import StopReason, accept_step, certified
 from planner.scvx_settings import SCvxSettings
+from planner.stage_cost import RICCATI, StageCost
 
 log = logging.getLogger(__name__)
 
@@ -108,6 +110,20 @@ auxiliary constraints its epigraph form needs (often none)."""
 
 CostValue = Callable[[np.ndarray, np.ndarray], float]
 """``J0`` evaluated on arrays ``X: [T+1, n]``, ``U: [T, m]`` (must agree with the expression)."""
+
+
+@dataclass(frozen=True)
+class Solution:
+    """A subproblem's solution in scaled variables: ``Xh: [T+1, n]``, ``Uh: [T, m]``,
+    ``V: [T, n_v]``, ``S: [T+1, q]`` (``None`` without node constraints) and its objective
+    ``value``, with the :class:`~convex.solve.SolveReport` of the solver that produced it."""
+
+    Xh: np.ndarray
+    Uh: np.ndarray
+    V: np.ndarray
+    S: np.ndarray | None
+    value: float
+    report: SolveReport
 
 
 @dataclass(frozen=True)
@@ -225,6 +241,11 @@ def solver_options_for(settings: SCvxSettings, solver: str) -> dict[str, Any]:
     return solver_options(solver, max_iter=settings.solver_max_iterations, **extra)
 
 
+def _cvxpy_names(names: Sequence[str]) -> tuple[str, ...]:
+    """``names`` without the structured solver ``RICCATI`` (not a cvxpy solver)."""
+    return tuple(name for name in names if name != RICCATI)
+
+
 def linearize_dynamics(
     model: Model, Xbar: np.ndarray, Ubar: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -262,6 +283,10 @@ class SCvx:
         subproblem dynamics are exact, so any inputs give consistent states).
     x_scale : ``[n]`` positive state scaling of the subproblem variables (default ones).
     u_scale : ``[m]`` positive input scaling (default ones).
+    stage_cost : ``J0`` written stage-wise (:class:`planner.stage_cost.StageCost`, read at the
+        start of every :meth:`solve`, so it may follow a parameter such as ``lambda_obs``): it
+        lets the solver ``"RICCATI"`` (:mod:`planner.riccati_ipm`) take the subproblem of a
+        linear model without virtual control; without it that solver is skipped on the path.
 
     Attributes
     ----------
@@ -280,15 +305,20 @@ class SCvx:
         E: np.ndarray | None = None,
         x_scale: np.ndarray | None = None,
         u_scale: np.ndarray | None = None,
+        stage_cost: Callable[[], StageCost] | None = None,
     ) -> None:
         self.model = model
         self.T = int(T)
         self.settings = settings or SCvxSettings()
-        check_solvers((self.settings.solver,), "solver")
-        if self.settings.fallback_solvers:
-            check_solvers(self.settings.fallback_solvers, "fallback_solvers")
-        if self.settings.qp_solver is not None:
-            check_solvers((self.settings.qp_solver,), "qp_solver")
+        st = self.settings
+        qp = () if st.qp_solver is None else (st.qp_solver,)
+        for key, names in (
+            ("solver", (st.solver,)),
+            ("fallback_solvers", st.fallback_solvers),
+            ("qp_solver", qp),
+        ):
+            if _cvxpy_names(names):
+                check_solvers(_cvxpy_names(names), key)
         self.cost_value = cost_value
         self.constraints = tuple(constraints)
         n, m = model.n, model.m
@@ -306,14 +336,29 @@ class SCvx:
         start = time.perf_counter()
         self._build(cost)
         self.is_qp = cp.Problem(self._objective, self._constraints).is_qp()
-        self._path = [(name, solver_options_for(self.settings, name)) for name in self._names()]
+        names = self._names()
+        # The structured solver takes a linear model's subproblem without virtual control when
+        # the cost comes stage-wise; it stands on the path where the settings put it.
+        self._stage_cost = stage_cost if not self._virtual else None
+        self._native = RICCATI in names and self._stage_cost is not None
+        self._path = [
+            (name, solver_options_for(self.settings, name)) for name in _cvxpy_names(names)
+        ]
+        self._native_first = self._native and names[0] == RICCATI
         self._problems: dict[str, cp.Problem] = {}
         self._set_reference(np.zeros((self.T + 1, n)), np.zeros((self.T, m)), np.zeros(n), 1.0)
-        first = self._path[0][0]
-        try:
-            self._problem(first)
-        except cp.error.SolverError as exc:  # the fallbacks get their turn in each iteration
-            log.warning("SCvx: %s cannot take the subproblem (%s)", first, exc)
+        if not (self._path or self._native):
+            raise ValueError(
+                f"solver: {RICCATI} takes only a linear model's subproblem with a stage-wise "
+                "cost (SCvx's stage_cost) and no virtual control; add a cvxpy solver to the path"
+            )
+        # With RICCATI first, the cvxpy solvers compile on the first fallback, if one is needed.
+        if self._path and not self._native_first:
+            first = self._path[0][0]
+            try:
+                self._problem(first)
+            except cp.error.SolverError as exc:  # the fallbacks get their turn in each iteration
+                log.warning("SCvx: %s cannot take the subproblem (%s)", first, exc)
         self.compile_seconds = time.perf_counter() - start
 
     # ------------------------------------------------------------------ subproblem
@@ -443,17 +488,17 @@ class SCvx:
                 Gj.value = G[:, :, j] * xs[j]
             self._G_scaled = G * xs
 
-    def _residual(self) -> float:
+    def _residual(self, sol: Solution) -> float:
         """``lambda3`` times the solver's own residual in the subproblem's dynamics and
         constraint rows (scaled units): the round-off of the solution, which the ratio test
         allows for (on 150 nodes it is ~1e-9 per row, and ~1e-4 of merit after ``lambda3``)."""
-        Xh, Uh, Ev = self.Xh.value, self.Uh.value, self._Vvalue() @ self.E.T
+        Xh, Uh, Ev = sol.Xh, sol.Uh, sol.V @ self.E.T
         A, B, c = self._linear
         pred = np.einsum("tij,tj->ti", A, Xh[:-1]) + np.einsum("tij,tj->ti", B, Uh) + c + Ev
         total = float(np.abs(Xh[1:] - pred).sum() + np.abs(Xh[0] - self.x_init.value).sum())
         if self.S is not None:
             lin = np.einsum("tqj,tj->tq", self._G_scaled, Xh) + self.g_offset.value
-            total += float(np.maximum(lin - self.S.value, 0.0).sum())
+            total += float(np.maximum(lin - sol.S, 0.0).sum())
         return self.settings.penalty * total
 
     def _g(self, X: np.ndarray) -> np.ndarray:
@@ -483,26 +528,45 @@ class SCvx:
 
     def _names(self) -> tuple[str, ...]:
         """The solver path: ``qp_solver`` when the subproblem is a QP, the primary solver, then
-        the fallbacks (each once)."""
+        the fallbacks (each once). ``RICCATI``, where it is on the path and takes the
+        subproblem, is tried before the cvxpy solvers."""
         st = self.settings
         first = (st.qp_solver,) if (self.is_qp and st.qp_solver is not None) else ()
         return tuple(dict.fromkeys((*first, st.solver, *st.fallback_solvers)))
 
-    def _solve_subproblem(self, iteration: int) -> SolveReport:
-        """Solve on the one solver path (:func:`convex.solve.solve_path`), each solver on its own
-        compiled copy; a fallback is logged as a warning.
+    def _solve_subproblem(self, iteration: int, cost: StageCost | None) -> Solution:
+        """Solve with ``RICCATI`` when it takes the subproblem (``cost`` given), else or when it
+        fails on the one cvxpy solver path (:func:`convex.solve.solve_path`), each solver on its
+        own compiled copy; a fallback is logged as a warning.
 
         Raises
         ------
         RuntimeError
             When no solver ends with a status the settings accept (names every status).
         """
-        report = solve_path(
-            self._problem,
-            self._path,
-            StatusPolicy.INACCURATE if self.settings.accept_inaccurate else StatusPolicy.OPTIMAL,
-            f"SCvx iteration {iteration}: subproblem",
-            warm_start=self.settings.warm_start,
+        what = f"SCvx iteration {iteration}: subproblem"
+        failed: dict[str, str] = {}
+        if cost is not None:
+            sol, status = self._solve_native(cost)
+            if sol is not None:
+                return sol
+            failed[RICCATI] = status
+        if not self._path:
+            raise SolvePathError(what, failed)
+        try:
+            report = solve_path(
+                self._problem,
+                self._path,
+                StatusPolicy.INACCURATE
+                if self.settings.accept_inaccurate
+                else StatusPolicy.OPTIMAL,
+                what,
+                warm_start=self.settings.warm_start,
+            )
+        except SolvePathError as exc:
+            raise SolvePathError(what, {**failed, **exc.statuses}) from None
+        report = dataclasses.replace(
+            report, failures=(*(f"{k}: {v}" for k, v in failed.items()), *report.failures)
         )
         if report.failures:
             log.warning(
@@ -511,7 +575,62 @@ class SCvx:
                 "; ".join(report.failures),
                 report.solver,
             )
-        return report
+        S = np.array(self.S.value, dtype=float) if self.S is not None else None
+        return Solution(
+            np.array(self.Xh.value, dtype=float),
+            np.array(self.Uh.value, dtype=float),
+            self._Vvalue(),
+            S,
+            float(report.problem.value),
+            report,
+        )
+
+    def _solve_native(self, cost: StageCost) -> tuple[Solution | None, str]:
+        """The subproblem by :func:`planner.riccati_ipm.solve` at the current reference:
+        ``(solution, "optimal")``, or ``(None, status)`` when it does not converge."""
+        from planner import riccati_ipm  # numba: imported where the solver is used
+
+        n, T = self.model.n, self.T
+        xs, us = self.x_scale, self.u_scale
+        A, B = self._scaled_AB(self.model.A, self.model.B)
+        Ubar, Delta = self.Ubar.value, float(self.Delta.value)
+        if self.S is not None:
+            G, g = np.ascontiguousarray(self._G_scaled), np.array(self.g_offset.value)
+        else:
+            G, g = np.zeros((T + 1, 0, n)), np.zeros((T + 1, 0))
+        has_mu = cost.M is not None
+        M = cost.M * xs if has_mu else np.zeros((1, n))
+        m0 = cost.m0 if has_mu else np.zeros(1)
+        reach = cost.reach if has_mu else np.zeros(T + 1)
+        start = time.perf_counter()
+        Xh, Uh, S, _, value, status, iterations = riccati_ipm.solve(
+            A,
+            B,
+            np.array(self.x_init.value),
+            cost.Q * np.outer(xs, xs),
+            cost.q * xs,
+            cost.R * np.outer(us, us),
+            Ubar - Delta,
+            Ubar + Delta,
+            float(self.settings.penalty),
+            G,
+            g,
+            has_mu,
+            np.ascontiguousarray(M),
+            np.asarray(m0, dtype=float),
+            np.asarray(reach, dtype=float),
+            float(cost.c_mu),
+            riccati_ipm.TOL,
+            self.settings.solver_max_iterations or riccati_ipm.MAX_ITER,
+        )
+        seconds = time.perf_counter() - start
+        if status != riccati_ipm.OPTIMAL:
+            return None, riccati_ipm.STATUS[status]
+        report = SolveReport(cp.OPTIMAL, RICCATI, 0.0, seconds, int(iterations))
+        V = np.zeros((T, self.E.shape[1]))
+        return Solution(
+            Xh, Uh, V, S if self.S is not None else None, value + cost.constant, report
+        ), ""
 
     # ------------------------------------------------------------------ loop
     def solve(self, x_init: np.ndarray, X: np.ndarray, U: np.ndarray) -> SCvxResult:
@@ -537,6 +656,7 @@ class SCvx:
         """
         st = self.settings
         start = time.perf_counter()
+        cost = self._stage_cost() if self._native else None
         x_init = np.asarray(x_init, dtype=float)
         Xbar, Ubar = np.array(X, dtype=float), np.array(U, dtype=float)
         Xbar[0] = x_init
@@ -568,16 +688,17 @@ class SCvx:
             phi_ref = self.merit(Xbar, Ubar, margin)
             X_lin = self._extrapolated(run)
             self._set_reference(Xbar, Ubar, x_init, Delta, margin, X_lin)
-            report = self._solve_subproblem(k)
-            Xn, Un = self.Xh.value * self.x_scale, self.Uh.value * self.u_scale
-            Vn = self._Vvalue()
-            Sn = np.maximum(self.S.value, 0.0) if self.S is not None else S0
+            sol = self._solve_subproblem(k, cost)
+            report = sol.report
+            Xn, Un = sol.Xh * self.x_scale, sol.Uh * self.u_scale
+            Vn = sol.V
+            Sn = np.maximum(sol.S, 0.0) if sol.S is not None else S0
             phi_new = self.merit(Xn, Un, margin)
-            predicted = float(report.problem.value)
+            predicted = sol.value
             actual, expected = phi_ref - phi_new, phi_ref - predicted
             # Decreases are compared beyond the solution's round-off eta (both within it: the
             # reference is already stationary and the step is taken, rho = 1).
-            eta = self._residual() + 1e-12 * max(1.0, abs(phi_ref))
+            eta = self._residual(sol) + 1e-12 * max(1.0, abs(phi_ref))
             rho = (actual + eta) / (expected + eta) if expected + eta > 0 else 1.0
             v_scaled = float(np.abs(Vn @ self.E.T).max())
             s_max = float(Sn.max()) if Sn.size else 0.0

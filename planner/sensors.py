@@ -242,7 +242,7 @@ class QuadraticSensor(Sensor):
         self.n = self.b.shape[0]
         w, V = np.linalg.eigh(self.Q)
         self.sigma1_Q = float(max(w[-1], 0.0))
-        self._F = V * np.sqrt(np.maximum(w, 0.0))  # Q = F F'
+        self.F = V * np.sqrt(np.maximum(w, 0.0))  # Q = F F'
 
     @classmethod
     def from_envelope(cls, env: QuadraticEnvelope) -> QuadraticSensor:
@@ -257,7 +257,7 @@ class QuadraticSensor(Sensor):
         return np.einsum("...i,ij,...j->...", X, self.Q, X) + X @ self.b + self.c
 
     def size_cvx(self, X: cp.Expression) -> cp.Expression:
-        return cp.sum(cp.square(X @ self._F), axis=1) + X @ self.b + self.c
+        return cp.sum(cp.square(X @ self.F), axis=1) + X @ self.b + self.c
 
     def _grad_norm(self, X: np.ndarray) -> np.ndarray:
         return np.linalg.norm(2.0 * np.asarray(X, dtype=float) @ self.Q + self.b, axis=-1)

@@ -1,0 +1,160 @@
+"""The structured subproblem solver (planner.riccati_ipm) against cvxpy on the same problems."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import cvxpy as cp
+import numpy as np
+import pytest
+
+from planner import riccati_ipm
+from planner.cw import ClohessyWiltshire
+from planner.rendezvous import Rendezvous, RendezvousScenario, default_envelope
+from planner.rendezvous_scenario import RENDEZVOUS_SCVX
+from planner.stage_cost import RICCATI
+
+T = 60
+
+
+def instance(seed: int, q: int = 1) -> dict:
+    """A random stage-wise conic QP of the module's form on the scaled CW dynamics."""
+    rng = np.random.default_rng(seed)
+    model = ClohessyWiltshire(2.0, 0.00113)
+    xs, us = np.array([23.4] * 3 + [0.97] * 3), np.full(3, 0.041)
+    A = model.A * (xs[None, :] / xs[:, None])
+    B = model.B * (us[None, :] / xs[:, None])
+    F = rng.normal(size=(6, 6)) * 0.3
+    ubar = rng.normal(size=(T, 3)) * 0.1
+    Delta = 0.5
+    G = np.zeros((T + 1, q, 6))
+    G[:, :, :3] = rng.normal(size=(T + 1, q, 3)) * 0.3
+    return dict(
+        A=A,
+        B=B,
+        x0=np.array([1.0, 0.2, 0.1, 0.0, -0.05, 0.0]),
+        Q=F @ F.T * 0.1,
+        q=rng.normal(size=6) * 0.01,
+        R=np.eye(3) * 0.3,
+        lo=ubar - Delta,
+        hi=ubar + Delta,
+        rho=1e3,
+        G=G,
+        g=rng.normal(size=(T + 1, q)) * 0.1 - 0.5,
+        M=rng.normal(size=(3, 6)) * 0.3,
+        m0=rng.normal(size=3) * 0.1,
+        reach=np.abs(rng.normal(size=T + 1)) * 0.1,
+    )
+
+
+def solve_native(d: dict, has_mu: bool, c_mu: float):
+    return riccati_ipm.solve(
+        d["A"], d["B"], d["x0"], d["Q"], d["q"], d["R"], d["lo"], d["hi"], d["rho"], d["G"],
+        d["g"], has_mu, d["M"], d["m0"], d["reach"], c_mu, riccati_ipm.TOL, riccati_ipm.MAX_ITER,
+    )  # fmt: skip
+
+
+def solve_cvxpy(d: dict, has_mu: bool, c_mu: float) -> tuple[float, np.ndarray]:
+    n, q = d["x0"].shape[0], d["g"].shape[1]
+    X, U = cp.Variable((T + 1, n)), cp.Variable((T, 3))
+    S, mu = cp.Variable((T + 1, q), nonneg=True), cp.Variable()
+    rows = cp.hstack([cp.sum(cp.multiply(d["G"][:, j, :], X), axis=1, keepdims=True)
+                      for j in range(q)]) if q else None  # fmt: skip
+    cons = [X[0] == d["x0"], X[1:] == X[:-1] @ d["A"].T + U @ d["B"].T]
+    cons += [U <= d["hi"], U >= d["lo"]]
+    if q:
+        cons.append(rows + d["g"] <= S)
+    Lq = np.linalg.cholesky(d["Q"])
+    J = 0.5 * cp.sum_squares(X @ Lq) + cp.sum(X @ d["q"]) + 0.5 * 0.3 * cp.sum_squares(U)
+    J += d["rho"] * cp.sum(S)
+    if has_mu:
+        cons.append(cp.norm(X @ d["M"].T + d["m0"][None, :], 2, axis=1) + d["reach"] <= mu)
+        J += c_mu * mu
+    problem = cp.Problem(cp.Minimize(J), cons)
+    problem.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    assert problem.status == cp.OPTIMAL
+    return float(problem.value), U.value
+
+
+@pytest.mark.parametrize("has_mu, q", [(True, 1), (False, 1), (True, 2), (False, 0)])
+def test_matches_a_tight_cvxpy_solve(has_mu: bool, q: int) -> None:
+    d = instance(3 + q, q)
+    c_mu = 2.0 if has_mu else 0.0
+    X, U, S, mu, value, status, iterations = solve_native(d, has_mu, c_mu)
+    J, U_ref = solve_cvxpy(d, has_mu, c_mu)
+    assert status == riccati_ipm.OPTIMAL and iterations < riccati_ipm.MAX_ITER
+    assert abs(value - J) <= 1e-9 * abs(J), (value, J)
+    assert np.abs(U - U_ref).max() <= 1e-5
+    # the iterate is feasible: box, slack rows, cone, dynamics exact
+    assert np.all(U <= d["hi"] + 1e-12) and np.all(U >= d["lo"] - 1e-12)
+    rows = np.einsum("tqn,tn->tq", d["G"], X) + d["g"]
+    assert np.all(S >= 0) and np.all(rows <= S + 1e-12)
+    np.testing.assert_allclose(X[1:], X[:-1] @ d["A"].T + U @ d["B"].T, atol=1e-12)
+    if has_mu:
+        norms = np.linalg.norm(X @ d["M"].T + d["m0"], axis=1) + d["reach"]
+        assert norms.max() <= mu + 1e-12
+
+
+def test_cone_scaling_and_products() -> None:
+    v, z = np.array([2.0, 0.3, -0.5, 0.9]), np.array([1.5, -0.2, 0.7, 0.1])
+    b = np.empty(3)
+    a, eta = riccati_ipm._soc_scaling(v, z, b)
+    Wz, Winv_v = np.empty(4), np.empty(4)
+    riccati_ipm._soc_apply(a, b, eta, z, False, Wz)
+    riccati_ipm._soc_apply(a, b, eta, v, True, Winv_v)
+    np.testing.assert_allclose(Wz, Winv_v, rtol=1e-14)  # W z = W^-1 v = lam
+    assert a * a - b @ b == pytest.approx(1.0)
+    dv = np.array([-3.0, 1.0, 2.0, -0.5])
+    alpha = riccati_ipm._soc_step(v, dv)
+    w = v + alpha * dv
+    assert w[0] ** 2 - w[1:] @ w[1:] == pytest.approx(0.0, abs=1e-9) and w[0] >= 0
+
+
+def plans(lambda_obs: float) -> tuple:
+    sc = RendezvousScenario()
+    cvx = replace(RENDEZVOUS_SCVX, solver="CLARABEL", fallback_solvers=())
+    native = Rendezvous(sc, default_envelope()).plan(lambda_obs)
+    reference = Rendezvous(sc, default_envelope(), cvx).plan(lambda_obs)
+    return native, reference
+
+
+@pytest.mark.parametrize("lambda_obs", [0.0, 1.0])
+def test_rendezvous_plans_equal_the_cvxpy_path(lambda_obs: float) -> None:
+    """The default path solves with RICCATI alone and gives Clarabel's plan."""
+    native, reference = plans(lambda_obs)
+    assert {h["solver"] for h in native.scvx.history} == {RICCATI}
+    assert native.converged and reference.converged
+    assert abs(native.final_sun_angle_deg - reference.final_sun_angle_deg) <= 1e-3
+    assert native.scvx.cost == pytest.approx(reference.scvx.cost, rel=1e-7)
+    np.testing.assert_allclose(native.final_position, reference.final_position, atol=1e-4)
+
+
+def test_stage_cost_equals_the_cvxpy_cost() -> None:
+    rz = Rendezvous(RendezvousScenario(), default_envelope())
+    rng = np.random.default_rng(0)
+    X, U = rng.normal(size=(rz.T + 1, 6)) * 10, rng.normal(size=(rz.T, 3)) * 0.1
+    for lam, cvx, stage in ((2.0, rz._cost_cvx, rz._stage_cost), (0.0, rz._task_cvx,
+                            rz._task_stage_cost)):  # fmt: skip
+        rz.lambda_obs.value = lam
+        expr, _ = cvx(cp.Constant(X), cp.Constant(U))
+        assert stage().value(X, U) == pytest.approx(float(expr.value), rel=1e-12)
+
+
+def test_fallback_takes_over_when_riccati_fails(monkeypatch: pytest.MonkeyPatch) -> None:
+    real = riccati_ipm.solve
+
+    def failing(*args):
+        X, U, S, mu, value, _, iterations = real(*args)
+        return X, U, S, mu, value, riccati_ipm.NUMERICAL, iterations
+
+    monkeypatch.setattr(riccati_ipm, "solve", failing)
+    plan = Rendezvous(RendezvousScenario(nodes=30, dt=10.0), default_envelope()).plan(1.0)
+    assert plan.converged
+    assert {h["solver"] for h in plan.scvx.history} == {"QOCO"}
+    assert plan.scvx.history[0]["solver_failures"] == ["RICCATI: numerical failure"]
+
+
+def test_riccati_alone_needs_a_stage_wise_cost() -> None:
+    alone = replace(RENDEZVOUS_SCVX, fallback_solvers=())
+    with pytest.raises(ValueError, match="^solver: RICCATI takes only"):
+        Rendezvous(RendezvousScenario(max_range=60.0), default_envelope(), alone)
