@@ -137,7 +137,7 @@ def main() -> None:
     runs = [whole_run(1.0) for _ in range(args.repeats)]
     walls = [w for w, _, _, _ in runs]
     cpus = [c for _, c, _, _ in runs]
-    plan = runs[0][2]
+    plan = runs[-1][2]  # the first run also loads the compiled RICCATI kernels (0.3 s)
     r = plan.scvx
     h = r.history
     solve = np.array([e["solve_seconds"] for e in h])

@@ -59,6 +59,10 @@ TOL = 1e-10
 MAX_ITER = 60
 """Default iteration cap."""
 
+FAST = {"nsz", "arcp", "contract", "reassoc"}
+"""numba's fast-math flags for the dense loops (reassociation lets them vectorize); without
+``nnan``/``ninf``, so the infinite step bounds of the cone tests keep their meaning."""
+
 STEP = 0.99
 """Fraction of the step to the cone boundary."""
 
@@ -71,7 +75,7 @@ MU_START = 1.0
 
 
 # ---------------------------------------------------------------- the problem's maps
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST)
 def _simulate(A, B, x0, U, X):
     """``X: [T+1, n]`` of ``x_{t+1} = A x_t + B u_t`` from ``x0``, written in place."""
     n, m = B.shape
@@ -115,7 +119,7 @@ def _slacks(X, U, S, mu, lo, hi, G, g, M, m0, reach, has_mu, v_hi, v_lo, v_s, v_
                 v_c[t, r + 1] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST)
 def _adjoint(A, B, gx, gu, out):
     """Reduced gradient ``out: [T, m]`` of ``sum_t gx_t' x_t + gu_t' u_t`` through the dynamics
     (``x_0`` fixed) for stage gradients ``gx: [T+1, n]``, ``gu: [T, m]``."""
@@ -137,7 +141,7 @@ def _adjoint(A, B, gx, gu, out):
         lam[:] = nxt
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST)
 def _dual_residual(A, B, Q, q, R, G, M, X, U, z_hi, z_lo, z_k, z_c, has_mu, gx, gu, ru):
     """Objective gradients ``gx = Q x + q: [T+1, n]``, ``gu = R u: [T, m]`` and the reduced
     gradient of the Lagrangian in ``u``, ``ru: [T, m]`` (all in place); returns the ``mu``
@@ -271,7 +275,7 @@ def _dual_start(rho, c_mu, v_hi, v_s, v_k, v_c, has_mu, z):
 
 
 # ---------------------------------------------------------------- the Newton system
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST)
 def _factor(A, B, Y, Rd, n, K, L, Quy):
     """Riccati factorization of ``min sum 1/2 y'Y_t y + 1/2 u'Rd_t u`` s.t. ``y+ = Ah y + Bh u``
     with ``Ah = diag(A, I)``, ``Bh = [B; 0]`` (the extra states are the constant ``mu``) for
@@ -348,7 +352,7 @@ def _factor(A, B, Y, Rd, n, K, L, Quy):
     return V, True
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST)
 def _riccati_solve(A, B, K, L, Quy, V0, a, b, n, dy, du):
     """The minimizer of ``sum 1/2 y'Y y - a'y + 1/2 u'R u - b'u`` with ``y_0[:n] = 0`` (the
     fixed initial state), from :func:`_factor`'s output; ``a: [T+1, ny]``, ``b: [T, m]``;
@@ -403,7 +407,7 @@ def _riccati_solve(A, B, K, L, Quy, V0, a, b, n, dy, du):
             dy[t + 1, i] = dy[t, i]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FAST)
 def _hessians(Q, R, G, M, MtM, v, z, sa, sb, seta, has_mu, Y, Rd):
     """Stage Hessians of the Newton system in place: ``Y: [T+1, ny, ny]`` on ``(x_t, mu)`` (``s_t``
     eliminated) and ``Rd: [T, m, m]`` on ``u_t``; ``Sigma = W^-1 W^-T`` is ``z / v`` on the linear

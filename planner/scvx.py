@@ -594,8 +594,11 @@ class SCvx:
         xs, us = self.x_scale, self.u_scale
         A, B = self._scaled_AB(self.model.A, self.model.B)
         Ubar, Delta = self.Ubar.value, float(self.Delta.value)
-        if self.S is not None:
-            G, g = np.ascontiguousarray(self._G_scaled), np.array(self.g_offset.value)
+        if self.S is not None:  # the rows from the parameters (what the cvxpy path solves)
+            G = np.zeros_like(self._G_scaled)
+            for j, Gj in self.G_cols.items():
+                G[:, :, j] = Gj.value
+            g = np.array(self.g_offset.value)
         else:
             G, g = np.zeros((T + 1, 0, n)), np.zeros((T + 1, 0))
         has_mu = cost.M is not None
