@@ -92,11 +92,14 @@ class SolvePathError(RuntimeError):
         super().__init__(f"{what}: not solved by any solver ({listed})")
 
 
-def check_solvers(names: Sequence[str], key: str = "solver") -> tuple[str, ...]:
-    """Return ``names`` as a tuple; raise ``ValueError`` naming ``key`` for one not installed."""
+def check_solvers(
+    names: Sequence[str], key: str = "solver", also: Sequence[str] = ()
+) -> tuple[str, ...]:
+    """Return ``names`` as a tuple; raise ``ValueError`` naming ``key`` for one not installed
+    (``also``: solvers of the caller's own that are accepted and listed too)."""
     if not names:
         raise ValueError(f"{key}: give at least one cvxpy solver name")
-    installed = cp.installed_solvers()
+    installed = [*also, *cp.installed_solvers()]
     for name in names:
         if name not in installed:
             raise ValueError(

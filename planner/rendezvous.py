@@ -354,19 +354,19 @@ class Rendezvous:
         )
 
     def _stage_wise(self, stage_cost) -> bool:
-        """Whether ``stage_cost`` writes this scenario's cost: no ``max_range`` cones, and for
-        the full cost the certificate surrogate (the other forms sum per-node norms)."""
-        if self.scenario.max_range is not None:
-            return False
+        """Whether ``stage_cost`` writes this scenario's cost: the task cost always, the full
+        cost with the certificate surrogate (the other bound forms sum per-node norms)."""
         return stage_cost == self._task_stage_cost or self._certificate is not None
 
     def _task_stage_cost(self) -> StageCost:
         """:meth:`_task_cvx` stage-wise (:class:`planner.stage_cost.StageCost`)."""
         sc = self.scenario
+        bound = None if sc.max_range is None else (np.eye(3, 6), float(sc.max_range))
         return StageCost(
             Q=2.0 * sc.lambda1 * self._W,
             q=np.zeros(6),
             R=2.0 * sc.lambda1 * sc.r_input * np.eye(3),
+            norm_bound=bound,
         )
 
     def _stage_cost(self) -> StageCost:
@@ -388,6 +388,7 @@ class Rendezvous:
             m0=np.asarray(cert.b_y, dtype=float),
             reach=cert.reach,
             c_mu=w * sep_eps,
+            norm_bound=task.norm_bound,
         )
 
     def solver_for(self, lambda_obs: float) -> SCvx:

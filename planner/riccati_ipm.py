@@ -9,15 +9,17 @@ its objective written stage-wise by :class:`planner.stage_cost.StageCost`)::
     s.t.  x_{t+1} = A x_t + B u_t,  x_0 = x_init                    (exact: X follows from U)
           lo_t <= u_t <= hi_t                                        (the trust region)
           s_t >= 0,   G_t x_t + g_t <= s_t                           (linearized node rows)
-          ||M x_t + m0|| <= mu - reach_t                             (one SOC per node)
+          ||M_c x_t + m0_c|| <= e_c mu + top_c,  t = node_c          (second-order cones)
 
-with ``x: [T+1, n]``, ``u: [T, m]``, ``s: [T+1, q]`` and one global epigraph scalar ``mu`` (the
-SOC rows and ``mu`` only when ``has_mu``). ``Q``, ``R`` are PSD, ``rho > 0``.
+with ``x: [T+1, n]``, ``u: [T, m]``, ``s: [T+1, q]`` and one global epigraph scalar ``mu``
+(only when ``has_mu``; ``e_c`` is 0 or 1). The rendezvous has two cone families: the
+certificate surrogate's ``||g_y(x_t)|| <= mu - reach_t`` (``e = 1``) and ``max_range``'s
+``||p_t|| <= R`` (``e = 0``). ``Q``, ``R`` are PSD, ``rho > 0``.
 
 Method. The states are eliminated by the dynamics (``x = x(u)`` by forward simulation, so every
 iterate satisfies them to round-off), leaving the decision ``w = (u, mu, s)`` and the cone
 constraints ``v = h - G w in K`` (``K``: the non-negative orthant of the box, slack and node
-rows, times ``T+1`` second-order cones of dimension ``k+1``) with duals ``z``. The iterates
+rows, times the second-order cones of dimension ``k+1``) with duals ``z``. The iterates
 follow Mehrotra's predictor-corrector method with Nesterov-Todd scaling ``W`` (``W z = W^-1 v =
 lam``; Vandenberghe, "The CVXOPT linear and quadratic cone program solvers", sec. 4-5; the
 closed forms of the cone's scaling as in ECOS). Each Newton system::
@@ -28,9 +30,11 @@ is the Hessian of a stage-wise quadratic in ``(x_t, mu, u_t, s_t)`` subject to t
 ``s_t`` enters its own node's rows only and is eliminated there, ``mu`` is carried as a constant
 extra state (``mu_{t+1} = mu_t``, free at ``t = 0``), and the rest is an LQ problem solved by the
 Riccati recursion in ``O(T (n+1)^3)``. The factorization is shared by the predictor and the
-corrector. The start is strictly primal feasible (``u`` at the box centre, ``s`` and ``mu`` above
-their rows), so the primal iterates stay feasible; the dual start is centred
-(:func:`_dual_start`). The start's offsets (:data:`S_START`, :data:`MU_START`) and the
+corrector. The start is primal feasible (``u`` at the box centre, ``s`` and ``mu`` above their
+rows), except for cones without ``mu`` (``max_range``) that the start does not satisfy: their
+slacks are kept as iterates of their own, shifted inside the cone, with the primal residual
+``r_z = v - (h - G w)`` in the Newton system (``zh = z + W^-1 t + Sigma r_z``, ``dv = -r_z -
+G dw``), so that it falls with the steps; the dual start is centred (:func:`_dual_start`). The start's offsets (:data:`S_START`, :data:`MU_START`) and the
 centred box duals were chosen on the subproblems of one default-scenario plan of each of
 ``lambda_obs = 0, 1`` (17-19 iterations on average against 27 for the earlier start).
 
@@ -91,10 +95,10 @@ def _simulate(A, B, x0, U, X):
 
 
 @njit(cache=True)
-def _slacks(X, U, S, mu, lo, hi, G, g, M, m0, reach, has_mu, v_hi, v_lo, v_s, v_k, v_c):
+def _slacks(X, U, S, mu, lo, hi, G, g, cones, v_hi, v_lo, v_s, v_k, v_c):
     """Cone slacks ``v = h - G w`` in place: box ``hi - u``, ``u - lo`` (``[T, m]``), slack ``s``
-    and node rows ``s - G x - g`` (``[T+1, q]``), SOC ``(mu - reach, M x + m0)``
-    (``[T+1, k+1]``, only with ``mu``)."""
+    and node rows ``s - G x - g`` (``[T+1, q]``), and the cones ``(e_c mu + top_c, M_c x_t +
+    m0_c)`` at their nodes ``t`` (``[nc, k+1]``)."""
     T, m = U.shape
     T1, q = S.shape
     n = X.shape[1]
@@ -109,14 +113,15 @@ def _slacks(X, U, S, mu, lo, hi, G, g, M, m0, reach, has_mu, v_hi, v_lo, v_s, v_
                 acc -= G[t, j, i] * X[t, i]
             v_s[t, j] = S[t, j]
             v_k[t, j] = acc
-    if has_mu:
-        for t in range(T1):
-            v_c[t, 0] = mu - reach[t]
-            for r in range(M.shape[0]):
-                acc = m0[r]
-                for i in range(n):
-                    acc += M[r, i] * X[t, i]
-                v_c[t, r + 1] = acc
+    node, e, top, M, m0 = cones
+    for c in range(node.shape[0]):
+        t = node[c]
+        v_c[c, 0] = e[c] * mu + top[c]
+        for r in range(M.shape[1]):
+            acc = m0[c, r]
+            for i in range(n):
+                acc += M[c, r, i] * X[t, i]
+            v_c[c, r + 1] = acc
 
 
 @njit(cache=True, fastmath=FAST)
@@ -142,10 +147,10 @@ def _adjoint(A, B, gx, gu, out):
 
 
 @njit(cache=True, fastmath=FAST)
-def _dual_residual(A, B, Q, q, R, G, M, X, U, z_hi, z_lo, z_k, z_c, has_mu, gx, gu, ru):
+def _dual_residual(A, B, Q, q, R, G, cones, X, U, z_hi, z_lo, z_k, z_c, gx, gu, ru):
     """Objective gradients ``gx = Q x + q: [T+1, n]``, ``gu = R u: [T, m]`` and the reduced
     gradient of the Lagrangian in ``u``, ``ru: [T, m]`` (all in place); returns the ``mu``
-    part without ``c_mu``, ``-sum_t z_c0``."""
+    part without ``c_mu``, ``-sum_c e_c z_c0``."""
     T1, n = X.shape
     T, m = U.shape
     rx = np.empty((T1, n))
@@ -158,12 +163,14 @@ def _dual_residual(A, B, Q, q, R, G, M, X, U, z_hi, z_lo, z_k, z_c, has_mu, gx, 
             gx[t, i] = acc
             for j in range(G.shape[1]):
                 acc += G[t, j, i] * z_k[t, j]
-            if has_mu:
-                for r in range(M.shape[0]):
-                    acc -= M[r, i] * z_c[t, r + 1]
             rx[t, i] = acc
-        if has_mu:
-            rmu -= z_c[t, 0]
+    node, e, _, M, _ = cones
+    for c in range(node.shape[0]):
+        t = node[c]
+        for i in range(n):
+            for r in range(M.shape[1]):
+                rx[t, i] -= M[c, r, i] * z_c[c, r + 1]
+        rmu -= e[c] * z_c[c, 0]
     du = np.empty((T, m))
     for t in range(T):
         for i in range(m):
@@ -246,28 +253,29 @@ def _linear_step(v, dv, alpha):
 
 # ---------------------------------------------------------------- the dual start
 @njit(cache=True)
-def _dual_start(rho, c_mu, v_hi, v_s, v_k, v_c, has_mu, z):
+def _dual_start(rho, c_mu, e, v_hi, v_s, v_k, v_c, z):
     """The dual start, written into ``z = (z_hi, z_lo, z_s, z_k, z_c)``: ``z_s + z_k = rho`` with
-    ``v o z`` equal on each node row (``tau``), ``sum_t z_c0 = c_mu`` with ``z_c`` a multiple of
-    ``v_c^-1``, and the box duals centred at the mean ``tau`` (their dual residual is left to
-    the Newton steps; duals that cancel it instead made the start far from central and cost
-    about 9 more iterations on the rendezvous)."""
+    ``v o z`` equal on each node row (``tau``); the cones' ``z_c`` multiples of ``v_c^-1``, those
+    on ``mu`` (``e_c > 0``) scaled to ``sum_c e_c z_c0 = c_mu``, the others at the mean ``tau``;
+    the box duals centred at the mean ``tau`` (their dual residual is left to the Newton steps;
+    duals that cancel it instead made the start far from central and cost about 9 more
+    iterations on the rendezvous)."""
     z_hi, z_lo, z_s, z_k, z_c = z
     for t in range(v_s.shape[0]):
         for j in range(v_s.shape[1]):
             tau = rho / (1.0 / v_s[t, j] + 1.0 / v_k[t, j])
             z_s[t, j] = tau / v_s[t, j]
             z_k[t, j] = tau / v_k[t, j]
-    if has_mu:
-        total = 0.0
-        for t in range(v_c.shape[0]):  # v^-1 = J v / det(v)
-            det = _soc_det(v_c[t])
-            z_c[t, 0] = v_c[t, 0] / det
-            for i in range(1, v_c.shape[1]):
-                z_c[t, i] = -v_c[t, i] / det
-            total += z_c[t, 0]
-        z_c *= max(c_mu, 1e-12) / total
     tau_b = np.mean(v_s * z_s) if v_s.size else 1.0
+    total = 0.0
+    for c in range(v_c.shape[0]):  # v^-1 = J v / det(v)
+        det = _soc_det(v_c[c])
+        z_c[c, 0] = v_c[c, 0] / det
+        for i in range(1, v_c.shape[1]):
+            z_c[c, i] = -v_c[c, i] / det
+        total += e[c] * z_c[c, 0]
+    for c in range(v_c.shape[0]):
+        z_c[c] *= max(c_mu, 1e-12) / total if e[c] > 0.0 else tau_b
     for t in range(v_hi.shape[0]):
         for j in range(v_hi.shape[1]):
             z_hi[t, j] = tau_b / v_hi[t, j]
@@ -408,17 +416,20 @@ def _riccati_solve(A, B, K, L, Quy, V0, a, b, n, dy, du):
 
 
 @njit(cache=True, fastmath=FAST)
-def _hessians(Q, R, G, M, MtM, v, z, sa, sb, seta, has_mu, Y, Rd):
+def _hessians(Q, R, G, cones, MtM, v, z, sa, sb, seta, Y, Rd):
     """Stage Hessians of the Newton system in place: ``Y: [T+1, ny, ny]`` on ``(x_t, mu)`` (``s_t``
     eliminated) and ``Rd: [T, m, m]`` on ``u_t``; ``Sigma = W^-1 W^-T`` is ``z / v`` on the linear
-    rows and ``(2 wh wh' - J) / eta^2``, ``wh = (a, -b)``, on a cone."""
+    rows and ``(2 wh wh' - J) / eta^2``, ``wh = (a, -b)``, on a cone (``MtM: [nc, n, n]`` holds
+    each cone's ``M_c' M_c``)."""
     v_hi, v_lo, v_s, v_k, _ = v
     z_hi, z_lo, z_s, z_k, _ = z
+    node, e, _, M, _ = cones
     T1 = Y.shape[0]
     n = Q.shape[0]
-    k = M.shape[0]
+    k = M.shape[1]
     mb = np.empty(n)
     for t in range(T1):
+        Y[t] = 0.0
         for i in range(n):
             for j in range(n):
                 Y[t, i, j] = Q[i, j]
@@ -428,19 +439,22 @@ def _hessians(Q, R, G, M, MtM, v, z, sa, sb, seta, has_mu, Y, Rd):
             for i in range(n):
                 for p in range(n):
                     Y[t, i, p] += w * G[t, j, i] * G[t, j, p]
-        if has_mu:
-            a, e2 = sa[t], 1.0 / (seta[t] * seta[t])
+    for c in range(node.shape[0]):
+        t = node[c]
+        a, e2 = sa[c], 1.0 / (seta[c] * seta[c])
+        for i in range(n):
+            acc = 0.0
+            for r in range(k):
+                acc += M[c, r, i] * sb[c, r]
+            mb[i] = acc
+        for i in range(n):
+            for p in range(n):
+                Y[t, i, p] += e2 * (2.0 * mb[i] * mb[p] + MtM[c, i, p])
+        if e[c] != 0.0:
             for i in range(n):
-                acc = 0.0
-                for r in range(k):
-                    acc += M[r, i] * sb[t, r]
-                mb[i] = acc
-            for i in range(n):
-                for p in range(n):
-                    Y[t, i, p] += e2 * (2.0 * mb[i] * mb[p] + MtM[i, p])
-                Y[t, i, n] = -2.0 * a * e2 * mb[i]
+                Y[t, i, n] += -2.0 * a * e2 * e[c] * mb[i]
                 Y[t, n, i] = Y[t, i, n]
-            Y[t, n, n] = (2.0 * a * a - 1.0) * e2
+            Y[t, n, n] += (2.0 * a * a - 1.0) * e2 * e[c] * e[c]
     for t in range(Rd.shape[0]):
         for i in range(R.shape[0]):
             for j in range(R.shape[0]):
@@ -450,9 +464,10 @@ def _hessians(Q, R, G, M, MtM, v, z, sa, sb, seta, has_mu, Y, Rd):
 
 # ---------------------------------------------------------------- the method
 @njit(cache=True)
-def _targets(v, z, dv, dz, sa, sb, seta, sm, corrector, tt, zh):
+def _targets(v, z, dv, dz, rz, sa, sb, seta, sm, corrector, tt, zh):
     """``t = lam \\ r_c`` per cone (``r_c = -lam o lam`` for the predictor; minus the affine
-    second-order term plus ``sm e`` for the corrector) and ``zh = z + W^-1 t``, in place."""
+    second-order term plus ``sm e`` for the corrector) and ``zh = z + W^-1 t + Sigma r_z``
+    (``rz: [nc, k+1]`` the cones' primal residual ``v - (h - G w)``), in place."""
     for c in range(4):  # the linear rows: lam = sqrt(v z), W^-1 = sqrt(z / v)
         vc, zc, tc, hc = v[c], z[c], tt[c], zh[c]
         for i in range(vc.shape[0]):
@@ -491,7 +506,12 @@ def _targets(v, z, dv, dz, sa, sb, seta, sm, corrector, tt, zh):
         tc[t, 0] = (lam[0] * rc[0] - dot) / det
         for i in range(1, d):
             tc[t, i] = (rc[i] - tc[t, 0] * lam[i]) / lam[0]
-        _soc_apply(a, b, eta, tc[t], True, x1)
+        for i in range(d):
+            rc[i] = tc[t, i] + 0.0
+        _soc_apply(a, b, eta, rz[t], True, x2)  # W^-1 (t + W^-T r_z), W symmetric
+        for i in range(d):
+            rc[i] += x2[i]
+        _soc_apply(a, b, eta, rc, True, x1)
         for i in range(d):
             hc[t, i] = zc[t, i] + x1[i]
 
@@ -505,7 +525,7 @@ def _direction(
     Quy,
     V0,
     G,
-    M,
+    cones,
     rho,
     gx,
     gu,
@@ -517,7 +537,7 @@ def _direction(
     sa,
     sb,
     seta,
-    has_mu,
+    rz,
     dU,
     dS,
     dX,
@@ -526,13 +546,15 @@ def _direction(
 ):
     """Newton direction for the targets ``tt``, ``zh`` (:func:`_targets`): the primal step
     ``dU: [T, m]``, ``dS: [T+1, q]``, ``dX: [T+1, ny]`` (``dX[:, n]`` is ``d mu``) by the
-    Riccati recursion, the slack steps ``dv = -G dw`` and the dual steps ``dz = -Sigma dv +
-    W^-1 t``, all in place; returns the largest step to the cones' boundary."""
+    Riccati recursion, the slack steps ``dv = -G dw`` (minus the cones' residual ``rz``) and the
+    dual steps ``dz = -Sigma dv + W^-1 t``, all in place; returns the largest step to the cones'
+    boundary."""
     T1, ny = dX.shape
     T, m = dU.shape
     n = gx.shape[1]
     nq = G.shape[1]
-    k = M.shape[0]
+    node, e, _, M, _ = cones
+    k = M.shape[1]
     v_hi, v_lo, v_s, v_k, v_c = v
     z_hi, z_lo, z_s, z_k, z_c = z
     # linear terms a (on x, mu), b (on u), cs (on s): -grad f - G' zh
@@ -547,12 +569,14 @@ def _direction(
             f = sk * cs[t, j] / (ss + sk) - zh[3][t, j]  # s_t eliminated
             for i in range(n):
                 a[t, i] += f * G[t, j, i]
-        if has_mu:
-            for i in range(n):
-                for r in range(k):
-                    a[t, i] += M[r, i] * zh[4][t, r + 1]
-            a[t, n] += zh[4][t, 0]
-    if has_mu:
+    for c in range(node.shape[0]):
+        t = node[c]
+        for i in range(n):
+            for r in range(k):
+                a[t, i] += M[c, r, i] * zh[4][c, r + 1]
+        if e[c] != 0.0:
+            a[t, n] += e[c] * zh[4][c, 0]
+    if ny > n:
         a[0, n] -= c_mu
     b = np.empty((T, m))
     for t in range(T):
@@ -582,24 +606,24 @@ def _direction(
                 )
         alpha = _linear_step(vc, dvc, alpha)
         alpha = _linear_step(zc, dzc, alpha)
-    if has_mu:
-        d = k + 1
-        x1, x2 = np.empty(d), np.empty(d)
-        for t in range(T1):
-            dv_c = dv[4][t]
-            dv_c[0] = dX[t, n]
-            for r in range(k):
-                acc = 0.0
-                for i in range(n):
-                    acc += M[r, i] * dX[t, i]
-                dv_c[r + 1] = acc
-            # dz = W^-1 (t - W^-T dv)
-            _soc_apply(sa[t], sb[t], seta[t], dv_c, True, x1)
-            for i in range(d):
-                x1[i] = tt[4][t, i] - x1[i]
-            _soc_apply(sa[t], sb[t], seta[t], x1, True, x2)
-            dz[4][t] = x2
-            alpha = min(alpha, _soc_step(v_c[t], dv_c), _soc_step(z_c[t], x2))
+    d = k + 1
+    x1, x2 = np.empty(d), np.empty(d)
+    for c in range(node.shape[0]):
+        t = node[c]
+        dv_c = dv[4][c]
+        dv_c[0] = (e[c] * dX[t, n] if e[c] != 0.0 else 0.0) - rz[c, 0]
+        for r in range(k):
+            acc = -rz[c, r + 1]
+            for i in range(n):
+                acc += M[c, r, i] * dX[t, i]
+            dv_c[r + 1] = acc
+        # dz = W^-1 (t - W^-T dv)
+        _soc_apply(sa[c], sb[c], seta[c], dv_c, True, x1)
+        for i in range(d):
+            x1[i] = tt[4][c, i] - x1[i]
+        _soc_apply(sa[c], sb[c], seta[c], x1, True, x2)
+        dz[4][c] = x2
+        alpha = min(alpha, _soc_step(v_c[c], dv_c), _soc_step(z_c[c], x2))
     return alpha
 
 
@@ -616,7 +640,7 @@ def _alloc(shapes):
 
 
 @njit(cache=True)
-def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, M, m0, reach, c_mu, tol, max_iter):
+def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, c_mu, cones, tol, max_iter):
     """Solve the stage-wise conic QP of the module docstring.
 
     Parameters
@@ -626,8 +650,12 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, M, m0, reach, c_mu, tol,
     lo, hi : ``[T, m]`` box bounds, ``lo < hi``.
     rho : slack penalty (``> 0``).
     G : ``[T+1, q, n]``, g : ``[T+1, q]``: node rows ``G_t x_t + g_t <= s_t``.
-    has_mu : whether the SOC rows and ``mu`` are present.
-    M : ``[k, n]``, m0 : ``[k]``, reach : ``[T+1]``, c_mu : the SOC rows and ``mu``'s weight.
+    has_mu : whether ``mu`` is present; c_mu : its weight.
+    cones : ``(node, e, top, M, m0)``, the second-order cones ``||M_c x_t + m0_c|| <= e_c mu +
+        top_c`` at node ``t = node[c]``: ``node: [nc]`` (int), ``e: [nc]`` (0 without ``mu``),
+        ``top: [nc]``, ``M: [nc, k, n]``, ``m0: [nc, k]``. A cone without ``mu`` that does not
+        hold at the start (``u`` at the box centre) starts from a shifted slack, its primal
+        residual driven to zero with the rest.
     tol : relative tolerance of the dual residual and the gap.
     max_iter : iteration cap.
 
@@ -638,11 +666,13 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, M, m0, reach, c_mu, tol,
     T, m = lo.shape
     n = x0.shape[0]
     T1, nq = g.shape
-    k = M.shape[0]
+    node, e, top, M, m0 = cones
+    nc, k = M.shape[0], M.shape[1]
     ny = n + (1 if has_mu else 0)
-    nc = T1 if has_mu else 0
-    MtM = M.T @ M
-    # strictly feasible start: u at the box centre, s and mu above their rows
+    MtM = np.empty((nc, n, n))
+    for c in range(nc):
+        MtM[c] = M[c].T @ M[c]
+    # the start: u at the box centre, s and mu above their rows
     U = 0.5 * (lo + hi)
     X = np.empty((T1, n))
     _simulate(A, B, x0, U, X)
@@ -653,18 +683,24 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, M, m0, reach, c_mu, tol,
             for i in range(n):
                 acc += G[t, j, i] * X[t, i]
             S[t, j] = max(acc, 0.0) + S_START
-    mu = 0.0
-    if has_mu:
-        top = -np.inf
-        for t in range(T1):
-            r = M @ X[t] + m0
-            top = max(top, np.sqrt(np.sum(r * r)) + reach[t])
-        mu = top + MU_START * max(abs(top), 1e-12)
+    mu_min = -np.inf  # mu strictly above its cones
+    for c in range(nc):
+        if e[c] > 0.0:
+            r = M[c] @ X[node[c]] + m0[c]
+            mu_min = max(mu_min, (np.sqrt(np.sum(r * r)) - top[c]) / e[c])
+    mu = mu_min + MU_START * max(abs(mu_min), 1e-12) if has_mu else 0.0
     shapes = ((T, m), (T, m), (T1, nq), (T1, nq), (nc, k + 1))
     v, z, dv, dz = _alloc(shapes), _alloc(shapes), _alloc(shapes), _alloc(shapes)
     tt, zh, dva, dza = _alloc(shapes), _alloc(shapes), _alloc(shapes), _alloc(shapes)
-    _slacks(X, U, S, mu, lo, hi, G, g, M, m0, reach, has_mu, v[0], v[1], v[2], v[3], v[4])
-    _dual_start(rho, c_mu, v[0], v[2], v[3], v[4], has_mu, z)
+    v_exact = np.empty((nc, k + 1))  # the cones' h - G w; v[4] is their iterate
+    _slacks(X, U, S, mu, lo, hi, G, g, cones, v[0], v[1], v[2], v[3], v_exact)
+    v[4][:] = v_exact
+    for c in range(nc):  # a cone without mu that does not hold at the start: shifted inside
+        norm = np.sqrt(np.sum(v_exact[c, 1:] ** 2))
+        if e[c] == 0.0 and v_exact[c, 0] < (1.0 + S_START) * norm + 1e-12:
+            v[4][c, 0] = (1.0 + S_START) * norm + max(S_START * abs(top[c]), 1e-12)
+    rz = v[4] - v_exact
+    _dual_start(rho, c_mu, e, v[0], v[2], v[3], v[4], z)
     nu = 2 * T * m + 2 * T1 * nq + nc
     gx, gu, ru = np.empty((T1, n)), np.empty((T, m)), np.empty((T, m))
     sa, sb, seta = np.empty(nc), np.empty((nc, k)), np.empty(nc)
@@ -675,7 +711,7 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, M, m0, reach, c_mu, tol,
     for it in range(1, max_iter + 1):
         iterations = it
         rmu = c_mu + _dual_residual(
-            A, B, Q, q, R, G, M, X, U, z[0], z[1], z[3], z[4], has_mu, gx, gu, ru
+            A, B, Q, q, R, G, cones, X, U, z[0], z[1], z[3], z[4], gx, gu, ru
         )
         obj = rho * np.sum(S) + c_mu * mu
         for t in range(T1):
@@ -687,6 +723,8 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, M, m0, reach, c_mu, tol,
         rs = np.abs(rho - z[2] - z[3]).max() if nq else 0.0
         scale = max(1.0, np.abs(gx[1:]).max(), np.abs(gu).max(), rho, abs(c_mu))
         res = max(np.abs(ru).max(), rs, abs(rmu) if has_mu else 0.0) / scale
+        if nc:  # the cones' primal residual, relative to their data
+            res = max(res, np.abs(rz).max() / max(1.0, np.abs(top).max(), np.abs(m0).max()))
         gap = 0.0
         for c in range(5):
             gap += np.sum(v[c] * z[c])
@@ -698,12 +736,12 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, M, m0, reach, c_mu, tol,
             break
         for t in range(nc):
             sa[t], seta[t] = _soc_scaling(v[4][t], z[4][t], sb[t])
-        _hessians(Q, R, G, M, MtM, v, z, sa, sb, seta, has_mu, Y, Rd)
+        _hessians(Q, R, G, cones, MtM, v, z, sa, sb, seta, Y, Rd)
         V0, ok = _factor(A, B, Y, Rd, n, K, L, Quy)
         if not ok or (has_mu and not V0[n, n] > 0.0):
             status = NUMERICAL
             break
-        _targets(v, z, dva, dza, sa, sb, seta, 0.0, False, tt, zh)
+        _targets(v, z, dva, dza, rz, sa, sb, seta, 0.0, False, tt, zh)
         alpha = _direction(
             A,
             B,
@@ -712,7 +750,7 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, M, m0, reach, c_mu, tol,
             Quy,
             V0,
             G,
-            M,
+            cones,
             rho,
             gx,
             gu,
@@ -724,7 +762,7 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, M, m0, reach, c_mu, tol,
             sa,
             sb,
             seta,
-            has_mu,
+            rz,
             dU,
             dS,
             dX,
@@ -732,7 +770,7 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, M, m0, reach, c_mu, tol,
             dza,
         )
         sigma = (1.0 - min(1.0, alpha)) ** 3
-        _targets(v, z, dva, dza, sa, sb, seta, sigma * gap / nu, True, tt, zh)
+        _targets(v, z, dva, dza, rz, sa, sb, seta, sigma * gap / nu, True, tt, zh)
         alpha = _direction(
             A,
             B,
@@ -741,7 +779,7 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, M, m0, reach, c_mu, tol,
             Quy,
             V0,
             G,
-            M,
+            cones,
             rho,
             gx,
             gu,
@@ -753,7 +791,7 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, M, m0, reach, c_mu, tol,
             sa,
             sb,
             seta,
-            has_mu,
+            rz,
             dU,
             dS,
             dX,
@@ -768,5 +806,7 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, M, m0, reach, c_mu, tol,
         _simulate(A, B, x0, U, X)
         for c in range(5):
             z[c][:] += step * dz[c]
-        _slacks(X, U, S, mu, lo, hi, G, g, M, m0, reach, has_mu, v[0], v[1], v[2], v[3], v[4])
+        v[4][:] += step * dv[4]
+        _slacks(X, U, S, mu, lo, hi, G, g, cones, v[0], v[1], v[2], v[3], v_exact)
+        rz = v[4] - v_exact
     return X, U, S, mu, obj, status, iterations

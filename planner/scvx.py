@@ -69,11 +69,14 @@ wherever they are linearized; when the iterates slide along them at a steady lin
 are linearized at the Anderson (minimal-polynomial) extrapolation of the last
 ``extrapolate_window`` plain steps (:meth:`SCvx._extrapolated`).
 
-Solver: the one solver path (:func:`convex.solve.solve_path`): ``qp_solver`` when the
-subproblem is a QP (no cones), ``solver``, then the ``fallback_solvers`` in order, each on its own compiled copy of the subproblem, status
-``optimal`` only (``accept_inaccurate`` also takes ``optimal_inaccurate``); the solver used and
-the failures before it are logged and kept in the history. When every solver fails,
-``RuntimeError`` names the iteration and each solver's status.
+Solver: the structured interior-point method ``RICCATI`` (:mod:`planner.riccati_ipm`) where it
+is on the path and takes the subproblem (a linear model without virtual control, with the
+cost given stage-wise as a :class:`~planner.stage_cost.StageCost`); then the one cvxpy solver
+path (:func:`convex.solve.solve_path`): ``qp_solver`` when the subproblem is a QP (no cones),
+``solver``, then the ``fallback_solvers`` in order, each on its own compiled copy of the
+subproblem, status ``optimal`` only (``accept_inaccurate`` also takes ``optimal_inaccurate``);
+the solver used and the failures before it are logged and kept in the history. When every
+solver fails, ``RuntimeError`` names the iteration and each solver's status.
 """
 
 from __future__ import annotations
@@ -317,8 +320,8 @@ class SCvx:
             ("fallback_solvers", st.fallback_solvers),
             ("qp_solver", qp),
         ):
-            if _cvxpy_names(names):
-                check_solvers(_cvxpy_names(names), key)
+            if names:
+                check_solvers(names, key, also=(RICCATI,))
         self.cost_value = cost_value
         self.constraints = tuple(constraints)
         n, m = model.n, model.m
@@ -585,6 +588,30 @@ class SCvx:
             report,
         )
 
+    def _cones(self, cost: StageCost) -> tuple[np.ndarray, ...]:
+        """The second-order cones of ``cost`` in :func:`planner.riccati_ipm.solve`'s form (scaled
+        states): the epigraph rows ``||M x_t + m0|| <= mu - reach_t`` and the ``norm_bound``
+        rows ``||P x_t|| <= radius``, at every node."""
+        T1, xs = self.T + 1, self.x_scale
+        parts = []
+        if cost.M is not None:
+            parts.append((np.ones(T1), -np.asarray(cost.reach, float), cost.M * xs, cost.m0))
+        if cost.norm_bound is not None:
+            P, radius = cost.norm_bound
+            parts.append((np.zeros(T1), np.full(T1, float(radius)), P * xs, np.zeros(len(P))))
+        if not parts:
+            return (np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros((0, 1, 1)),
+                    np.zeros((0, 1)))  # fmt: skip
+        k = max(p[2].shape[0] for p in parts)  # shorter rows padded with zeros
+        M = np.zeros((len(parts), k, self.model.n))
+        m0 = np.zeros((len(parts), k))
+        for i, (_, _, Mi, m0i) in enumerate(parts):
+            M[i, : len(Mi)], m0[i, : len(Mi)] = Mi, m0i
+        node = np.tile(np.arange(T1), len(parts))
+        e = np.concatenate([p[0] for p in parts])
+        top = np.concatenate([p[1] for p in parts])
+        return node, e, top, np.repeat(M, T1, axis=0), np.repeat(m0, T1, axis=0)
+
     def _solve_native(self, cost: StageCost) -> tuple[Solution | None, str]:
         """The subproblem by :func:`planner.riccati_ipm.solve` at the current reference:
         ``(solution, "optimal")``, or ``(None, status)`` when it does not converge."""
@@ -602,9 +629,6 @@ class SCvx:
         else:
             G, g = np.zeros((T + 1, 0, n)), np.zeros((T + 1, 0))
         has_mu = cost.M is not None
-        M = cost.M * xs if has_mu else np.zeros((1, n))
-        m0 = cost.m0 if has_mu else np.zeros(1)
-        reach = cost.reach if has_mu else np.zeros(T + 1)
         start = time.perf_counter()
         Xh, Uh, S, _, value, status, iterations = riccati_ipm.solve(
             A,
@@ -619,10 +643,8 @@ class SCvx:
             G,
             g,
             has_mu,
-            np.ascontiguousarray(M),
-            np.asarray(m0, dtype=float),
-            np.asarray(reach, dtype=float),
             float(cost.c_mu),
+            self._cones(cost),
             riccati_ipm.TOL,
             self.settings.solver_max_iterations or riccati_ipm.MAX_ITER,
         )

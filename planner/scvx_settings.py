@@ -33,12 +33,14 @@ class SCvxSettings:
     tol_step : bound on the estimated remaining change of any scaled variable: every state
         and input (the end point too) is within ``tol_step`` scales of the limit.
     max_iterations : iteration cap (accepted and rejected steps together).
-    solver : primary cvxpy solver name.
+    solver : primary solver: a cvxpy solver name, or ``"RICCATI"`` (the structured
+        interior-point method of :mod:`planner.riccati_ipm`, tried first wherever it is on the
+        path and the subproblem has a stage-wise cost; skipped otherwise).
     fallback_solvers : tried in order when the primary does not return ``optimal``.
     qp_solver : tried before ``solver`` when the subproblem is a QP (no cones), e.g. a QP
         solver such as PIQP (``None``: none).
     solver_max_iterations : interior-point/ADMM iteration cap passed to every solver
-        (``None``: each solver's default).
+        (``None``: each solver's default; 60 for ``RICCATI``).
     equilibrate : Clarabel's own data equilibration. Off by default: the subproblem is
         already scaled by ``x_scale``/``u_scale``, and on the rendezvous equilibration raised
         the interior-point iterations per subproblem from about 20 to about 30.

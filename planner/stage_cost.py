@@ -6,9 +6,10 @@ the Riccati interior-point method (:mod:`planner.riccati_ipm`) takes::
     J0(X, U) = sum_{t=0}^{T} (1/2 x_t' Q x_t + q' x_t) + sum_{t<T} 1/2 u_t' R u_t
                + c_mu max_t (||M x_t + m0|| + reach_t) + constant
 
-with ``X: [T+1, n]``, ``U: [T, m]``; the last term (an epigraph ``mu`` in the subproblem) is
-absent when ``M`` is ``None``. It must equal the cvxpy expression of the same cost, which the
-tests check on the rendezvous.
+with ``X: [T+1, n]``, ``U: [T, m]``; the max term (an epigraph ``mu`` in the subproblem) is
+absent when ``M`` is ``None``. The cost's convex auxiliary constraints that the cvxpy form
+carries come along as ``norm_bound``: ``||P x_t|| <= radius`` at every node. Both must equal
+the cvxpy form of the same cost, which the tests check on the rendezvous.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ class StageCost:
     Q : ``[n, n]`` PSD; q : ``[n]``; R : ``[m, m]`` PSD.
     constant : the constant term.
     M : ``[k, n]`` or ``None``; m0 : ``[k]``; reach : ``[T+1]``; c_mu : ``>= 0``.
+    norm_bound : ``(P: [k, n], radius)`` or ``None``.
     """
 
     Q: np.ndarray
@@ -41,6 +43,7 @@ class StageCost:
     m0: np.ndarray | None = None
     reach: np.ndarray | None = None
     c_mu: float = 0.0
+    norm_bound: tuple[np.ndarray, float] | None = None
 
     def value(self, X: np.ndarray, U: np.ndarray) -> float:
         """``J0(X, U)``; ``X: [T+1, n]``, ``U: [T, m]``."""

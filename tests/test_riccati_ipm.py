@@ -47,14 +47,37 @@ def instance(seed: int, q: int = 1) -> dict:
     )
 
 
-def solve_native(d: dict, has_mu: bool, c_mu: float):
+def cones(d: dict, has_mu: bool, radius: float | None) -> tuple:
+    """The epigraph cones (with ``mu``) and the ``||p_t|| <= radius`` cones (without)."""
+    node, e, top, M, m0 = [], [], [], [], []
+    if has_mu:
+        node.append(np.arange(T + 1))
+        e.append(np.ones(T + 1))
+        top.append(-d["reach"])
+        M.append(np.broadcast_to(d["M"], (T + 1, 3, 6)))
+        m0.append(np.broadcast_to(d["m0"], (T + 1, 3)))
+    if radius is not None:
+        node.append(np.arange(T + 1))
+        e.append(np.zeros(T + 1))
+        top.append(np.full(T + 1, radius))
+        M.append(np.broadcast_to(np.eye(3, 6), (T + 1, 3, 6)))
+        m0.append(np.zeros((T + 1, 3)))
+    if not node:
+        return (np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros((0, 3, 6)),
+                np.zeros((0, 3)))  # fmt: skip
+    return tuple(np.ascontiguousarray(np.concatenate(x)) for x in (node, e, top, M, m0))
+
+
+def solve_native(d: dict, has_mu: bool, c_mu: float, radius: float | None = None):
     return riccati_ipm.solve(
         d["A"], d["B"], d["x0"], d["Q"], d["q"], d["R"], d["lo"], d["hi"], d["rho"], d["G"],
-        d["g"], has_mu, d["M"], d["m0"], d["reach"], c_mu, riccati_ipm.TOL, riccati_ipm.MAX_ITER,
+        d["g"], has_mu, c_mu, cones(d, has_mu, radius), riccati_ipm.TOL, riccati_ipm.MAX_ITER,
     )  # fmt: skip
 
 
-def solve_cvxpy(d: dict, has_mu: bool, c_mu: float) -> tuple[float, np.ndarray]:
+def solve_cvxpy(
+    d: dict, has_mu: bool, c_mu: float, radius: float | None = None
+) -> tuple[float, np.ndarray]:
     n, q = d["x0"].shape[0], d["g"].shape[1]
     X, U = cp.Variable((T + 1, n)), cp.Variable((T, 3))
     S, mu = cp.Variable((T + 1, q), nonneg=True), cp.Variable()
@@ -70,18 +93,24 @@ def solve_cvxpy(d: dict, has_mu: bool, c_mu: float) -> tuple[float, np.ndarray]:
     if has_mu:
         cons.append(cp.norm(X @ d["M"].T + d["m0"][None, :], 2, axis=1) + d["reach"] <= mu)
         J += c_mu * mu
+    if radius is not None:
+        cons.append(cp.norm(X[:, :3], 2, axis=1) <= radius)
     problem = cp.Problem(cp.Minimize(J), cons)
     problem.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
     assert problem.status == cp.OPTIMAL
     return float(problem.value), U.value
 
 
-@pytest.mark.parametrize("has_mu, q", [(True, 1), (False, 1), (True, 2), (False, 0)])
-def test_matches_a_tight_cvxpy_solve(has_mu: bool, q: int) -> None:
+@pytest.mark.parametrize(
+    "has_mu, q, radius",
+    [(True, 1, None), (False, 1, None), (True, 2, None), (False, 0, None), (True, 1, 1.2),
+     (False, 1, 1.1)],
+)  # fmt: skip
+def test_matches_a_tight_cvxpy_solve(has_mu: bool, q: int, radius: float | None) -> None:
     d = instance(3 + q, q)
     c_mu = 2.0 if has_mu else 0.0
-    X, U, S, mu, value, status, iterations = solve_native(d, has_mu, c_mu)
-    J, U_ref = solve_cvxpy(d, has_mu, c_mu)
+    X, U, S, mu, value, status, iterations = solve_native(d, has_mu, c_mu, radius)
+    J, U_ref = solve_cvxpy(d, has_mu, c_mu, radius)
     assert status == riccati_ipm.OPTIMAL and iterations < riccati_ipm.MAX_ITER
     assert abs(value - J) <= 1e-9 * abs(J), (value, J)
     assert np.abs(U - U_ref).max() <= 1e-5
@@ -93,6 +122,24 @@ def test_matches_a_tight_cvxpy_solve(has_mu: bool, q: int) -> None:
     if has_mu:
         norms = np.linalg.norm(X @ d["M"].T + d["m0"], axis=1) + d["reach"]
         assert norms.max() <= mu + 1e-12
+    if radius is not None:
+        assert np.linalg.norm(X[:, :3], axis=1).max() <= radius
+
+
+def test_a_cone_that_the_start_violates() -> None:
+    """A ``||p_t|| <= radius`` cone that the box centre's trajectory leaves: entered from a
+    shifted slack, and the answer is still cvxpy's."""
+    d = instance(4)
+    d["lo"], d["hi"] = d["lo"] + 0.4, d["hi"] + 0.4  # the centre pushes the states out
+    centre = np.zeros((T + 1, 6))
+    riccati_ipm._simulate(d["A"], d["B"], d["x0"], 0.5 * (d["lo"] + d["hi"]), centre)
+    radius = 1.05
+    assert np.linalg.norm(centre[:, :3], axis=1).max() > radius
+    X, U, S, mu, value, status, _ = solve_native(d, True, 2.0, radius)
+    J, U_ref = solve_cvxpy(d, True, 2.0, radius)
+    assert status == riccati_ipm.OPTIMAL
+    assert abs(value - J) <= 1e-9 * abs(J) and np.abs(U - U_ref).max() <= 1e-5
+    assert np.linalg.norm(X[:, :3], axis=1).max() <= radius + 1e-9
 
 
 def test_cone_scaling_and_products() -> None:
@@ -157,4 +204,15 @@ def test_fallback_takes_over_when_riccati_fails(monkeypatch: pytest.MonkeyPatch)
 def test_riccati_alone_needs_a_stage_wise_cost() -> None:
     alone = replace(RENDEZVOUS_SCVX, fallback_solvers=())
     with pytest.raises(ValueError, match="^solver: RICCATI takes only"):
-        Rendezvous(RendezvousScenario(max_range=60.0), default_envelope(), alone)
+        Rendezvous(RendezvousScenario(bound_form="stacked"), default_envelope(), alone)
+
+
+def test_max_range_plans_equal_the_cvxpy_path() -> None:
+    """``max_range`` (the pipeline sets it to the measured range) stays on RICCATI."""
+    sc = RendezvousScenario(max_range=26.0)
+    cvx = replace(RENDEZVOUS_SCVX, solver="CLARABEL", fallback_solvers=())
+    native = Rendezvous(sc, default_envelope()).plan(1.0)
+    reference = Rendezvous(sc, default_envelope(), cvx).plan(1.0)
+    assert {h["solver"] for h in native.scvx.history} == {RICCATI}
+    assert native.scvx.cost == pytest.approx(reference.scvx.cost, rel=1e-7)
+    assert np.linalg.norm(native.X[:, :3], axis=1).max() <= 26.0 + 1e-9
