@@ -181,13 +181,14 @@ def main() -> None:
     if args.compare:
         for lam in (0.0, 1.0):
             compare_solvers(args.compare, lam)
-    if args.naive_iterations:
-        naive = naive_iterations(rz, 1.0, args.naive_iterations)
+    if args.naive_iterations:  # its per-node loops write the stacked bound form's cost
+        stacked = Rendezvous(RendezvousScenario(bound_form="stacked"), default_envelope())
+        naive = naive_iterations(stacked, 1.0, args.naive_iterations)
         print(
             f"| rebuild-every-iteration, per-node loops (same machine), per iteration | "
             f"{statistics.mean(naive):.2f} s over {len(naive)} iterations "
             f"({statistics.mean(naive) / (r.seconds / r.iterations):.0f}x this SCvx's "
-            f"{r.seconds / r.iterations * 1e3:.0f} ms) |"
+            f"{r.seconds / r.iterations * 1e3:.0f} ms on the certificate form) |"
         )
 
 

@@ -57,7 +57,7 @@ OPTIMAL, ITERATION_CAP, NUMERICAL = 0, 1, 2
 STATUS = {OPTIMAL: "optimal", ITERATION_CAP: "iteration cap", NUMERICAL: "numerical failure"}
 """The status codes in words."""
 
-TOL = 1e-10
+TOL = 1e-9
 """Default relative tolerance of the dual residual and the gap."""
 
 MAX_ITER = 60
@@ -292,31 +292,37 @@ def _factor(A, B, Y, Rd, n, K, L, Quy):
     ``V_0: [ny, ny]`` and ``False`` on a non-positive pivot."""
     T, m = Rd.shape[0], Rd.shape[1]
     ny = Y.shape[1]
+    At = np.ascontiguousarray(A.T)  # rows of A' and B': the inner loops run along memory
+    Bt = np.ascontiguousarray(B.T)
     V = Y[T].copy()
-    VB = np.empty((ny, m))
-    VA = np.empty((ny, ny))
+    VB = np.empty((m, ny))  # (V Bh)' = Bh' V
+    VA = np.empty((ny, ny))  # (V Ah)' = Ah' V
     Vn = np.empty((ny, ny))
     for t in range(T - 1, -1, -1):
-        for i in range(ny):  # VB = V Bh, VA = V Ah
-            for j in range(m):
+        Lt, Kt, Qt, Yt, Rt = L[t], K[t], Quy[t], Y[t], Rd[t]
+        for j in range(ny):  # VB' = Bh' V, VA' = Ah' V (V symmetric)
+            Vj = V[j]
+            for i in range(m):
+                Bi = Bt[i]
                 acc = 0.0
                 for p in range(n):
-                    acc += V[i, p] * B[p, j]
+                    acc += Bi[p] * Vj[p]
                 VB[i, j] = acc
-            for j in range(ny):
-                if j < n:
-                    acc = 0.0
-                    for p in range(n):
-                        acc += V[i, p] * A[p, j]
-                    VA[i, j] = acc
-                else:
-                    VA[i, j] = V[i, j]
-        Lt = L[t]
-        for i in range(m):  # Quu = R + Bh' V Bh, Cholesky in place
-            for j in range(i + 1):
-                acc = Rd[t, i, j]
+            for i in range(n):
+                Ai = At[i]
+                acc = 0.0
                 for p in range(n):
-                    acc += B[p, i] * VB[p, j]
+                    acc += Ai[p] * Vj[p]
+                VA[i, j] = acc
+            for i in range(n, ny):
+                VA[i, j] = Vj[i]
+        for i in range(m):  # Quu = R + Bh' V Bh, Cholesky in place
+            Bi = Bt[i]
+            for j in range(i + 1):
+                acc = Rt[i, j]
+                VBj = VB[j]
+                for p in range(n):
+                    acc += Bi[p] * VBj[p]
                 for p in range(j):
                     acc -= Lt[i, p] * Lt[j, p]
                 if i == j:
@@ -325,36 +331,42 @@ def _factor(A, B, Y, Rd, n, K, L, Quy):
                     Lt[i, i] = np.sqrt(acc)
                 else:
                     Lt[i, j] = acc / Lt[j, j]
-        for i in range(m):  # Quy = Bh' V Ah
-            for j in range(ny):
+        for i in range(m):  # Quy = Bh' V Ah = (Bh' V) Ah
+            VBi = VB[i]
+            for j in range(n):
+                Aj = At[j]
                 acc = 0.0
                 for p in range(n):
-                    acc += B[p, i] * VA[p, j]
-                Quy[t, i, j] = acc
+                    acc += VBi[p] * Aj[p]
+                Qt[i, j] = acc
+            for j in range(n, ny):
+                Qt[i, j] = VBi[j]
         for j in range(ny):  # K = -Quu^-1 Quy
             for i in range(m):
-                acc = Quy[t, i, j]
+                acc = Qt[i, j]
                 for p in range(i):
-                    acc -= Lt[i, p] * K[t, p, j]
-                K[t, i, j] = acc / Lt[i, i]
+                    acc -= Lt[i, p] * Kt[p, j]
+                Kt[i, j] = acc / Lt[i, i]
             for i in range(m - 1, -1, -1):
-                acc = K[t, i, j]
+                acc = Kt[i, j]
                 for p in range(i + 1, m):
-                    acc -= Lt[p, i] * K[t, p, j]
-                K[t, i, j] = acc / Lt[i, i]
+                    acc -= Lt[p, i] * Kt[p, j]
+                Kt[i, j] = acc / Lt[i, i]
             for i in range(m):
-                K[t, i, j] = -K[t, i, j]
+                Kt[i, j] = -Kt[i, j]
         for i in range(ny):  # V = Y_t + Ah' V Ah + Quy' K (upper triangle, mirrored)
+            VAi = VA[i]
             for j in range(i, ny):
-                if i < n:
+                if j < n:
+                    Aj = At[j]
                     acc = 0.0
                     for p in range(n):
-                        acc += A[p, i] * VA[p, j]
+                        acc += VAi[p] * Aj[p]
                 else:
-                    acc = VA[i, j]
+                    acc = VAi[j]
                 for p in range(m):
-                    acc += Quy[t, p, i] * K[t, p, j]
-                Vn[i, j] = Y[t, i, j] + acc
+                    acc += Qt[p, i] * Kt[p, j]
+                Vn[i, j] = Yt[i, j] + acc
                 Vn[j, i] = Vn[i, j]
         V[:] = Vn
     return V, True

@@ -341,13 +341,12 @@ class SCvx:
         self.is_qp = cp.Problem(self._objective, self._constraints).is_qp()
         names = self._names()
         # The structured solver takes a linear model's subproblem without virtual control when
-        # the cost comes stage-wise; it stands on the path where the settings put it.
+        # the cost comes stage-wise; wherever it is on the path, it is tried first.
         self._stage_cost = stage_cost if not self._virtual else None
         self._native = RICCATI in names and self._stage_cost is not None
         self._path = [
             (name, solver_options_for(self.settings, name)) for name in _cvxpy_names(names)
         ]
-        self._native_first = self._native and names[0] == RICCATI
         self._problems: dict[str, cp.Problem] = {}
         self._set_reference(np.zeros((self.T + 1, n)), np.zeros((self.T, m)), np.zeros(n), 1.0)
         if not (self._path or self._native):
@@ -355,8 +354,8 @@ class SCvx:
                 f"solver: {RICCATI} takes only a linear model's subproblem with a stage-wise "
                 "cost (SCvx's stage_cost) and no virtual control; add a cvxpy solver to the path"
             )
-        # With RICCATI first, the cvxpy solvers compile on the first fallback, if one is needed.
-        if self._path and not self._native_first:
+        # With RICCATI, the cvxpy solvers compile on the first fallback, if one is needed.
+        if self._path and not self._native:
             first = self._path[0][0]
             try:
                 self._problem(first)
