@@ -12,8 +12,9 @@ with its default options plus the project's option table, optionally with warm s
 
 Reported per solver: median and 90th-percentile ms of the solver call, interior-point (or
 ADMM) iterations, failures (a status other than ``optimal``, or an error), and accuracy
-against a tight Clarabel reference solve of the same instance: relative objective error and
-the largest input difference in units of the input scale. QP-only solvers (OSQP, PIQP) take
+against a tight Clarabel reference solve of the same instance: relative and absolute objective
+error (some objectives lie near 0, where the relative error says little) and the largest input
+difference in units of the input scale. QP-only solvers (OSQP, PIQP) take
 the ``lambda_obs = 0`` instances only when the subproblem has no cones (see ``--lambda-obs``).
 Prints a markdown table; asserts nothing. Usage::
 
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import dataclass, field
 
 import cvxpy as cp
 import numpy as np
@@ -54,30 +56,53 @@ def capture(rz: Rendezvous, lam: float, x0: np.ndarray, which: str) -> list[dict
     return seen if which == "all" else [seen[0], seen[-1]]
 
 
+@dataclass
+class Row:
+    """One solver's table row: solve times, iterations, failures and accuracy against the
+    reference solves."""
+
+    name: str
+    instances: int
+    failures: int = 0
+    ms: list = field(default_factory=list)
+    iterations: list = field(default_factory=list)
+    obj_err: list = field(default_factory=list)
+    abs_err: list = field(default_factory=list)
+    u_err: list = field(default_factory=list)
+
+    def add(self, report, value: float, ref_value: float, U: np.ndarray, ref_U: np.ndarray):
+        self.ms.append(report.solve_seconds * 1e3)
+        self.iterations.append(report.iterations)
+        self.abs_err.append(abs(value - ref_value))
+        self.obj_err.append(self.abs_err[-1] / max(abs(ref_value), 1e-12))
+        self.u_err.append(float(np.abs(U - ref_U).max()))
+
+    def print(self) -> None:
+        counts = f"{self.failures} / {self.instances}"
+        if not self.ms:
+            print(f"| {self.name} | - | - | - | {counts} | - | - | - |")
+            return
+        print(
+            f"| {self.name} | {np.median(self.ms):.1f} | {np.percentile(self.ms, 90):.1f} | "
+            f"{int(np.median(self.iterations))} | {counts} | {max(self.obj_err):.1e} | "
+            f"{max(self.abs_err):.1e} | {max(self.u_err):.1e} |"
+        )
+
+
 def riccati_row(base, instances: list[dict], ref_obj: list, ref_U: list) -> None:
     """The structured solver's row: the same parameter values, solved by
     :meth:`planner.scvx.SCvx._solve_native` (no warm start: an interior-point method)."""
     cost = base._stage_cost()
-    ms, iters, failures, obj_err, u_err = [], [], 0, [], []
+    row = Row(RICCATI, len(instances))
     for i, values in enumerate(instances):
         for p in base._problem("CLARABEL").parameters():
             p.value = values[p]
         sol, _ = base._solve_native(cost)
         if sol is None:
-            failures += 1
+            row.failures += 1
             continue
-        ms.append(sol.report.solve_seconds * 1e3)
-        iters.append(sol.report.iterations)
-        obj_err.append(abs(sol.value - ref_obj[i]) / max(abs(ref_obj[i]), 1e-12))
-        u_err.append(float(np.abs(sol.Uh - ref_U[i]).max()))
-    if not ms:
-        print(f"| {RICCATI} | - | - | - | {failures} / {len(instances)} | - | - |")
-        return
-    print(
-        f"| {RICCATI} | {np.median(ms):.1f} | {np.percentile(ms, 90):.1f} | "
-        f"{int(np.median(iters))} | {failures} / {len(instances)} | {max(obj_err):.1e} | "
-        f"{max(u_err):.1e} |"
-    )
+        row.add(sol.report, sol.value, ref_obj[i], sol.Uh, ref_U[i])
+    row.print()
 
 
 def main() -> None:
@@ -120,9 +145,9 @@ def main() -> None:
     )
     print(
         "| solver | median ms | p90 ms | iterations (median) | failures | "
-        "max rel. objective error | max input error / u_scale |"
+        "max rel. objective error | max abs. objective error | max input error / u_scale |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for name in solvers:
         if name == RICCATI:
             riccati_row(base, instances, ref_obj, ref_U)
@@ -136,9 +161,9 @@ def main() -> None:
         try:
             problem.get_problem_data(name, solver_opts=opts)
         except cp.error.SolverError as exc:
-            print(f"| {name} | - | - | - | all ({str(exc).splitlines()[0][:60]}) | - | - |")
+            print(f"| {name} | - | - | - | all ({str(exc).splitlines()[0][:60]}) | - | - | - |")
             continue
-        ms, iters, failures, obj_err, u_err = [], [], 0, [], []
+        row = Row(name, len(instances))
         for i, values in enumerate(instances):
             set_params(problem, values)
             try:
@@ -146,20 +171,10 @@ def main() -> None:
                     problem, [(name, opts)], StatusPolicy.OPTIMAL, name, warm_start=args.warm
                 )
             except SolvePathError:
-                failures += 1
+                row.failures += 1
                 continue
-            ms.append(report.solve_seconds * 1e3)
-            iters.append(report.iterations)
-            obj_err.append(abs(problem.value - ref_obj[i]) / max(abs(ref_obj[i]), 1e-12))
-            u_err.append(float(np.abs(U.value - ref_U[i]).max()))
-        if not ms:
-            print(f"| {name} | - | - | - | {failures} / {len(instances)} | - | - |")
-            continue
-        print(
-            f"| {name} | {np.median(ms):.1f} | {np.percentile(ms, 90):.1f} | "
-            f"{int(np.median(iters))} | {failures} / {len(instances)} | {max(obj_err):.1e} | "
-            f"{max(u_err):.1e} |"
-        )
+            row.add(report, problem.value, ref_obj[i], U.value, ref_U[i])
+        row.print()
     print(f"\n(measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})")
 
 

@@ -79,19 +79,25 @@ MU_START = 1.0
 
 
 # ---------------------------------------------------------------- the problem's maps
+@njit(cache=True, fastmath=FAST, inline="always")
+def _step(A, B, x, u, out):
+    """``out[:n] = A x[:n] + B u`` (``out`` may be longer; the rest is left)."""
+    n, m = B.shape
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += A[i, j] * x[j]
+        for j in range(m):
+            acc += B[i, j] * u[j]
+        out[i] = acc
+
+
 @njit(cache=True, fastmath=FAST)
 def _simulate(A, B, x0, U, X):
     """``X: [T+1, n]`` of ``x_{t+1} = A x_t + B u_t`` from ``x0``, written in place."""
-    n, m = B.shape
     X[0] = x0
     for t in range(U.shape[0]):
-        for i in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc += A[i, j] * X[t, j]
-            for j in range(m):
-                acc += B[i, j] * U[t, j]
-            X[t + 1, i] = acc
+        _step(A, B, X[t], U[t], X[t + 1])
 
 
 @njit(cache=True)
@@ -283,6 +289,31 @@ def _dual_start(rho, c_mu, e, v_hi, v_s, v_k, v_c, z):
 
 
 # ---------------------------------------------------------------- the Newton system
+@njit(cache=True, fastmath=FAST, inline="always")
+def _dot(x, y, n):
+    """``sum_{p<n} x_p y_p``."""
+    acc = 0.0
+    for p in range(n):
+        acc += x[p] * y[p]
+    return acc
+
+
+@njit(cache=True, fastmath=FAST, inline="always")
+def _cho_solve(L, x):
+    """``x <- (L L')^-1 x`` in place, ``L: [m, m]`` lower triangular, ``x: [m]``."""
+    m = x.shape[0]
+    for i in range(m):
+        acc = x[i]
+        for p in range(i):
+            acc -= L[i, p] * x[p]
+        x[i] = acc / L[i, i]
+    for i in range(m - 1, -1, -1):
+        acc = x[i]
+        for p in range(i + 1, m):
+            acc -= L[p, i] * x[p]
+        x[i] = acc / L[i, i]
+
+
 @njit(cache=True, fastmath=FAST)
 def _factor(A, B, Y, Rd, n, K, L, Quy):
     """Riccati factorization of ``min sum 1/2 y'Y_t y + 1/2 u'Rd_t u`` s.t. ``y+ = Ah y + Bh u``
@@ -298,31 +329,21 @@ def _factor(A, B, Y, Rd, n, K, L, Quy):
     VB = np.empty((m, ny))  # (V Bh)' = Bh' V
     VA = np.empty((ny, ny))  # (V Ah)' = Ah' V
     Vn = np.empty((ny, ny))
+    col = np.empty(m)
     for t in range(T - 1, -1, -1):
         Lt, Kt, Qt, Yt, Rt = L[t], K[t], Quy[t], Y[t], Rd[t]
         for j in range(ny):  # VB' = Bh' V, VA' = Ah' V (V symmetric)
             Vj = V[j]
             for i in range(m):
-                Bi = Bt[i]
-                acc = 0.0
-                for p in range(n):
-                    acc += Bi[p] * Vj[p]
-                VB[i, j] = acc
+                VB[i, j] = _dot(Bt[i], Vj, n)
             for i in range(n):
-                Ai = At[i]
-                acc = 0.0
-                for p in range(n):
-                    acc += Ai[p] * Vj[p]
-                VA[i, j] = acc
+                VA[i, j] = _dot(At[i], Vj, n)
             for i in range(n, ny):
                 VA[i, j] = Vj[i]
         for i in range(m):  # Quu = R + Bh' V Bh, Cholesky in place
             Bi = Bt[i]
             for j in range(i + 1):
-                acc = Rt[i, j]
-                VBj = VB[j]
-                for p in range(n):
-                    acc += Bi[p] * VBj[p]
+                acc = Rt[i, j] + _dot(Bi, VB[j], n)
                 for p in range(j):
                     acc -= Lt[i, p] * Lt[j, p]
                 if i == j:
@@ -334,36 +355,19 @@ def _factor(A, B, Y, Rd, n, K, L, Quy):
         for i in range(m):  # Quy = Bh' V Ah = (Bh' V) Ah
             VBi = VB[i]
             for j in range(n):
-                Aj = At[j]
-                acc = 0.0
-                for p in range(n):
-                    acc += VBi[p] * Aj[p]
-                Qt[i, j] = acc
+                Qt[i, j] = _dot(VBi, At[j], n)
             for j in range(n, ny):
                 Qt[i, j] = VBi[j]
         for j in range(ny):  # K = -Quu^-1 Quy
             for i in range(m):
-                acc = Qt[i, j]
-                for p in range(i):
-                    acc -= Lt[i, p] * Kt[p, j]
-                Kt[i, j] = acc / Lt[i, i]
-            for i in range(m - 1, -1, -1):
-                acc = Kt[i, j]
-                for p in range(i + 1, m):
-                    acc -= Lt[p, i] * Kt[p, j]
-                Kt[i, j] = acc / Lt[i, i]
+                col[i] = Qt[i, j]
+            _cho_solve(Lt, col)
             for i in range(m):
-                Kt[i, j] = -Kt[i, j]
+                Kt[i, j] = -col[i]
         for i in range(ny):  # V = Y_t + Ah' V Ah + Quy' K (upper triangle, mirrored)
             VAi = VA[i]
             for j in range(i, ny):
-                if j < n:
-                    Aj = At[j]
-                    acc = 0.0
-                    for p in range(n):
-                        acc += VAi[p] * Aj[p]
-                else:
-                    acc = VAi[j]
+                acc = _dot(VAi, At[j], n) if j < n else VAi[j]
                 for p in range(m):
                     acc += Qt[p, i] * Kt[p, j]
                 Vn[i, j] = Yt[i, j] + acc
@@ -388,14 +392,8 @@ def _riccati_solve(A, B, K, L, Quy, V0, a, b, n, dy, du):
             acc = b[t, i]
             for p in range(n):
                 acc += B[p, i] * v[p]
-            for p in range(i):
-                acc -= Lt[i, p] * kk[t, p]
-            kk[t, i] = acc / Lt[i, i]
-        for i in range(m - 1, -1, -1):
-            acc = kk[t, i]
-            for p in range(i + 1, m):
-                acc -= Lt[p, i] * kk[t, p]
-            kk[t, i] = acc / Lt[i, i]
+            kk[t, i] = acc
+        _cho_solve(Lt, kk[t])
         for j in range(ny):  # v = a + Ah' v - Quy' k
             acc = a[t, j]
             if j < n:
@@ -416,13 +414,7 @@ def _riccati_solve(A, B, K, L, Quy, V0, a, b, n, dy, du):
             for j in range(ny):
                 acc += K[t, i, j] * dy[t, j]
             du[t, i] = acc
-        for i in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc += A[i, j] * dy[t, j]
-            for j in range(m):
-                acc += B[i, j] * du[t, j]
-            dy[t + 1, i] = acc
+        _step(A, B, dy[t], du[t], dy[t + 1])
         for i in range(n, ny):
             dy[t + 1, i] = dy[t, i]
 
@@ -529,38 +521,14 @@ def _targets(v, z, dv, dz, rz, sa, sb, seta, sm, corrector, tt, zh):
 
 
 @njit(cache=True)
-def _direction(
-    A,
-    B,
-    K,
-    L,
-    Quy,
-    V0,
-    G,
-    cones,
-    rho,
-    gx,
-    gu,
-    c_mu,
-    v,
-    z,
-    tt,
-    zh,
-    sa,
-    sb,
-    seta,
-    rz,
-    dU,
-    dS,
-    dX,
-    dv,
-    dz,
-):
+def _direction(newton, tt, zh, dU, dS, dX, dv, dz):
     """Newton direction for the targets ``tt``, ``zh`` (:func:`_targets`): the primal step
     ``dU: [T, m]``, ``dS: [T+1, q]``, ``dX: [T+1, ny]`` (``dX[:, n]`` is ``d mu``) by the
     Riccati recursion, the slack steps ``dv = -G dw`` (minus the cones' residual ``rz``) and the
     dual steps ``dz = -Sigma dv + W^-1 t``, all in place; returns the largest step to the cones'
-    boundary."""
+    boundary. ``newton``: ``(A, B, K, L, Quy, V0, G, cones, rho, gx, gu, c_mu, v, z, sa, sb,
+    seta, rz)``, the data of this iteration's Newton systems."""
+    A, B, K, L, Quy, V0, G, cones, rho, gx, gu, c_mu, v, z, sa, sb, seta, rz = newton
     T1, ny = dX.shape
     T, m = dU.shape
     n = gx.shape[1]
@@ -753,63 +721,12 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, c_mu, cones, tol, max_it
         if not ok or (has_mu and not V0[n, n] > 0.0):
             status = NUMERICAL
             break
+        newton = (A, B, K, L, Quy, V0, G, cones, rho, gx, gu, c_mu, v, z, sa, sb, seta, rz)
         _targets(v, z, dva, dza, rz, sa, sb, seta, 0.0, False, tt, zh)
-        alpha = _direction(
-            A,
-            B,
-            K,
-            L,
-            Quy,
-            V0,
-            G,
-            cones,
-            rho,
-            gx,
-            gu,
-            c_mu,
-            v,
-            z,
-            tt,
-            zh,
-            sa,
-            sb,
-            seta,
-            rz,
-            dU,
-            dS,
-            dX,
-            dva,
-            dza,
-        )
+        alpha = _direction(newton, tt, zh, dU, dS, dX, dva, dza)
         sigma = (1.0 - min(1.0, alpha)) ** 3
         _targets(v, z, dva, dza, rz, sa, sb, seta, sigma * gap / nu, True, tt, zh)
-        alpha = _direction(
-            A,
-            B,
-            K,
-            L,
-            Quy,
-            V0,
-            G,
-            cones,
-            rho,
-            gx,
-            gu,
-            c_mu,
-            v,
-            z,
-            tt,
-            zh,
-            sa,
-            sb,
-            seta,
-            rz,
-            dU,
-            dS,
-            dX,
-            dv,
-            dz,
-        )
+        alpha = _direction(newton, tt, zh, dU, dS, dX, dv, dz)
         step = min(1.0, STEP * alpha)
         U += step * dU
         S += step * dS
