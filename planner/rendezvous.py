@@ -63,6 +63,7 @@ measurements uniformly from the output balls of radius ``Lambda(x_t)``.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -84,7 +85,7 @@ from planner.observability import (
 )
 from planner.observer import MonteCarloResult, monte_carlo
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX, RendezvousScenario, scales
-from planner.scvx import SCvx, SCvxResult, free_start
+from planner.scvx import ConvexCost, SCvx, SCvxResult, free_start
 from planner.scvx_settings import SCvxSettings
 from planner.sensor_error import BALL, RadialError
 from planner.sensors import QuadraticSensor
@@ -324,10 +325,10 @@ class Rendezvous:
         """The sensor's error model of the chance margin, :attr:`margin_loop`'s."""
         return self.margin_loop.error
 
-    def _make_solver(self, cost, stage_cost) -> SCvx:
-        """SCvx on this scenario with the convex cost ``cost`` (compiled here) and its
-        stage-wise form ``stage_cost`` (used where the form has one: no ``max_range``, and the
-        certificate surrogate for ``lambda_obs > 0``)."""
+    def _make_solver(self, cost: ConvexCost, stage_cost: Callable[[], StageCost]) -> SCvx:
+        """SCvx on this scenario with the convex cost ``cost`` (cvxpy) and its stage-wise form
+        ``stage_cost`` (used where the form has one: the task cost, and the certificate
+        surrogate for ``lambda_obs > 0``)."""
         sc = self.scenario
         L_p, L_v, L_u = scales(sc)
         tighten = intersample_tightening(self.model, sc.keepout_radius)
@@ -353,7 +354,7 @@ class Rendezvous:
             stage_cost=stage_cost if self._stage_wise(stage_cost) else None,
         )
 
-    def _stage_wise(self, stage_cost) -> bool:
+    def _stage_wise(self, stage_cost: Callable[[], StageCost]) -> bool:
         """Whether ``stage_cost`` writes this scenario's cost: the task cost always, the full
         cost with the certificate surrogate (the other bound forms sum per-node norms)."""
         return stage_cost == self._task_stage_cost or self._certificate is not None
@@ -377,6 +378,8 @@ class Rendezvous:
         sc, cert, sensor = self.scenario, self._certificate, self.sensor
         task = self._task_stage_cost()
         w = sc.lambda2 * float(self.lambda_obs.value)
+        if w == 0.0:  # no weight: the epigraph would be free (solver_for(0) avoids this case)
+            return task
         Q_s = sensor.F @ sensor.F.T
         sep_eps = cert.separation * cert.eps
         return StageCost(

@@ -5,7 +5,7 @@ Problem (the scaled SCvx subproblem of :mod:`planner.scvx` for a linear time-inv
 its objective written stage-wise by :class:`planner.stage_cost.StageCost`)::
 
     min   sum_{t=0}^{T} (1/2 x_t' Q x_t + q' x_t) + sum_{t<T} 1/2 u_t' R u_t
-          + rho sum_t 1' s_t + c_mu mu
+          + penalty sum_t 1' s_t + c_mu mu
     s.t.  x_{t+1} = A x_t + B u_t,  x_0 = x_init                    (exact: X follows from U)
           lo_t <= u_t <= hi_t                                        (the trust region)
           s_t >= 0,   G_t x_t + g_t <= s_t                           (linearized node rows)
@@ -14,7 +14,7 @@ its objective written stage-wise by :class:`planner.stage_cost.StageCost`)::
 with ``x: [T+1, n]``, ``u: [T, m]``, ``s: [T+1, q]`` and one global epigraph scalar ``mu``
 (only when ``has_mu``; ``e_c`` is 0 or 1). The rendezvous has two cone families: the
 certificate surrogate's ``||g_y(x_t)|| <= mu - reach_t`` (``e = 1``) and ``max_range``'s
-``||p_t|| <= R`` (``e = 0``). ``Q``, ``R`` are PSD, ``rho > 0``.
+``||p_t|| <= R`` (``e = 0``). ``Q``, ``R`` are PSD, ``penalty > 0``.
 
 Method. The states are eliminated by the dynamics (``x = x(u)`` by forward simulation, so every
 iterate satisfies them to round-off), leaving the decision ``w = (u, mu, s)`` and the cone
@@ -34,15 +34,17 @@ corrector. The start is primal feasible (``u`` at the box centre, ``s`` and ``mu
 rows), except for cones without ``mu`` (``max_range``) that the start does not satisfy: their
 slacks are kept as iterates of their own, shifted inside the cone, with the primal residual
 ``r_z = v - (h - G w)`` in the Newton system (``zh = z + W^-1 t + Sigma r_z``, ``dv = -r_z -
-G dw``), so that it falls with the steps; the dual start is centred (:func:`_dual_start`). The start's offsets (:data:`S_START`, :data:`MU_START`) and the
-centred box duals were chosen on the subproblems of one default-scenario plan of each of
-``lambda_obs = 0, 1`` (17-19 iterations on average against 27 for the earlier start).
+G dw``), so that it falls with the steps; the dual start is centred (:func:`_dual_start`).
+The start's offsets (:data:`S_START`, :data:`MU_START`) and the centred box duals were chosen
+on the subproblems of one default-scenario plan of each of ``lambda_obs = 0, 1`` (17-19
+iterations on average against 27 for the earlier start).
 
 Everything runs in loops over preallocated arrays compiled by numba: the blocks are at most
 ``(n+1) x (n+1)``, where a BLAS call or an allocation costs more than its arithmetic.
 
 Stopping: the relative dual residual (the reduced gradient of the Lagrangian, from an adjoint
-pass) ``<= tol`` and the gap ``v'z <= tol max(1, |f|)``. Status: :data:`OPTIMAL`,
+pass) and the cones' relative primal residual ``r_z`` ``<= tol``, and the gap ``v'z <= tol
+max(1, |f|)``. Status: :data:`OPTIMAL`,
 :data:`ITERATION_CAP`, :data:`NUMERICAL` (a non-positive pivot or a non-finite iterate).
 """
 
@@ -192,17 +194,20 @@ def _dual_residual(A, B, Q, q, R, G, cones, X, U, z_hi, z_lo, z_k, z_c, gx, gu, 
 # ---------------------------------------------------------------- second-order cone algebra
 @njit(cache=True)
 def _soc_det(v):
-    """``v0^2 - ||v1||^2`` of a cone vector ``v: [k+1]``."""
-    out = v[0] * v[0]
+    """``v0^2 - ||v1||^2`` of a cone vector ``v: [k+1]``, as ``(v0 - ||v1||) (v0 + ||v1||)``
+    (accurate near the cone's boundary, where the difference of squares cancels)."""
+    nv = 0.0
     for i in range(1, v.shape[0]):
-        out -= v[i] * v[i]
-    return out
+        nv += v[i] * v[i]
+    nv = np.sqrt(nv)
+    return (v[0] - nv) * (v[0] + nv)
 
 
 @njit(cache=True)
 def _soc_scaling(v, z, b):
-    """Nesterov-Todd scaling of a cone pair: returns ``(a, eta)`` and writes ``b: [k]``, with
-    ``W = eta [[a, b'], [b, I + b b' / (1 + a)]]`` (``a^2 - ||b||^2 = 1``), ``W z = W^-1 v``."""
+    """Nesterov-Todd scaling of a cone pair: returns ``(a, eta, det(lam))`` and writes ``b: [k]``,
+    with ``W = eta [[a, b'], [b, I + b b' / (1 + a)]]`` (``a^2 - ||b||^2 = 1``), ``W z = W^-1 v =
+    lam`` and ``det(lam) = sqrt(det v det z)``."""
     vn = np.sqrt(_soc_det(v))
     zn = np.sqrt(_soc_det(z))
     dot = 0.0
@@ -212,7 +217,7 @@ def _soc_scaling(v, z, b):
     a = (v[0] / vn + z[0] / zn) / (2.0 * gamma)
     for i in range(1, v.shape[0]):
         b[i - 1] = (v[i] / vn - z[i] / zn) / (2.0 * gamma)
-    return a, np.sqrt(vn / zn)
+    return a, np.sqrt(vn / zn), vn * zn
 
 
 @njit(cache=True)
@@ -237,10 +242,10 @@ def _soc_step(v, dv):
     for i in range(1, v.shape[0]):
         b -= v[i] * dv[i]
     c = _soc_det(v)
-    disc = b * b - a * c
+    disc = max(b * b - a * c, 0.0)  # >= 0 in exact arithmetic whenever a root exists
     if a < 0.0:
-        return (-b - np.sqrt(max(disc, 0.0))) / a
-    if b >= 0.0 or disc < 0.0:
+        return max((-b - np.sqrt(disc)) / a, 0.0)
+    if b >= 0.0:
         return np.inf
     if a == 0.0:
         return -c / (2.0 * b)
@@ -259,9 +264,9 @@ def _linear_step(v, dv, alpha):
 
 # ---------------------------------------------------------------- the dual start
 @njit(cache=True)
-def _dual_start(rho, c_mu, e, v_hi, v_s, v_k, v_c, z):
-    """The dual start, written into ``z = (z_hi, z_lo, z_s, z_k, z_c)``: ``z_s + z_k = rho`` with
-    ``v o z`` equal on each node row (``tau``); the cones' ``z_c`` multiples of ``v_c^-1``, those
+def _dual_start(penalty, c_mu, e, v_hi, v_lo, v_s, v_k, v_c, z):
+    """The dual start, written into ``z = (z_hi, z_lo, z_s, z_k, z_c)``: ``z_s + z_k = penalty``
+    with ``v o z`` equal on each node row (``tau``); the cones' ``z_c`` multiples of ``v_c^-1``, those
     on ``mu`` (``e_c > 0``) scaled to ``sum_c e_c z_c0 = c_mu``, the others at the mean ``tau``;
     the box duals centred at the mean ``tau`` (their dual residual is left to the Newton steps;
     duals that cancel it instead made the start far from central and cost about 9 more
@@ -269,7 +274,7 @@ def _dual_start(rho, c_mu, e, v_hi, v_s, v_k, v_c, z):
     z_hi, z_lo, z_s, z_k, z_c = z
     for t in range(v_s.shape[0]):
         for j in range(v_s.shape[1]):
-            tau = rho / (1.0 / v_s[t, j] + 1.0 / v_k[t, j])
+            tau = penalty / (1.0 / v_s[t, j] + 1.0 / v_k[t, j])
             z_s[t, j] = tau / v_s[t, j]
             z_k[t, j] = tau / v_k[t, j]
     tau_b = np.mean(v_s * z_s) if v_s.size else 1.0
@@ -285,7 +290,7 @@ def _dual_start(rho, c_mu, e, v_hi, v_s, v_k, v_c, z):
     for t in range(v_hi.shape[0]):
         for j in range(v_hi.shape[1]):
             z_hi[t, j] = tau_b / v_hi[t, j]
-            z_lo[t, j] = tau_b / v_hi[t, j]
+            z_lo[t, j] = tau_b / v_lo[t, j]
 
 
 # ---------------------------------------------------------------- the Newton system
@@ -468,7 +473,7 @@ def _hessians(Q, R, G, cones, MtM, v, z, sa, sb, seta, Y, Rd):
 
 # ---------------------------------------------------------------- the method
 @njit(cache=True)
-def _targets(v, z, dv, dz, rz, sa, sb, seta, sm, corrector, tt, zh):
+def _targets(v, z, dv, dz, rz, sa, sb, seta, sdet, sm, corrector, tt, zh):
     """``t = lam \\ r_c`` per cone (``r_c = -lam o lam`` for the predictor; minus the affine
     second-order term plus ``sm e`` for the corrector) and ``zh = z + W^-1 t + Sigma r_z``
     (``rz: [nc, k+1]`` the cones' primal residual ``v - (h - G w)``), in place."""
@@ -503,15 +508,14 @@ def _targets(v, z, dv, dz, rz, sa, sb, seta, sm, corrector, tt, zh):
                 rc[i] -= x1[0] * x2[i] + x2[0] * x1[i]
             rc[0] += sm
         # t = lam \ rc (lam o t = rc)
-        det = _soc_det(lam)
+        det = sdet[t]
         dot = 0.0
         for i in range(1, d):
             dot += lam[i] * rc[i]
         tc[t, 0] = (lam[0] * rc[0] - dot) / det
         for i in range(1, d):
             tc[t, i] = (rc[i] - tc[t, 0] * lam[i]) / lam[0]
-        for i in range(d):
-            rc[i] = tc[t, i] + 0.0
+        rc[:] = tc[t]
         _soc_apply(a, b, eta, rz[t], True, x2)  # W^-1 (t + W^-T r_z), W symmetric
         for i in range(d):
             rc[i] += x2[i]
@@ -526,9 +530,9 @@ def _direction(newton, tt, zh, dU, dS, dX, dv, dz):
     ``dU: [T, m]``, ``dS: [T+1, q]``, ``dX: [T+1, ny]`` (``dX[:, n]`` is ``d mu``) by the
     Riccati recursion, the slack steps ``dv = -G dw`` (minus the cones' residual ``rz``) and the
     dual steps ``dz = -Sigma dv + W^-1 t``, all in place; returns the largest step to the cones'
-    boundary. ``newton``: ``(A, B, K, L, Quy, V0, G, cones, rho, gx, gu, c_mu, v, z, sa, sb,
+    boundary. ``newton``: ``(A, B, K, L, Quy, V0, G, cones, penalty, gx, gu, c_mu, v, z, sa, sb,
     seta, rz)``, the data of this iteration's Newton systems."""
-    A, B, K, L, Quy, V0, G, cones, rho, gx, gu, c_mu, v, z, sa, sb, seta, rz = newton
+    A, B, K, L, Quy, V0, G, cones, penalty, gx, gu, c_mu, v, z, sa, sb, seta, rz = newton
     T1, ny = dX.shape
     T, m = dU.shape
     n = gx.shape[1]
@@ -545,7 +549,7 @@ def _direction(newton, tt, zh, dU, dS, dX, dv, dz):
             a[t, i] = -gx[t, i]
         for j in range(nq):
             ss, sk = z_s[t, j] / v_s[t, j], z_k[t, j] / v_k[t, j]
-            cs[t, j] = -rho + zh[2][t, j] + zh[3][t, j]
+            cs[t, j] = -penalty + zh[2][t, j] + zh[3][t, j]
             f = sk * cs[t, j] / (ss + sk) - zh[3][t, j]  # s_t eliminated
             for i in range(n):
                 a[t, i] += f * G[t, j, i]
@@ -620,7 +624,24 @@ def _alloc(shapes):
 
 
 @njit(cache=True)
-def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, c_mu, cones, tol, max_iter):
+def solve(
+    A: np.ndarray,
+    B: np.ndarray,
+    x0: np.ndarray,
+    Q: np.ndarray,
+    q: np.ndarray,
+    R: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    penalty: float,
+    G: np.ndarray,
+    g: np.ndarray,
+    has_mu: bool,
+    c_mu: float,
+    cones: tuple,
+    tol: float,
+    max_iter: int,
+) -> tuple:
     """Solve the stage-wise conic QP of the module docstring.
 
     Parameters
@@ -628,7 +649,7 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, c_mu, cones, tol, max_it
     A : ``[n, n]``; B : ``[n, m]``; x0 : ``[n]``.
     Q : ``[n, n]`` and q : ``[n]`` (every node), R : ``[m, m]`` (every step).
     lo, hi : ``[T, m]`` box bounds, ``lo < hi``.
-    rho : slack penalty (``> 0``).
+    penalty : the slack penalty ``lambda3`` (``> 0``).
     G : ``[T+1, q, n]``, g : ``[T+1, q]``: node rows ``G_t x_t + g_t <= s_t``.
     has_mu : whether ``mu`` is present; c_mu : its weight.
     cones : ``(node, e, top, M, m0)``, the second-order cones ``||M_c x_t + m0_c|| <= e_c mu +
@@ -641,7 +662,8 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, c_mu, cones, tol, max_it
 
     Returns
     -------
-    X : ``[T+1, n]``, U : ``[T, m]``, S : ``[T+1, q]``, mu, objective, status, iterations.
+    X : ``[T+1, n]``, U : ``[T, m]``, S : ``[T+1, q]``, mu, the objective at them, status and
+    the Newton steps taken.
     """
     T, m = lo.shape
     n = x0.shape[0]
@@ -663,12 +685,13 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, c_mu, cones, tol, max_it
             for i in range(n):
                 acc += G[t, j, i] * X[t, i]
             S[t, j] = max(acc, 0.0) + S_START
-    mu_min = -np.inf  # mu strictly above its cones
+    mu_min = 0.0 if not np.any(e > 0.0) else -np.inf  # mu strictly above its cones
     for c in range(nc):
         if e[c] > 0.0:
             r = M[c] @ X[node[c]] + m0[c]
             mu_min = max(mu_min, (np.sqrt(np.sum(r * r)) - top[c]) / e[c])
-    mu = mu_min + MU_START * max(abs(mu_min), 1e-12) if has_mu else 0.0
+    floor = max(np.abs(top).max(), 1e-9) if nc else 1e-9  # mu_min near 0: the cones' own size
+    mu = mu_min + MU_START * max(abs(mu_min), floor) if has_mu else 0.0
     shapes = ((T, m), (T, m), (T1, nq), (T1, nq), (nc, k + 1))
     v, z, dv, dz = _alloc(shapes), _alloc(shapes), _alloc(shapes), _alloc(shapes)
     tt, zh, dva, dza = _alloc(shapes), _alloc(shapes), _alloc(shapes), _alloc(shapes)
@@ -680,28 +703,28 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, c_mu, cones, tol, max_it
         if e[c] == 0.0 and v_exact[c, 0] < (1.0 + S_START) * norm + 1e-12:
             v[4][c, 0] = (1.0 + S_START) * norm + max(S_START * abs(top[c]), 1e-12)
     rz = v[4] - v_exact
-    _dual_start(rho, c_mu, e, v[0], v[2], v[3], v[4], z)
+    _dual_start(penalty, c_mu, e, v[0], v[1], v[2], v[3], v[4], z)
     nu = 2 * T * m + 2 * T1 * nq + nc
     gx, gu, ru = np.empty((T1, n)), np.empty((T, m)), np.empty((T, m))
-    sa, sb, seta = np.empty(nc), np.empty((nc, k)), np.empty(nc)
+    sa, sb, seta, sdet = np.empty(nc), np.empty((nc, k)), np.empty(nc), np.empty(nc)
     Y, Rd = np.empty((T1, ny, ny)), np.empty((T, m, m))
     K, L, Quy = np.empty((T, m, ny)), np.zeros((T, m, m)), np.empty((T, m, ny))
     dU, dS, dX = np.empty((T, m)), np.empty((T1, nq)), np.empty((T1, ny))
     status, iterations, obj = ITERATION_CAP, 0, 0.0
-    for it in range(1, max_iter + 1):
+    for it in range(max_iter + 1):  # it Newton steps taken; the last pass only checks
         iterations = it
         rmu = c_mu + _dual_residual(
             A, B, Q, q, R, G, cones, X, U, z[0], z[1], z[3], z[4], gx, gu, ru
         )
-        obj = rho * np.sum(S) + c_mu * mu
+        obj = penalty * np.sum(S) + c_mu * mu
         for t in range(T1):
             for i in range(n):
                 obj += 0.5 * X[t, i] * (gx[t, i] + q[i])
         for t in range(T):
             for i in range(m):
                 obj += 0.5 * U[t, i] * gu[t, i]
-        rs = np.abs(rho - z[2] - z[3]).max() if nq else 0.0
-        scale = max(1.0, np.abs(gx[1:]).max(), np.abs(gu).max(), rho, abs(c_mu))
+        rs = np.abs(penalty - z[2] - z[3]).max() if nq else 0.0
+        scale = max(1.0, np.abs(gx[1:]).max(), np.abs(gu).max(), penalty, abs(c_mu))
         res = max(np.abs(ru).max(), rs, abs(rmu) if has_mu else 0.0) / scale
         if nc:  # the cones' primal residual, relative to their data
             res = max(res, np.abs(rz).max() / max(1.0, np.abs(top).max(), np.abs(m0).max()))
@@ -714,18 +737,20 @@ def solve(A, B, x0, Q, q, R, lo, hi, rho, G, g, has_mu, c_mu, cones, tol, max_it
         if res <= tol and gap <= tol * max(1.0, abs(obj)):
             status = OPTIMAL
             break
+        if it == max_iter:
+            break
         for t in range(nc):
-            sa[t], seta[t] = _soc_scaling(v[4][t], z[4][t], sb[t])
+            sa[t], seta[t], sdet[t] = _soc_scaling(v[4][t], z[4][t], sb[t])
         _hessians(Q, R, G, cones, MtM, v, z, sa, sb, seta, Y, Rd)
         V0, ok = _factor(A, B, Y, Rd, n, K, L, Quy)
         if not ok or (has_mu and not V0[n, n] > 0.0):
             status = NUMERICAL
             break
-        newton = (A, B, K, L, Quy, V0, G, cones, rho, gx, gu, c_mu, v, z, sa, sb, seta, rz)
-        _targets(v, z, dva, dza, rz, sa, sb, seta, 0.0, False, tt, zh)
+        newton = (A, B, K, L, Quy, V0, G, cones, penalty, gx, gu, c_mu, v, z, sa, sb, seta, rz)
+        _targets(v, z, dva, dza, rz, sa, sb, seta, sdet, 0.0, False, tt, zh)
         alpha = _direction(newton, tt, zh, dU, dS, dX, dva, dza)
         sigma = (1.0 - min(1.0, alpha)) ** 3
-        _targets(v, z, dva, dza, rz, sa, sb, seta, sigma * gap / nu, True, tt, zh)
+        _targets(v, z, dva, dza, rz, sa, sb, seta, sdet, sigma * gap / nu, True, tt, zh)
         alpha = _direction(newton, tt, zh, dU, dS, dX, dv, dz)
         step = min(1.0, STEP * alpha)
         U += step * dU

@@ -293,7 +293,9 @@ class SCvx:
 
     Attributes
     ----------
-    compile_seconds : time to build and compile the first solver's subproblem.
+    compile_seconds : time to build the subproblem and compile it for the first cvxpy solver
+        (with ``RICCATI`` on the path nothing is compiled here: a fallback compiles its copy
+        when first needed, counted in that iteration's ``cvxpy_seconds``).
     is_qp : the subproblem is a QP (quadratic objective, linear constraints).
     """
 
@@ -613,7 +615,7 @@ class SCvx:
 
     def _solve_native(self, cost: StageCost) -> tuple[Solution | None, str]:
         """The subproblem by :func:`planner.riccati_ipm.solve` at the current reference:
-        ``(solution, "optimal")``, or ``(None, status)`` when it does not converge."""
+        ``(solution, "")``, or ``(None, status)`` when it does not converge."""
         from planner import riccati_ipm  # numba: imported where the solver is used
 
         n, T = self.model.n, self.T

@@ -103,4 +103,4 @@ class SCvxSettings:
         if self.solver_max_iterations is not None and self.solver_max_iterations < 1:
             raise ValueError("solver_max_iterations must be at least 1")
         if not self.solver:
-            raise ValueError("solver: give a cvxpy solver name")
+            raise ValueError("solver: give a solver name (RICCATI or a cvxpy solver)")

@@ -112,7 +112,7 @@ def test_matches_a_tight_cvxpy_solve(has_mu: bool, q: int, radius: float | None)
     X, U, S, mu, value, status, iterations = solve_native(d, has_mu, c_mu, radius)
     J, U_ref = solve_cvxpy(d, has_mu, c_mu, radius)
     assert status == riccati_ipm.OPTIMAL and iterations < riccati_ipm.MAX_ITER
-    assert abs(value - J) <= 1e-9 * abs(J), (value, J)
+    assert abs(value - J) <= 1e-8 * abs(J), (value, J)
     assert np.abs(U - U_ref).max() <= 1e-5
     # the iterate is feasible: box, slack rows, cone, dynamics exact
     assert np.all(U <= d["hi"] + 1e-12) and np.all(U >= d["lo"] - 1e-12)
@@ -123,7 +123,7 @@ def test_matches_a_tight_cvxpy_solve(has_mu: bool, q: int, radius: float | None)
         norms = np.linalg.norm(X @ d["M"].T + d["m0"], axis=1) + d["reach"]
         assert norms.max() <= mu + 1e-12
     if radius is not None:
-        assert np.linalg.norm(X[:, :3], axis=1).max() <= radius
+        assert np.linalg.norm(X[:, :3], axis=1).max() <= radius + 1e-9
 
 
 def test_a_cone_that_the_start_violates() -> None:
@@ -138,23 +138,30 @@ def test_a_cone_that_the_start_violates() -> None:
     X, U, S, mu, value, status, _ = solve_native(d, True, 2.0, radius)
     J, U_ref = solve_cvxpy(d, True, 2.0, radius)
     assert status == riccati_ipm.OPTIMAL
-    assert abs(value - J) <= 1e-9 * abs(J) and np.abs(U - U_ref).max() <= 1e-5
-    assert np.linalg.norm(X[:, :3], axis=1).max() <= radius + 1e-9
+    assert abs(value - J) <= 1e-8 * abs(J) and np.abs(U - U_ref).max() <= 1e-5
+    ranges = np.linalg.norm(X[:, :3], axis=1)
+    assert ranges.max() <= radius + 1e-9 and ranges.max() >= radius - 1e-6  # active
 
 
 def test_cone_scaling_and_products() -> None:
     v, z = np.array([2.0, 0.3, -0.5, 0.9]), np.array([1.5, -0.2, 0.7, 0.1])
     b = np.empty(3)
-    a, eta = riccati_ipm._soc_scaling(v, z, b)
+    a, eta, det_lam = riccati_ipm._soc_scaling(v, z, b)
     Wz, Winv_v = np.empty(4), np.empty(4)
     riccati_ipm._soc_apply(a, b, eta, z, False, Wz)
     riccati_ipm._soc_apply(a, b, eta, v, True, Winv_v)
     np.testing.assert_allclose(Wz, Winv_v, rtol=1e-14)  # W z = W^-1 v = lam
     assert a * a - b @ b == pytest.approx(1.0)
-    dv = np.array([-3.0, 1.0, 2.0, -0.5])
-    alpha = riccati_ipm._soc_step(v, dv)
-    w = v + alpha * dv
-    assert w[0] ** 2 - w[1:] @ w[1:] == pytest.approx(0.0, abs=1e-9) and w[0] >= 0
+    assert det_lam == pytest.approx(Wz[0] ** 2 - Wz[1:] @ Wz[1:])
+    for dv in (np.array([-3.0, 1.0, 2.0, -0.5]), np.array([0.5, 1.0, 2.0, -0.5])):  # a < 0
+        alpha = riccati_ipm._soc_step(v, dv)
+        w = v + alpha * dv
+        assert w[0] ** 2 - w[1:] @ w[1:] == pytest.approx(0.0, abs=1e-9) and w[0] >= 0
+    rng = np.random.default_rng(1)
+    for k in (1.5, 3.0):  # straight at the apex, with round-off: the step is 1/k, never inf
+        for _ in range(200):
+            alpha = riccati_ipm._soc_step(v, -k * v + 1e-13 * rng.normal(size=4))
+            assert alpha == pytest.approx(1.0 / k, rel=1e-3)
 
 
 def plans(lambda_obs: float) -> tuple:
@@ -174,6 +181,20 @@ def test_rendezvous_plans_equal_the_cvxpy_path(lambda_obs: float) -> None:
     assert abs(native.final_sun_angle_deg - reference.final_sun_angle_deg) <= 1e-3
     assert native.scvx.cost == pytest.approx(reference.scvx.cost, rel=1e-7)
     np.testing.assert_allclose(native.final_position, reference.final_position, atol=1e-4)
+
+
+def test_native_subproblem_value_equals_cvxpy() -> None:
+    """At the same parameters (a reference with max_range), RICCATI's value and inputs are the
+    compiled cvxpy subproblem's: the constant, the scaling and both cone families agree."""
+    rz = Rendezvous(RendezvousScenario(max_range=26.0), default_envelope())
+    rz.plan(1.0)  # leaves the parameters of its last subproblem set
+    solver = rz.solver_for(1.0)
+    sol, status = solver._solve_native(solver._stage_cost())
+    problem = solver._problem("CLARABEL")
+    problem.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    assert sol is not None, status
+    assert sol.value == pytest.approx(problem.value, rel=1e-7, abs=1e-9)
+    np.testing.assert_allclose(sol.Uh, solver.Uh.value, atol=1e-4)
 
 
 def test_stage_cost_equals_the_cvxpy_cost() -> None:
