@@ -28,10 +28,10 @@ RENDEZVOUS_SCVX = SCvxSettings(
 input scale (:func:`scales`); ``tol_step = 1e-6`` puts the end point within 1e-6 scales of the
 limit (23 um here; 2.3 mm on a task 100 times larger, where 1e-5 left it 8 mm from an
 independent optimum). The structured interior-point method ``RICCATI``
-(:mod:`planner.riccati_ipm`) first, where the cost comes stage-wise; QOCO (0.44 of Clarabel's
-time on the identical compiled subproblem, no failures in 110 instances,
-``benchmarks/bench_solvers.py``), Clarabel, then SCS take over when it does not end
-``optimal`` or cannot take the subproblem."""
+(:mod:`planner.riccati_ipm`) first, where the cost comes stage-wise: on the identical
+subproblems it took 0.38 of QOCO's time and 0.20 of Clarabel's, with no failures in 114
+instances (``benchmarks/bench_solvers.py``). QOCO, Clarabel, then SCS take over when it does
+not end ``optimal`` or cannot take the subproblem."""
 
 
 @dataclass(frozen=True)
