@@ -53,17 +53,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-OPTIMAL, ITERATION_CAP, NUMERICAL = 0, 1, 2
-"""Status codes of :func:`solve`."""
-
-STATUS = {OPTIMAL: "optimal", ITERATION_CAP: "iteration cap", NUMERICAL: "numerical failure"}
-"""The status codes in words."""
-
-TOL = 1e-9
-"""Default relative tolerance of the dual residual and the gap."""
-
-MAX_ITER = 60
-"""Default iteration cap."""
+from planner.riccati import ITERATION_CAP, NUMERICAL, OPTIMAL  # status codes, as numba constants
 
 FAST = {"nsz", "arcp", "contract", "reassoc"}
 """numba's fast-math flags for the dense loops (reassociation lets them vectorize); without

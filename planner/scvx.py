@@ -614,9 +614,9 @@ class SCvx:
         return node, e, top, np.repeat(M, T1, axis=0), np.repeat(m0, T1, axis=0)
 
     def _solve_native(self, cost: StageCost) -> tuple[Solution | None, str]:
-        """The subproblem by :func:`planner.riccati_ipm.solve` at the current reference:
+        """The subproblem by :func:`planner.riccati.solve` at the current reference:
         ``(solution, "")``, or ``(None, status)`` when it does not converge."""
-        from planner import riccati_ipm  # numba: imported where the solver is used
+        from planner import riccati  # the kernel: imported where the solver is used
 
         n, T = self.model.n, self.T
         xs, us = self.x_scale, self.u_scale
@@ -631,7 +631,7 @@ class SCvx:
             G, g = np.zeros((T + 1, 0, n)), np.zeros((T + 1, 0))
         has_mu = cost.M is not None
         start = time.perf_counter()
-        Xh, Uh, S, _, value, status, iterations = riccati_ipm.solve(
+        Xh, Uh, S, _, value, status, iterations = riccati.solve(
             A,
             B,
             np.array(self.x_init.value),
@@ -646,12 +646,12 @@ class SCvx:
             has_mu,
             float(cost.c_mu),
             self._cones(cost),
-            riccati_ipm.TOL,
-            self.settings.solver_max_iterations or riccati_ipm.MAX_ITER,
+            riccati.TOL,
+            self.settings.solver_max_iterations or riccati.MAX_ITER,
         )
         seconds = time.perf_counter() - start
-        if status != riccati_ipm.OPTIMAL:
-            return None, riccati_ipm.STATUS[status]
+        if status != riccati.OPTIMAL:
+            return None, riccati.STATUS[status]
         report = SolveReport(cp.OPTIMAL, RICCATI, 0.0, seconds, int(iterations))
         V = np.zeros((T, self.E.shape[1]))
         return Solution(

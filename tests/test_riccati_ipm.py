@@ -8,7 +8,7 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from planner import riccati_ipm
+from planner import riccati, riccati_build, riccati_ipm
 from planner.cw import ClohessyWiltshire
 from planner.rendezvous import Rendezvous, RendezvousScenario, default_envelope
 from planner.rendezvous_scenario import RENDEZVOUS_SCVX
@@ -71,7 +71,7 @@ def cones(d: dict, has_mu: bool, radius: float | None) -> tuple:
 def solve_native(d: dict, has_mu: bool, c_mu: float, radius: float | None = None):
     return riccati_ipm.solve(
         d["A"], d["B"], d["x0"], d["Q"], d["q"], d["R"], d["lo"], d["hi"], d["rho"], d["G"],
-        d["g"], has_mu, c_mu, cones(d, has_mu, radius), riccati_ipm.TOL, riccati_ipm.MAX_ITER,
+        d["g"], has_mu, c_mu, cones(d, has_mu, radius), riccati.TOL, riccati.MAX_ITER,
     )  # fmt: skip
 
 
@@ -111,7 +111,7 @@ def test_matches_a_tight_cvxpy_solve(has_mu: bool, q: int, radius: float | None)
     c_mu = 2.0 if has_mu else 0.0
     X, U, S, mu, value, status, iterations = solve_native(d, has_mu, c_mu, radius)
     J, U_ref = solve_cvxpy(d, has_mu, c_mu, radius)
-    assert status == riccati_ipm.OPTIMAL and iterations < riccati_ipm.MAX_ITER
+    assert status == riccati_ipm.OPTIMAL and iterations < riccati.MAX_ITER
     assert abs(value - J) <= 1e-8 * abs(J), (value, J)
     assert np.abs(U - U_ref).max() <= 1e-5
     # the iterate is feasible: box, slack rows, cone, dynamics exact
@@ -209,13 +209,13 @@ def test_stage_cost_equals_the_cvxpy_cost() -> None:
 
 
 def test_fallback_takes_over_when_riccati_fails(monkeypatch: pytest.MonkeyPatch) -> None:
-    real = riccati_ipm.solve
+    real, kind = riccati.kernel()
 
     def failing(*args):
         X, U, S, mu, value, _, iterations = real(*args)
-        return X, U, S, mu, value, riccati_ipm.NUMERICAL, iterations
+        return X, U, S, mu, value, riccati.NUMERICAL, iterations
 
-    monkeypatch.setattr(riccati_ipm, "solve", failing)
+    monkeypatch.setattr(riccati, "kernel", lambda: (failing, kind))
     plan = Rendezvous(RendezvousScenario(nodes=30, dt=10.0), default_envelope()).plan(1.0)
     assert plan.converged
     assert {h["solver"] for h in plan.scvx.history} == {"QOCO"}
@@ -237,3 +237,37 @@ def test_max_range_plans_equal_the_cvxpy_path() -> None:
     assert {h["solver"] for h in native.scvx.history} == {RICCATI}
     assert native.scvx.cost == pytest.approx(reference.scvx.cost, rel=1e-7)
     assert np.linalg.norm(native.X[:, :3], axis=1).max() <= 26.0 + 1e-9
+
+
+def test_the_ahead_of_time_build_gives_the_jit_kernels_bits() -> None:
+    solve, kind = riccati.kernel()
+    if kind != "ahead-of-time":
+        pytest.skip("no ahead-of-time build of this source (setup.sh makes one)")
+    d = instance(5)
+    built = riccati.solve(d["A"], d["B"], d["x0"], d["Q"], d["q"], d["R"], d["lo"], d["hi"],
+                          d["rho"], d["G"], d["g"], True, 2.0, cones(d, True, 1.2))  # fmt: skip
+    jit = solve_native(d, True, 2.0, 1.2)
+    for a, b in zip(built, jit, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_a_build_of_other_source_is_not_loaded(tmp_path, monkeypatch) -> None:
+    edited = tmp_path / "riccati_ipm.py"
+    edited.write_bytes(riccati.SOURCE.read_bytes() + b"# edited\n")
+    name = riccati.build_name()
+    monkeypatch.setattr(riccati, "SOURCE", edited)
+    assert riccati.build_name() != name
+    assert riccati.kernel.__wrapped__()[1] == "jit"
+
+
+def test_only_old_builds_are_removed(tmp_path) -> None:
+    keep = tmp_path / "_riccati_aot_0123456789abcdef.cpython-311-x86_64-linux-gnu.so"
+    old = tmp_path / "_riccati_aot_fedcba9876543210.cpython-311-x86_64-linux-gnu.so"
+    other = tmp_path / "_riccati_aot_notahash.so"
+    user = tmp_path / "mine.so"
+    for f in (keep, old, other, user):
+        f.write_text("x")
+    link = tmp_path / "_riccati_aot_aaaaaaaaaaaaaaaa.so"
+    link.symlink_to(user)
+    assert riccati_build.remove_old_builds(tmp_path, keep) == [old]
+    assert keep.exists() and other.exists() and user.exists() and link.is_symlink()
