@@ -7,8 +7,9 @@ into ``planner/_riccati_aot_<sha>`` (:mod:`planner.riccati_build`), where ``<sha
 first 16 hex digits of the SHA-256 of ``riccati_ipm.py``: a build of other source is never
 loaded, and importing the built module costs no numba import and no JIT start-up (about
 0.4 s per process). Without a matching build (another machine, no C compiler, an edited
-kernel) the JIT kernel runs, compiled once per install and cached by numba; both give the same
-bits (the build targets this CPU, as the JIT does).
+kernel) the JIT kernel runs, compiled once per install and cached by numba. Both target this
+CPU and agree to round-off (bit for bit on the tests' instance; the vectorized sums may group
+differently elsewhere: the default pipeline's plans differ by at most 7e-7 deg).
 """
 
 from __future__ import annotations
