@@ -614,25 +614,9 @@ def _alloc(shapes):
 
 
 @njit(cache=True)
-def solve(
-    A: np.ndarray,
-    B: np.ndarray,
-    x0: np.ndarray,
-    Q: np.ndarray,
-    q: np.ndarray,
-    R: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
-    penalty: float,
-    G: np.ndarray,
-    g: np.ndarray,
-    has_mu: bool,
-    c_mu: float,
-    cones: tuple,
-    tol: float,
-    max_iter: int,
-) -> tuple:
-    """Solve the stage-wise conic QP of the module docstring.
+def solve(A, B, x0, Q, q, R, lo, hi, penalty, G, g, has_mu, c_mu, cones, tol, max_iter):
+    """Solve the stage-wise conic QP of the module docstring (callers use the typed
+    :func:`planner.riccati.solve`, which runs the ahead-of-time build of this function).
 
     Parameters
     ----------
