@@ -44,9 +44,9 @@ def capture(rz: Rendezvous, lam: float, x0: np.ndarray, which: str) -> list[dict
     seen: list[dict] = []
     original = solver._solve_subproblem
 
-    def record(iteration: int, cost):
+    def record(iteration: int, native):
         seen.append({p: np.copy(p.value) for p in solver._problem("CLARABEL").parameters()})
-        return original(iteration, cost)
+        return original(iteration, native)
 
     solver._solve_subproblem = record
     try:
@@ -92,12 +92,12 @@ class Row:
 def riccati_row(base, instances: list[dict], ref_obj: list, ref_U: list) -> None:
     """The structured solver's row: the same parameter values, solved by
     :meth:`planner.scvx.SCvx._solve_native` (no warm start: an interior-point method)."""
-    cost = base._stage_cost()
+    native = base.native_problem(base._stage_cost())
     row = Row(RICCATI, len(instances))
     for i, values in enumerate(instances):
         for p in base._problem("CLARABEL").parameters():
             p.value = values[p]
-        sol, _ = base._solve_native(cost)
+        sol, _ = base._solve_native(native)
         if sol is None:
             row.failures += 1
             continue

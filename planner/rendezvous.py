@@ -311,7 +311,10 @@ class Rendezvous:
         )
         self.free_start = free_start
         self.loop_start: LoopStart | None = None  # a replan's margin start (planner.replan)
-        self.solver = self._make_solver(self._cost_cvx, self._stage_cost)
+        # the full cost is stage-wise with the certificate surrogate (the other bound forms sum
+        # per-node norms, which RICCATI does not take)
+        stage = self._stage_cost if self._certificate is not None else None
+        self.solver = self._make_solver(self._cost_cvx, stage)
         self._task_solver: SCvx | None = None
 
     @property
@@ -325,10 +328,9 @@ class Rendezvous:
         """The sensor's error model of the chance margin, :attr:`margin_loop`'s."""
         return self.margin_loop.error
 
-    def _make_solver(self, cost: ConvexCost, stage_cost: Callable[[], StageCost]) -> SCvx:
+    def _make_solver(self, cost: ConvexCost, stage_cost: Callable[[], StageCost] | None) -> SCvx:
         """SCvx on this scenario with the convex cost ``cost`` (cvxpy) and its stage-wise form
-        ``stage_cost`` (used where the form has one: the task cost, and the certificate
-        surrogate for ``lambda_obs > 0``)."""
+        ``stage_cost`` where it has one (``None``: the cvxpy path only)."""
         sc = self.scenario
         L_p, L_v, L_u = scales(sc)
         tighten = intersample_tightening(self.model, sc.keepout_radius)
@@ -351,13 +353,8 @@ class Rendezvous:
             self.settings,
             x_scale=np.array([L_p] * 3 + [L_v] * 3),
             u_scale=np.full(3, L_u),
-            stage_cost=stage_cost if self._stage_wise(stage_cost) else None,
+            stage_cost=stage_cost,
         )
-
-    def _stage_wise(self, stage_cost: Callable[[], StageCost]) -> bool:
-        """Whether ``stage_cost`` writes this scenario's cost: the task cost always, the full
-        cost with the certificate surrogate (the other bound forms sum per-node norms)."""
-        return stage_cost == self._task_stage_cost or self._certificate is not None
 
     def _task_stage_cost(self) -> StageCost:
         """:meth:`_task_cvx` stage-wise (:class:`planner.stage_cost.StageCost`)."""

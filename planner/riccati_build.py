@@ -1,18 +1,22 @@
 """Build the ``RICCATI`` kernel ahead of time (numba ``pycc``), for :mod:`planner.riccati`.
 
 ``python -m planner.riccati_build`` compiles :func:`planner.riccati_ipm.solve` for this CPU into
-``planner/<build_name>.<ext>`` next to the kernel's source (about 10 s) and removes the builds
-of older sources that this command wrote there (``_riccati_aot_<16 hex>`` files, never links).
+``planner/<build_name>.<ext>`` next to the kernel's source (about 40 s) and removes the builds
+of older sources that this command wrote there: those it recorded in ``_riccati_aot_builds.json``
+(name and SHA-256) that still hold the recorded bytes, regular files only, never links.
 ``setup.sh`` runs it; where it fails (no C compiler) plans use the JIT kernel instead.
 """
 
 from __future__ import annotations
 
+import json
+import os
 import re
 import sys
 import sysconfig
 from pathlib import Path
 
+from envelope.envelope_file import file_sha256
 from planner.riccati import SOURCE, build_name
 
 SIGNATURE = (
@@ -24,6 +28,9 @@ SIGNATURE = (
 
 BUILD = re.compile(r"_riccati_aot_[0-9a-f]{16}\..+")
 """File names of builds (:func:`planner.riccati.build_name` plus the extension suffix)."""
+
+RECORD = "_riccati_aot_builds.json"
+"""The builds this command wrote in a directory: ``{file name: sha256}``."""
 
 
 def build(directory: Path = SOURCE.parent) -> Path:
@@ -50,15 +57,33 @@ def build(directory: Path = SOURCE.parent) -> Path:
     cc.compile()
     built = directory / (name + sysconfig.get_config_var("EXT_SUFFIX"))
     remove_old_builds(directory, built)
+    tmp = directory / f".{RECORD}.{os.getpid()}"
+    tmp.write_text(json.dumps({built.name: file_sha256(built)}))
+    os.replace(tmp, directory / RECORD)
     return built
 
 
 def remove_old_builds(directory: Path, keep: Path) -> list[Path]:
-    """Remove the builds in ``directory`` other than ``keep``: regular files (not links) whose
-    whole name is a build's; returns what was removed."""
+    """Remove the builds that :data:`RECORD` in ``directory`` lists, other than ``keep``: only
+    a regular file (not a link) with a build's whole name that still holds the recorded
+    SHA-256 (a file put in its place is kept); returns what was removed."""
+    record_path = directory / RECORD
+    try:
+        if record_path.is_symlink():
+            return []
+        recorded = json.loads(record_path.read_text())
+    except (OSError, ValueError):
+        return []
     removed = []
-    for old in sorted(directory.iterdir()):
-        if BUILD.fullmatch(old.name) and old != keep and old.is_file() and not old.is_symlink():
+    for name, digest in sorted(recorded.items() if isinstance(recorded, dict) else ()):
+        old = directory / str(name)
+        if (
+            BUILD.fullmatch(old.name)
+            and old != keep
+            and old.is_file()
+            and not old.is_symlink()
+            and file_sha256(old) == digest
+        ):
             old.unlink()
             removed.append(old)
     return removed

@@ -130,6 +130,23 @@ class Solution:
 
 
 @dataclass(frozen=True)
+class NativeProblem:
+    """What ``RICCATI`` takes besides the reference (:func:`planner.riccati.solve`), scaled:
+    ``A: [n, n]``, ``B: [n, m]``, the stage cost ``Q: [n, n]``, ``q: [n]``, ``R: [m, m]``, the
+    epigraph's presence and weight, the cones ``(node, e, top, M, m0)`` and the cost's constant."""
+
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    q: np.ndarray
+    R: np.ndarray
+    has_mu: bool
+    c_mu: float
+    cones: tuple[np.ndarray, ...]
+    constant: float
+
+
+@dataclass(frozen=True)
 class NodeConstraint:
     """A nonconvex inequality ``g(x_t) <= 0`` imposed at every node ``t = 0..T``.
 
@@ -490,7 +507,14 @@ class SCvx:
             self.g_offset.value = gbar + margin
             for j, Gj in self.G_cols.items():
                 Gj.value = G[:, :, j] * xs[j]
-            self._G_scaled = G * xs
+
+    def _node_rows(self) -> np.ndarray:
+        """The scaled node-row Jacobians ``[T+1, q, n]`` as the parameters hold them (the one
+        source for both solver paths; columns without a parameter are zero)."""
+        G = np.zeros((self.T + 1, self.S.shape[1], self.model.n))
+        for j, Gj in self.G_cols.items():
+            G[:, :, j] = Gj.value
+        return G
 
     def _residual(self, sol: Solution) -> float:
         """``lambda3`` times the solver's own residual in the subproblem's dynamics and
@@ -501,7 +525,7 @@ class SCvx:
         pred = np.einsum("tij,tj->ti", A, Xh[:-1]) + np.einsum("tij,tj->ti", B, Uh) + c + Ev
         total = float(np.abs(Xh[1:] - pred).sum() + np.abs(Xh[0] - self.x_init.value).sum())
         if self.S is not None:
-            lin = np.einsum("tqj,tj->tq", self._G_scaled, Xh) + self.g_offset.value
+            lin = np.einsum("tqj,tj->tq", self._node_rows(), Xh) + self.g_offset.value
             total += float(np.maximum(lin - sol.S, 0.0).sum())
         return self.settings.penalty * total
 
@@ -538,8 +562,8 @@ class SCvx:
         first = (st.qp_solver,) if (self.is_qp and st.qp_solver is not None) else ()
         return tuple(dict.fromkeys((*first, st.solver, *st.fallback_solvers)))
 
-    def _solve_subproblem(self, iteration: int, cost: StageCost | None) -> Solution:
-        """Solve with ``RICCATI`` when it takes the subproblem (``cost`` given), else or when it
+    def _solve_subproblem(self, iteration: int, native: NativeProblem | None) -> Solution:
+        """Solve with ``RICCATI`` when it takes the subproblem (``native`` given), else or when it
         fails on the one cvxpy solver path (:func:`convex.solve.solve_path`), each solver on its
         own compiled copy; a fallback is logged as a warning.
 
@@ -550,8 +574,8 @@ class SCvx:
         """
         what = f"SCvx iteration {iteration}: subproblem"
         failed: dict[str, str] = {}
-        if cost is not None:
-            sol, status = self._solve_native(cost)
+        if native is not None:
+            sol, status = self._solve_native(native)
             if sol is not None:
                 return sol
             failed[RICCATI] = status
@@ -613,39 +637,49 @@ class SCvx:
         top = np.concatenate([p[1] for p in parts])
         return node, e, top, np.repeat(M, T1, axis=0), np.repeat(m0, T1, axis=0)
 
-    def _solve_native(self, cost: StageCost) -> tuple[Solution | None, str]:
+    def native_problem(self, cost: StageCost) -> NativeProblem:
+        """``cost`` and the dynamics in ``RICCATI``'s scaled form, fixed for a whole solve."""
+        xs, us = self.x_scale, self.u_scale
+        A, B = self._scaled_AB(self.model.A, self.model.B)
+        return NativeProblem(
+            A=A,
+            B=B,
+            Q=cost.Q * np.outer(xs, xs),
+            q=cost.q * xs,
+            R=cost.R * np.outer(us, us),
+            has_mu=cost.M is not None,
+            c_mu=float(cost.c_mu),
+            cones=self._cones(cost),
+            constant=float(cost.constant),
+        )
+
+    def _solve_native(self, native: NativeProblem) -> tuple[Solution | None, str]:
         """The subproblem by :func:`planner.riccati.solve` at the current reference:
         ``(solution, "")``, or ``(None, status)`` when it does not converge."""
         from planner import riccati  # the kernel: imported where the solver is used
 
         n, T = self.model.n, self.T
-        xs, us = self.x_scale, self.u_scale
-        A, B = self._scaled_AB(self.model.A, self.model.B)
         Ubar, Delta = self.Ubar.value, float(self.Delta.value)
         if self.S is not None:  # the rows from the parameters (what the cvxpy path solves)
-            G = np.zeros_like(self._G_scaled)
-            for j, Gj in self.G_cols.items():
-                G[:, :, j] = Gj.value
-            g = np.array(self.g_offset.value)
+            G, g = self._node_rows(), np.array(self.g_offset.value)
         else:
             G, g = np.zeros((T + 1, 0, n)), np.zeros((T + 1, 0))
-        has_mu = cost.M is not None
         start = time.perf_counter()
         Xh, Uh, S, _, value, status, iterations = riccati.solve(
-            A,
-            B,
+            native.A,
+            native.B,
             np.array(self.x_init.value),
-            cost.Q * np.outer(xs, xs),
-            cost.q * xs,
-            cost.R * np.outer(us, us),
+            native.Q,
+            native.q,
+            native.R,
             Ubar - Delta,
             Ubar + Delta,
             float(self.settings.penalty),
             G,
             g,
-            has_mu,
-            float(cost.c_mu),
-            self._cones(cost),
+            native.has_mu,
+            native.c_mu,
+            native.cones,
             riccati.TOL,
             self.settings.solver_max_iterations or riccati.MAX_ITER,
         )
@@ -655,7 +689,7 @@ class SCvx:
         report = SolveReport(cp.OPTIMAL, RICCATI, 0.0, seconds, int(iterations))
         V = np.zeros((T, self.E.shape[1]))
         return Solution(
-            Xh, Uh, V, S if self.S is not None else None, value + cost.constant, report
+            Xh, Uh, V, S if self.S is not None else None, value + native.constant, report
         ), ""
 
     # ------------------------------------------------------------------ loop
@@ -682,7 +716,7 @@ class SCvx:
         """
         st = self.settings
         start = time.perf_counter()
-        cost = self._stage_cost() if self._native else None
+        native = self.native_problem(self._stage_cost()) if self._native else None
         x_init = np.asarray(x_init, dtype=float)
         Xbar, Ubar = np.array(X, dtype=float), np.array(U, dtype=float)
         Xbar[0] = x_init
@@ -714,7 +748,7 @@ class SCvx:
             phi_ref = self.merit(Xbar, Ubar, margin)
             X_lin = self._extrapolated(run)
             self._set_reference(Xbar, Ubar, x_init, Delta, margin, X_lin)
-            sol = self._solve_subproblem(k, cost)
+            sol = self._solve_subproblem(k, native)
             report = sol.report
             Xn, Un = sol.Xh * self.x_scale, sol.Uh * self.u_scale
             Vn = sol.V

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import cvxpy as cp
@@ -189,7 +190,7 @@ def test_native_subproblem_value_equals_cvxpy() -> None:
     rz = Rendezvous(RendezvousScenario(max_range=26.0), default_envelope())
     rz.plan(1.0)  # leaves the parameters of its last subproblem set
     solver = rz.solver_for(1.0)
-    sol, status = solver._solve_native(solver._stage_cost())
+    sol, status = solver._solve_native(solver.native_problem(solver._stage_cost()))
     problem = solver._problem("CLARABEL")
     problem.solve(solver="CLARABEL", tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
     assert sol is not None, status
@@ -261,13 +262,20 @@ def test_a_build_of_other_source_is_not_loaded(tmp_path, monkeypatch) -> None:
 
 
 def test_only_old_builds_are_removed(tmp_path) -> None:
+    """Only builds this command recorded, still holding the recorded bytes, regular files."""
     keep = tmp_path / "_riccati_aot_0123456789abcdef.cpython-311-x86_64-linux-gnu.so"
     old = tmp_path / "_riccati_aot_fedcba9876543210.cpython-311-x86_64-linux-gnu.so"
-    other = tmp_path / "_riccati_aot_notahash.so"
+    unrecorded = tmp_path / "_riccati_aot_1111111111111111.so"  # a build's name, not ours
+    replaced = tmp_path / "_riccati_aot_2222222222222222.so"  # recorded, then overwritten
     user = tmp_path / "mine.so"
-    for f in (keep, old, other, user):
+    for f in (keep, old, unrecorded, replaced, user):
         f.write_text("x")
     link = tmp_path / "_riccati_aot_aaaaaaaaaaaaaaaa.so"
     link.symlink_to(user)
+    digest = riccati_build.file_sha256(old)
+    recorded = {f.name: digest for f in (keep, old, replaced, link)}
+    (tmp_path / riccati_build.RECORD).write_text(json.dumps(recorded))
+    replaced.write_text("a user's bytes")
     assert riccati_build.remove_old_builds(tmp_path, keep) == [old]
-    assert keep.exists() and other.exists() and user.exists() and link.is_symlink()
+    assert keep.exists() and unrecorded.exists() and replaced.exists() and user.exists()
+    assert link.is_symlink()
