@@ -25,11 +25,13 @@ from render.scene import SceneConfig
 
 
 def eval_grid() -> GridConfig:
-    """Held-out states: ranges and directions between those of the training grid."""
+    """Held-out states: ranges and directions between those of the training grid (ranges
+    every metre, azimuths and elevations every 20 degrees): 16 ranges 8.5-38.5 m x 18 azimuths
+    x 8 elevations = 2304 states, 512 of them well lit in the default scene."""
     return GridConfig(
         kind="spherical",
-        range_m=[9.5, 12.5, 15.5, 18.5, 21.5, 24.5, 27.5, 30.5, 33.5, 36.5, 39.5],
-        azimuth_deg=[float(a) for a in range(10, 360, 30)],
+        range_m=[8.5 + 2.0 * i for i in range(16)],
+        azimuth_deg=[10.0 + 20.0 * i for i in range(18)],
         elevation_deg=[-70.0, -50.0, -30.0, -10.0, 10.0, 30.0, 50.0, 70.0],
     )
 
@@ -52,8 +54,9 @@ class EvalConfig:
 
     ``root_seeds`` are pooled (each renders the grid once; the samples of a state join its
     cluster in the bootstrap); ``min_well_lit`` is the fewest well-lit samples a test set may
-    have (the issue's 1300; on the default grid 220 well-lit states x 2 samples x 3 seeds =
-    1320 give a 95 % interval of the well-lit median of about +-0.12 point of range);
+    have (the issue's 1300; on the default grid 512 well-lit states x 2 samples x 3 seeds =
+    3072 give a 95 % interval of the well-lit median of about +-0.08 point of range, where the
+    earlier grid's 220 states gave +-0.12);
     ``n_boot`` and ``level`` set the bootstrap intervals.
     """
 

@@ -129,9 +129,9 @@ def test_cli_refuses_before_writing(seeds: list[str], tmp_path: Path, capsys) ->
 
 
 def test_default_test_set_is_large_enough_and_one_seed_is_not() -> None:
-    assert expected_well_lit(EvalConfig()) == (1320, 220)  # 220 well-lit states x 2 x 3 seeds
+    assert expected_well_lit(EvalConfig()) == (3072, 512)  # 512 well-lit states x 2 x 3 seeds
     check_test_size(EvalConfig())
-    with pytest.raises(ValueError, match=r"test set too small: 440 well-lit samples"):
+    with pytest.raises(ValueError, match=r"test set too small: 1024 well-lit samples"):
         check_test_size(EvalConfig(root_seeds=[9101]))
     with pytest.raises(ValueError, match="given twice"):
         EvalConfig(root_seeds=[9101, 9101])

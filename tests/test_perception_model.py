@@ -3,7 +3,8 @@
 The recorded numbers are the well-lit group of ``eatraj perception eval`` on the default test
 protocol (root seeds 9101-9103 pooled; ``record.json`` of ``eatraj perception eval --out DIR
 --workers 2`` is ``data/models/keypoint_cnn.eval.json``; for the dark-scene sensor of
-``data/configs/perception_dark.toml``, ``keypoint_cnn_dark.eval.json``). The record must be of
+``data/configs/perception_dark.toml``, ``keypoint_cnn_dark.eval.json``, for the phase-8 model of
+``data/configs/perception_phase8.toml``, ``keypoint_cnn_phase8.eval.json``). The record must be of
 the model file as shipped (its SHA-256) and of seeds the model was neither trained nor selected
 on. Here a small fresh set (its own root seed, 96 well-lit samples over the same ranges) must
 reproduce the well-lit numbers within sampling tolerance.
@@ -28,8 +29,12 @@ from render.grids import spherical_grid
 from render.job import JobSpec, read_rows, run_job
 from render.target import load_target
 
-DARK = resolve(EvalConfig, DEFAULT_MODEL.parents[1] / "configs" / "perception_dark.toml")
-SENSORS = {"default": EvalConfig(), "dark": DARK}
+CONFIGS = DEFAULT_MODEL.parents[1] / "configs"
+SENSORS = {
+    "default": EvalConfig(),
+    "dark": resolve(EvalConfig, CONFIGS / "perception_dark.toml"),
+    "phase8": resolve(EvalConfig, CONFIGS / "perception_phase8.toml"),
+}
 
 
 def _model(cfg: EvalConfig) -> Path:
@@ -39,20 +44,25 @@ def _model(cfg: EvalConfig) -> Path:
 
 
 @pytest.mark.parametrize(
-    ("name", "seeds"), [("default", {101, 102, 104, 105, 106, 107}), ("dark", {101, 102, 103})]
+    ("name", "seeds", "selection"),
+    [
+        ("default", {101, 102, 104, 105, 106, 107}, [7001, 7002, 7003]),
+        ("dark", {101, 102, 103}, [7001, 7002, 7003]),
+        ("phase8", {101, 102, 104, 105, 106, 107, 108}, [7001, 7002, 7003, 7004, 7005, 7006]),
+    ],
 )
-def test_shipped_model_metadata(name: str, seeds: set[int]) -> None:
+def test_shipped_model_metadata(name: str, seeds: set[int], selection: list[int]) -> None:
     model = _model(SENSORS[name])
     info = read_info(model)
     assert info.architecture == "keypoint-cnn-v1"
     assert info.keypoints == load_target().keypoint_names
     assert tuple(info.image_size) == (128, 128)
     assert set(info.provenance["dataset_root_seeds"]) == seeds
-    assert info.selection_seeds == [7001, 7002, 7003]
+    assert info.selection_seeds == selection
     assert model.stat().st_size < 5_000_000
 
 
-@pytest.mark.parametrize("name", ["default", "dark"])
+@pytest.mark.parametrize("name", list(SENSORS))
 def test_recorded_eval_is_of_this_model_on_test_seeds(name: str) -> None:
     model = _model(SENSORS[name])
     record = json.loads(model.with_suffix(".eval.json").read_text())
@@ -68,7 +78,7 @@ def test_recorded_eval_is_of_this_model_on_test_seeds(name: str) -> None:
     assert lit["acceptance_ci"][0] <= lit["acceptance"] <= lit["acceptance_ci"][1]
 
 
-@pytest.fixture(scope="module", params=["default", "dark"])
+@pytest.fixture(scope="module", params=list(SENSORS))
 def fresh_rows(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
     # Sun angle < 60 deg: azimuths around 180 deg at low elevation (Sun along -x).
     states = spherical_grid(
