@@ -25,9 +25,9 @@ from render.scene import SceneConfig
 
 
 def eval_grid() -> GridConfig:
-    """Held-out states: ranges and directions between those of the training grid (ranges
-    every metre, azimuths and elevations every 20 degrees): 16 ranges 8.5-38.5 m x 18 azimuths
-    x 8 elevations = 2304 states, 512 of them well lit in the default scene."""
+    """Held-out states: ranges and directions between those of the training grid (whose ranges
+    are every metre, azimuths and elevations every 20 degrees): 16 ranges 8.5-38.5 m every 2 m
+    x 18 azimuths x 8 elevations = 2304 states, 512 of them well lit in the default scene."""
     return GridConfig(
         kind="spherical",
         range_m=[8.5 + 2.0 * i for i in range(16)],
@@ -55,7 +55,7 @@ class EvalConfig:
     ``root_seeds`` are pooled (each renders the grid once; the samples of a state join its
     cluster in the bootstrap); ``min_well_lit`` is the fewest well-lit samples a test set may
     have (the issue's 1300; on the default grid 512 well-lit states x 2 samples x 3 seeds =
-    3072 give a 95 % interval of the well-lit median of about +-0.08 point of range, where the
+    3072 give a 95 % interval of the well-lit median of about +-0.07 point of range, where the
     earlier grid's 220 states gave +-0.12);
     ``n_boot`` and ``level`` set the bootstrap intervals.
     """
