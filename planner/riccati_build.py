@@ -65,8 +65,9 @@ def build(directory: Path = SOURCE.parent) -> Path:
 
 def remove_old_builds(directory: Path, keep: Path) -> list[Path]:
     """Remove the builds that :data:`RECORD` in ``directory`` lists, other than ``keep``: only
-    a regular file (not a link) with a build's whole name that still holds the recorded
-    SHA-256 (a file put in its place is kept); returns what was removed."""
+    a regular file (not a link) directly in ``directory`` whose recorded name is a build's
+    whole name (no path separators) and that still holds the recorded SHA-256 (a file put in
+    its place is kept); returns what was removed."""
     record_path = directory / RECORD
     try:
         if record_path.is_symlink():
@@ -78,7 +79,8 @@ def remove_old_builds(directory: Path, keep: Path) -> list[Path]:
     for name, digest in sorted(recorded.items() if isinstance(recorded, dict) else ()):
         old = directory / str(name)
         if (
-            BUILD.fullmatch(old.name)
+            old.name == str(name)
+            and BUILD.fullmatch(old.name)
             and old != keep
             and old.is_file()
             and not old.is_symlink()

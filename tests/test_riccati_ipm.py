@@ -279,3 +279,14 @@ def test_only_old_builds_are_removed(tmp_path) -> None:
     assert riccati_build.remove_old_builds(tmp_path, keep) == [old]
     assert keep.exists() and unrecorded.exists() and replaced.exists() and user.exists()
     assert link.is_symlink()
+
+
+def test_a_recorded_name_with_a_path_removes_nothing_outside_the_directory(tmp_path) -> None:
+    """A record naming ``../<build name>`` (edited, or of another tree) never reaches out."""
+    builds, outside = tmp_path / "planner", tmp_path / "_riccati_aot_3333333333333333.so"
+    builds.mkdir()
+    outside.write_text("a user's file with a build's name")
+    digest = riccati_build.file_sha256(outside)
+    (builds / riccati_build.RECORD).write_text(json.dumps({f"../{outside.name}": digest}))
+    assert riccati_build.remove_old_builds(builds, builds / "_riccati_aot_0.so") == []
+    assert outside.exists()
