@@ -49,14 +49,15 @@ from render.scene import SceneConfig
 class PipelineGrid(GridConfig):
     """``[measure.grid]``: render's grid with the pipeline's defaults. Spherical shells over the
     ranges the rendezvous visits (it starts at 23.3 m and ends on the 10 m keep-out sphere), every
-    azimuth (plans with the learned envelope also fly through ``y < 0``), Sun angles 0 to 180
-    degrees (default Sun ``-x``), and two velocities per axis: 3 x 8 x 3 positions x 8
-    velocities = 576 states."""
+    azimuth (plans with the learned envelope also fly through ``y < 0``), elevations up to
+    +-60 degrees (plans with a sharper sensor flew to 63 degrees, where an envelope measured up
+    to 30 degrees only extrapolates), Sun angles 0 to 180 degrees (default Sun ``-x``), and two
+    velocities per axis: 3 x 8 x 5 positions x 8 velocities = 960 states."""
 
     kind: Literal["spherical", "cartesian", "list"] = "spherical"
     range_m: list[float] = field(default_factory=lambda: [10.0, 17.5, 25.0])
     azimuth_deg: list[float] = field(default_factory=lambda: [45.0 * k for k in range(8)])
-    elevation_deg: list[float] = field(default_factory=lambda: [-30.0, 0.0, 30.0])
+    elevation_deg: list[float] = field(default_factory=lambda: [-60.0, -30.0, 0.0, 30.0, 60.0])
     vx: list[float] = field(default_factory=lambda: [-0.15, 0.15])
     vy: list[float] = field(default_factory=lambda: [-0.15, 0.15])
     vz: list[float] = field(default_factory=lambda: [-0.15, 0.15])
@@ -68,7 +69,10 @@ class PipelineEnvelope(EnvelopeOptions):
     those of ``eatraj envelope fit`` without ``data`` and ``out``) and defaults (20% held out)
     with these changes: the envelope is calibrated (``calibrate``: the central ``lsq`` fit scaled
     by split conformal on calibration states, so that ``P(||z|| <= Lambda(x)) >= 1 - alpha`` for
-    a state drawn like the measured ones; docs/envelope.md), mirror-symmetric in ``z`` (the
+    a state drawn like the measured ones; docs/envelope.md) in each of four cells, near (below
+    15 m) or far and lit (Sun angle below 90 degrees) or not, with the largest cell scale (the
+    plans seek the near lit states where ``Lambda`` is smallest, and one scale over the whole
+    grid left those under-covered), mirror-symmetric in ``z`` (the
     default Sun lies in the x-y plane; a declared axis along which the Sun has a component is
     refused), and the per-state size is the 95% ``quantile`` of ``||z||`` instead of
     the ``max`` (the worst of 16 samples is set by rare PnP outliers, which are more frequent on
@@ -86,6 +90,8 @@ class PipelineEnvelope(EnvelopeOptions):
     compare: bool = False
     empty_states: Literal["error", "drop"] = "drop"
     calibrate: bool = True
+    calibration_range_edges_m: list[float] = field(default_factory=lambda: [15.0])
+    calibration_sun_edges_deg: list[float] = field(default_factory=lambda: [90.0])
     symmetry: list[str] = field(default_factory=lambda: ["z"])
 
 

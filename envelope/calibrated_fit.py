@@ -13,7 +13,9 @@ Steps, on the states ``rows`` available to the fit (the caller's held-out states
    fits the training sizes in least squares, ``Lambda_0(x_i) >= 0``, declared symmetries imposed.
    Not an upper envelope: forcing ``Lambda_0`` above every state's size is what made the old
    envelope 2.5-2.9 times the per-state 95 % quantile (the worst state sets it everywhere);
-3. :func:`envelope.conformal.calibrate` on the calibration states: ``Lambda = s Lambda_0``.
+3. :func:`envelope.conformal.calibrate` on the calibration states: ``Lambda = s Lambda_0``;
+   with groups of states (``state_group``), :func:`envelope.conformal.calibrate_groups`: the
+   largest of the groups' scales, so that the promise holds within every group.
 
 ``Q, b, c`` of the result are those of ``Lambda`` (same quadratic family and file format as the
 uncalibrated envelope), so the planner's surrogate and Lipschitz constant apply unchanged.
@@ -28,7 +30,13 @@ from typing import Literal
 
 import numpy as np
 
-from envelope.conformal import SAMPLE_RULES, Calibration, calibrate, check_alpha
+from envelope.conformal import (
+    SAMPLE_RULES,
+    Calibration,
+    calibrate,
+    calibrate_groups,
+    check_alpha,
+)
 from envelope.fit import EnvelopeFit, FitOptions, fit_envelope
 
 
@@ -81,6 +89,30 @@ class CalibratedFit:
     calibration_states: np.ndarray
 
 
+def range_sun_groups(
+    range_m: np.ndarray,
+    sun_angle_rad: np.ndarray,
+    range_edges_m: Sequence[float],
+    sun_edges_deg: Sequence[float],
+) -> tuple[np.ndarray, list[str]]:
+    """Group the states by range and Sun angle: the cells of the interior edges.
+
+    ``range_m, sun_angle_rad: [M]``; ``range_edges_m`` and ``sun_edges_deg`` are increasing
+    interior edges (empty: one bin). Returns ``code: [M]`` (``0..len(names)-1``, row-major over
+    range bins then Sun bins) and the cells' names, e.g. ``"range 13.8-21.2 m, Sun 60-120 deg"``.
+    """
+    r_edges = [0.0, *range_edges_m, np.inf]
+    s_edges = [0.0, *sun_edges_deg, 180.0]
+    r_bin = np.digitize(range_m, range_edges_m)
+    s_bin = np.digitize(np.degrees(sun_angle_rad), sun_edges_deg)
+    names = [
+        f"range {r_edges[i]:g}-{r_edges[i + 1]:g} m, Sun {s_edges[j]:g}-{s_edges[j + 1]:g} deg"
+        for i in range(len(r_edges) - 1)
+        for j in range(len(s_edges) - 1)
+    ]
+    return r_bin * (len(s_edges) - 1) + s_bin, names
+
+
 def calibration_split(
     rows: np.ndarray, calibration: float, seed: int
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -115,6 +147,8 @@ def fit_calibrated(
     weights: np.ndarray | None = None,
     options: FitOptions | None = None,
     calibration: CalibrationOptions | None = None,
+    state_group: np.ndarray | None = None,
+    group_names: Sequence[str] = (),
 ) -> CalibratedFit:
     """Fit ``Lambda_0`` on part of ``rows`` and calibrate it on the rest (module docstring).
 
@@ -128,6 +162,9 @@ def fit_calibrated(
     coords, weights : as :func:`envelope.fit.fit_envelope` (``weights: [M]``).
     options : fit options; default ``FitOptions(form="lsq", upper=False)``.
     calibration : :class:`CalibrationOptions`.
+    state_group : ``[M]`` group code (``0..len(group_names)-1``) of every state, or ``None``
+        (one group: the plain split-conformal scale).
+    group_names : the groups' names.
 
     Raises
     ------
@@ -141,16 +178,13 @@ def fit_calibrated(
     fit_rows, cal_rows = calibration_split(rows, calibration.calibration, calibration.seed)
     w = None if weights is None else np.asarray(weights, dtype=float)[fit_rows]
     base = fit_envelope(X[fit_rows], np.asarray(L)[fit_rows], coords, w, options)
-    cal = calibrate(
-        base(X),
-        cal_rows,
-        sample_state,
-        sample_norm,
-        calibration.alpha,
-        calibration.kind,
-        calibration.samples,
-        calibration.seed,
-    )
+    rule = (calibration.alpha, calibration.kind, calibration.samples, calibration.seed)
+    if state_group is None:
+        cal = calibrate(base(X), cal_rows, sample_state, sample_norm, *rule)
+    else:
+        cal = calibrate_groups(
+            base(X), cal_rows, state_group, group_names, sample_state, sample_norm, *rule
+        )
     Q, b, c = cal.apply(base.Q, base.b, base.c)
     fit = dataclasses.replace(base, Q=Q, b=b, c=c, info=base.info | {"calibration": cal.to_dict()})
     return CalibratedFit(fit, base, cal, fit_rows, cal_rows)

@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -78,6 +79,8 @@ class Calibration:
     alpha : miscoverage level; samples : ``"all"`` or ``"one"``.
     n : calibration states; n_samples : their scores used.
     seed : seed of the per-state sample draw (``samples="one"``).
+    groups : with group-conditional calibration (:func:`calibrate_groups`), per group its
+        ``name``, calibration states ``n`` and own ``value``; ``value`` is the largest.
     """
 
     kind: str
@@ -87,6 +90,7 @@ class Calibration:
     n: int
     n_samples: int
     seed: int
+    groups: tuple[dict[str, Any], ...] = ()
 
     def apply(self, Q: np.ndarray, b: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray, float]:
         """The calibrated ``(Q, b, c)`` of ``Lambda_0 = x' Q x + b' x + c``."""
@@ -106,10 +110,10 @@ def check_alpha(alpha: float) -> float:
     return float(alpha)
 
 
-def check_calibration_size(n: int, alpha: float) -> None:
+def check_calibration_size(n: int, alpha: float, warn: bool = True) -> None:
     """Raise ``ValueError`` when ``n`` calibration states cannot give the guarantee at ``alpha``.
 
-    Warns (``UserWarning``, with the numbers) when ``1 / (n + 1) > alpha / 4``.
+    Warns (``UserWarning``, with the numbers; with ``warn``) when ``1 / (n + 1) > alpha / 4``.
     """
     alpha = check_alpha(alpha)
     if n <= 0:
@@ -120,7 +124,7 @@ def check_calibration_size(n: int, alpha: float) -> None:
             f"calibration: {n} calibration states are too few for alpha={alpha} "
             f"(the guarantee needs at least {need})"
         )
-    if 1.0 / (n + 1) > alpha / 4:
+    if warn and 1.0 / (n + 1) > alpha / 4:
         warnings.warn(
             f"calibration: only {n} calibration states for alpha={alpha}: the new state's weight "
             f"1/(n+1) = {1 / (n + 1):.3f} exceeds alpha/4, so coverage can be well above "
@@ -223,3 +227,63 @@ def calibrate(
     )
     value = pooled_threshold(scores, group, states.size, alpha)
     return Calibration(kind, value, float(alpha), samples, int(states.size), int(scores.size), seed)
+
+
+def calibrate_groups(
+    lam0: np.ndarray,
+    states: np.ndarray,
+    state_group: np.ndarray,
+    names: Sequence[str],
+    sample_state: np.ndarray,
+    sample_norm: np.ndarray,
+    alpha: float = 0.05,
+    kind: str = "scale",
+    samples: str = "all",
+    seed: int = 0,
+) -> Calibration:
+    """Group-conditional (Mondrian) conformal scale: one threshold per group, the largest used.
+
+    Each group ``g`` of calibration states gets its own threshold ``s_g`` (:func:`calibrate` on
+    its states alone); ``Lambda = s Lambda_0`` with ``s = max_g s_g``. Guarantee: for a new state
+    of group ``g``, exchangeable with that group's calibration states,
+    ``P(||z|| <= s_g Lambda_0(x)) >= 1 - alpha``, and ``s >= s_g``; so the promise holds within
+    every group, not only on average over the grid: a planner that seeks the states of one
+    group (where ``Lambda`` is smallest) still gets it there. Groups without calibration states
+    are skipped (no promise for their states).
+
+    Parameters
+    ----------
+    lam0 : ``[M]`` the fitted ``Lambda_0`` at every state.
+    states : ``[n]`` distinct indices of the calibration states.
+    state_group : ``[M]`` group code (``0..len(names)-1``) of every state.
+    names : the groups' names (error messages and the record).
+    sample_state, sample_norm, alpha, kind, samples, seed : as :func:`calibrate`.
+
+    Raises
+    ------
+    ValueError
+        As :func:`calibrate`, naming the group with too few calibration states.
+    """
+    states = np.asarray(states, dtype=np.int64)
+    check_calibration_size(states.size, alpha, warn=False)
+    code = np.asarray(state_group, dtype=np.int64)[states]
+    groups, total = [], 0
+    for g, name in enumerate(names):
+        own = states[code == g]
+        if own.size == 0:
+            continue
+        try:
+            check_calibration_size(own.size, alpha, warn=False)
+        except ValueError as err:
+            detail = str(err).removeprefix("calibration: ")
+            raise ValueError(f"calibration group {name}: {detail}") from None
+        scores, group = calibration_scores(
+            np.asarray(lam0, dtype=float), own, sample_state, sample_norm, kind, samples, seed
+        )
+        value = pooled_threshold(scores, group, own.size, alpha)
+        groups.append({"name": name, "n": int(own.size), "value": value})
+        total += scores.size
+    best = max(groups, key=lambda item: item["value"])["value"]
+    return Calibration(
+        kind, best, float(alpha), samples, int(states.size), total, seed, tuple(groups)
+    )

@@ -106,8 +106,9 @@ class DatasetFit:
             if "calibrated_holdout" in d:
                 c, r = d["calibration"], d["calibrated_holdout"]
                 lo, hi = r["coverage_ci"]
+                cells = f" (largest of {len(c['groups'])} cells)" if c["groups"] else ""
                 lines.append(
-                    f"  calibrated: {c['kind']} {c['value']:.4f} on {c['n']} states; held-out "
+                    f"  calibrated: {c['kind']} {c['value']:.4f}{cells} on {c['n']} states; held-out "
                     f"samples inside {r['sample_coverage']:.4f} [{lo:.4f}, {hi:.4f}] against "
                     f"{r['promise']:g}; mean Lambda / q_{r['promise']:g} {r['mean_ratio']:.3f}"
                 )
@@ -174,6 +175,8 @@ def _fit_estimator(
 
     train, hold, weights = split
     X, L = stats.X(), stats.sizes(name)
+    if options.weight == "relative":
+        weights = _relative_weights(L, name)
     coords = [COORDS.index(c) for c in options.coords]
     others = [f for f in ("lp", "lsq") if f != options.form] if options.compare else []
     fits = {}
@@ -207,6 +210,14 @@ def _fit_estimator(
     }
 
 
+def _relative_weights(L: np.ndarray, name: str) -> np.ndarray:
+    """``1 / L^2`` (``L: [M]``); raises ``ValueError`` naming a state whose size is not > 0."""
+    if np.any(L <= 0):
+        i = int(np.argmax(L <= 0))
+        raise ValueError(f"weight relative: estimator {name} gives size {L[i]:g} at state {i}")
+    return 1.0 / L**2
+
+
 def _calibrated(
     options: EnvelopeOptions,
     stats: Any,
@@ -217,7 +228,7 @@ def _calibrated(
 ) -> Any:
     """The calibrated envelope (central lsq fit or lp upper envelope, then the conformal scale)
     fitted and calibrated on the training states ``train`` only."""
-    from envelope.calibrated_fit import CalibrationOptions, fit_calibrated
+    from envelope.calibrated_fit import CalibrationOptions, fit_calibrated, range_sun_groups
     from envelope.fit import FitOptions
 
     fit_options = FitOptions(
@@ -235,6 +246,14 @@ def _calibrated(
         samples=options.calibration_samples,
         seed=options.seed,
     )
+    state_group, names = None, []
+    if options.calibration_range_edges_m or options.calibration_sun_edges_deg:
+        state_group, names = range_sun_groups(
+            stats.states["range_m"].to_numpy(),
+            stats.states["sun_angle_rad"].to_numpy(),
+            options.calibration_range_edges_m,
+            options.calibration_sun_edges_deg,
+        )
     cf = fit_calibrated(
         stats.X(),
         L,
@@ -245,6 +264,8 @@ def _calibrated(
         weights,
         fit_options,
         calibration,
+        state_group,
+        names,
     )
     return cf.fit
 
@@ -306,8 +327,8 @@ def fit_dataset(data: Path, options: EnvelopeOptions, version: str) -> DatasetFi
     M = len(stats.states)
     train, hold = holdout_split(M, options.holdout, options.seed)
     _check_training_size(options, train.size, M)
-    uniform = options.weight == "uniform"
-    weights = np.ones(M) if uniform else stats.states["n_accepted"].to_numpy(float)
+    by_samples = options.weight == "samples"
+    weights = stats.states["n_accepted"].to_numpy(float) if by_samples else np.ones(M)
     provenance = {
         "dataset": str(Path(data).resolve()),
         "manifest_hash": dataset.manifest_hash,

@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
+
 COORDS = tuple(f"x{i}" for i in range(6))
 """The state coordinates the quadratic may use."""
 
@@ -30,7 +32,9 @@ class EnvelopeOptions:
     holdout : share of states held out of the fit (for the coverage diagnostics).
     margin : metres added to every target.
     max_gap : cap on ``Lambda - L`` at every training state (metres), or none.
-    weight : per-state weight in the objective (``samples``: accepted sample count).
+    weight : per-state weight in the objective (``samples``: accepted sample count;
+        ``relative``: ``1 / L_i^2``, so the fit minimizes the relative gap ``(Lambda - L) / L``,
+        the quantity a calibration scale corrects).
     empty_states : grid states whose samples were all rejected: an ``error`` or ``drop``ped.
     method : direct solve or constraint generation (``auto``: cg above 2000 states).
     compare : also fit the other form and compare.
@@ -47,6 +51,10 @@ class EnvelopeOptions:
     calibration : share of the training states that calibrate (the rest fit), in ``(0, 1)``.
     calibration_samples : ``all`` (every accepted sample, states weighted equally) or ``one``
         (one sample per state).
+    calibration_range_edges_m, calibration_sun_edges_deg : interior edges (increasing) of the
+        range and Sun-angle bins whose cells calibrate separately (group-conditional conformal,
+        :func:`envelope.conformal.calibrate_groups`: the largest cell scale applies, so the
+        promise holds in every cell); both empty (default): one scale over all states.
     symmetry : declared mirror axes (``x``, ``y``, ``z``) imposed on the fit.
     """
 
@@ -56,7 +64,7 @@ class EnvelopeOptions:
     holdout: float = 0.2
     margin: float = 0.0
     max_gap: float | None = None
-    weight: Literal["uniform", "samples"] = "uniform"
+    weight: Literal["uniform", "samples", "relative"] = "uniform"
     empty_states: Literal["error", "drop"] = "error"
     method: Literal["auto", "direct", "cg"] = "auto"
     compare: bool = True
@@ -70,6 +78,8 @@ class EnvelopeOptions:
     alpha: float = 0.05
     calibration: float = 0.5
     calibration_samples: Literal["all", "one"] = "all"
+    calibration_range_edges_m: list[float] = field(default_factory=list)
+    calibration_sun_edges_deg: list[float] = field(default_factory=list)
     symmetry: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -80,6 +90,8 @@ class EnvelopeOptions:
             raise ValueError(f"alpha must lie in (0, 1), got {self.alpha}")
         if not 0.0 < self.calibration < 1.0:
             raise ValueError(f"calibration must lie in (0, 1), got {self.calibration}")
+        _check_edges("calibration_range_edges_m", self.calibration_range_edges_m, 0.0, np.inf)
+        _check_edges("calibration_sun_edges_deg", self.calibration_sun_edges_deg, 0.0, 180.0)
         if not self.estimators:
             raise ValueError("estimators: give at least one")
         for name in self.estimators:
@@ -105,3 +117,12 @@ class EnvelopeOptions:
         for name in ("quantile_level", "bound_level", "bound_confidence"):
             if not 0.0 < getattr(self, name) < 1.0:
                 raise ValueError(f"{name} must lie in (0, 1), got {getattr(self, name)}")
+
+
+def _check_edges(name: str, edges: list[float], lo: float, hi: float) -> None:
+    """Raise ``ValueError`` unless ``edges`` increase strictly inside ``(lo, hi)``."""
+    e = np.asarray(edges, dtype=float)
+    if e.size and (np.any(np.diff(e) <= 0) or e[0] <= lo or e[-1] >= hi):
+        raise ValueError(
+            f"{name} must increase strictly inside ({lo:g}, {hi:g}), got {list(edges)}"
+        )

@@ -51,6 +51,8 @@ def headline(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
                 "delta_v_mps": p["delta_v_mps"],
                 "max_range_m": p["max_range_m"],
                 "leaves_measured_ranges": p["leaves_measured_ranges"],
+                "elevation_deg": p["elevation_deg"],
+                "leaves_measured_elevations": p["leaves_measured_elevations"],
                 "D_lower": p["D_lower"],
                 "D_lower_surrogate": p["D_lower_surrogate"],
                 "envelope_mean_error": e["envelope"]["mean_error"],
@@ -264,18 +266,41 @@ PLAN_COLUMNS = (
 """The per-plan table: header and :func:`headline` row key."""
 
 
-def _range_warning(head: dict[str, Any], range_m: list[float]) -> str | None:
-    """A warning naming the plans that leave the measured ranges, or ``None``."""
-    outside = [r for r in head["per_lambda_obs"] if r["leaves_measured_ranges"]]
+def _outside_warning(head: dict[str, Any], flag: str, region: str, values: Any) -> str | None:
+    """A warning naming the plans whose row has ``flag`` set (they leave the measured
+    ``region``; ``values(row)`` is what they reach), or ``None``."""
+    outside = [r for r in head["per_lambda_obs"] if r[flag]]
     if not outside:
         return None
-    lo, hi = range_m
     return (
         "Warning: the plans for lambda_obs = "
         + ", ".join(f"{r['lambda_obs']:g}" for r in outside)
-        + f" leave the measured ranges {lo:g}-{hi:g} m (max range: "
-        + ", ".join(f"{r['max_range_m']:.1f} m" for r in outside)
+        + f" leave the measured {region} ("
+        + ", ".join(values(r) for r in outside)
         + "); there the envelope they were planned with is an extrapolation."
+    )
+
+
+def _range_warning(head: dict[str, Any], range_m: list[float]) -> str | None:
+    """A warning naming the plans that leave the measured ranges, or ``None``."""
+    lo, hi = range_m
+    return _outside_warning(
+        head,
+        "leaves_measured_ranges",
+        f"ranges {lo:g}-{hi:g} m",
+        lambda r: f"max range {r['max_range_m']:.1f} m",
+    )
+
+
+def _elevation_warning(head: dict[str, Any], measured: list[float]) -> str | None:
+    """A warning naming the plans that fly above or below the measured elevations (add
+    elevations to ``[measure.grid]``), or ``None``."""
+    lo, hi = measured
+    return _outside_warning(
+        head,
+        "leaves_measured_elevations",
+        f"elevations {lo:g} to {hi:g} deg",
+        lambda r: f"elevations {r['elevation_deg'][0]:.1f} to {r['elevation_deg'][1]:.1f} deg",
     )
 
 
@@ -348,9 +373,12 @@ def _result_section(
         "With measurements drawn from the envelope's output sets (a), the prediction the "
         f"planner optimizes: {comparison_text(results, 'envelope')}"
     )
-    warning = _range_warning(head, results["measure"]["range_m"])
-    if warning:
-        report.paragraph(warning)
+    for warning in (
+        _range_warning(head, results["measure"]["range_m"]),
+        _elevation_warning(head, results["plan"]["measured_elevation_deg"]),
+    ):
+        if warning:
+            report.paragraph(warning)
     report.paragraph(_inside_text(results["evaluate"]["inside"]))
     report.paragraph(_promise_text(results))
     rows = [

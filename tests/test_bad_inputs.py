@@ -749,6 +749,11 @@ CASES: list[Case] = [
     Case("envelope fit", "--coords repeated", F + " --coords x0 x0"),
     Case("envelope fit", "--quantile-level 2", F + " --quantile-level 2"),
     Case("envelope fit", "--bound-confidence 1", F + " --bound-confidence 1"),
+    Case(
+        "envelope fit",
+        "--calibration-sun-edges-deg decreasing",
+        F + " --calibrate --calibration-sun-edges-deg 120 60",
+    ),
     Case("envelope fit", "unknown key", F + " --config {d}/c.toml", cfg("solver = 1\n")),
     Case("envelope fit", "config is binary", F + " --config {d}/c.toml", cfg(BINARY)),
     Case(

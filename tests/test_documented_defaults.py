@@ -186,13 +186,14 @@ PROSE: list[tuple[str, str, Callable[[], list[Any]]]] = [
         "docs/pipeline.md",
         r"\| `\[envelope\]` \|[^\n]*\| `(\w+)`, `(\w+)`, holdout ([\d.]+), `coords = (\[[^\]]*\])`"
         r", `compare = (\w+)`, `empty_states = (\"\w+\")`, `calibrate = (\w+)`, "
-        r"`alpha = ([\d.]+)`, `symmetry = (\[[^\]]*\])` \|",
+        r"`alpha = ([\d.]+)`, `calibration_range_edges_m = (\[[^\]]*\])`, "
+        r"`calibration_sun_edges_deg = (\[[^\]]*\])`[^|]*, `symmetry = (\[[^\]]*\])` \|",
         lambda: [
             _pipeline().envelope.estimators[0],
             *_pipeline_values(
                 "envelope",
                 *("form", "holdout", "coords", "compare", "empty_states", "calibrate", "alpha"),
-                "symmetry",
+                *("calibration_range_edges_m", "calibration_sun_edges_deg", "symmetry"),
             )(),
         ],
     ),

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import re
 
+import numpy as np
+
 from planner.evaluation import Z_95, compare_metric
 from report import closed_loop
 from report.pipeline import comparison_text, envelope_text, statistic_note
@@ -110,3 +112,21 @@ def test_both_sections_word_a_level_with_the_one_verdicts_table() -> None:
     (sentence,) = closed_loop.comparison_sentences(ev, "perception")
     assert sentence.count(f": {words}") == 2
     assert closed_loop.VERDICTS is VERDICTS
+
+
+def test_plans_leaving_the_measured_elevations_are_named() -> None:
+    """The plan stage's elevations (atan2 of z over the x-y distance) and the report's warning,
+    which names only the plans outside the measure grid's elevations."""
+    from eatraj.pipeline.plan import elevation_deg
+    from report.pipeline import _elevation_warning
+
+    P = np.array([[10.0, 0.0, 0.0], [0.0, 5.0, 5.0], [1.0, 0.0, -np.sqrt(3.0)]])
+    assert np.allclose(elevation_deg(P), [0.0, 45.0, -60.0])
+    rows = [
+        {"lambda_obs": 0.0, "leaves_measured_elevations": False, "elevation_deg": [-5.0, 20.0]},
+        {"lambda_obs": 2.0, "leaves_measured_elevations": True, "elevation_deg": [0.0, 63.4]},
+    ]
+    text = _elevation_warning({"per_lambda_obs": rows}, [-30.0, 30.0])
+    assert text is not None and "lambda_obs = 2 leave the measured elevations -30 to 30 deg" in text
+    assert "(elevations 0.0 to 63.4 deg)" in text and "lambda_obs = 0" not in text
+    assert _elevation_warning({"per_lambda_obs": rows[:1]}, [-30.0, 30.0]) is None

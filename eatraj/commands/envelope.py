@@ -45,7 +45,12 @@ FIT_FLAGS: tuple[tuple[str, dict[str, Any], str], ...] = (
     ("holdout", {}, "share of states held out"),
     ("margin", {}, "metres added to every target"),
     ("max_gap", {}, "cap on Lambda - L at every training state (metres)"),
-    ("weight", {}, "per-state weight in the objective (samples: accepted sample count)"),
+    (
+        "weight",
+        {},
+        "per-state weight in the objective (samples: accepted sample count; relative: 1/L^2, "
+        "the relative gap)",
+    ),
     (
         "empty_states",
         {},
@@ -63,6 +68,17 @@ FIT_FLAGS: tuple[tuple[str, dict[str, Any], str], ...] = (
     ("calibrate", {}, "split-conformal calibration: P(||z|| <= Lambda(x)) >= 1 - alpha"),
     ("alpha", {}, "miscoverage level of the calibration"),
     ("calibration", {"metavar": "SHARE"}, "share of the training states that calibrate"),
+    (
+        "calibration_range_edges_m",
+        {"metavar": "R"},
+        "interior range edges (m) of the cells that calibrate separately (the largest scale "
+        "applies)",
+    ),
+    (
+        "calibration_sun_edges_deg",
+        {"metavar": "DEG"},
+        "interior Sun-angle edges (deg) of the cells that calibrate separately",
+    ),
     ("symmetry", {"metavar": "AXIS"}, "declared mirror axes imposed on the fit: x, y, z"),
 )
 """``envelope fit``'s option flags: :class:`EnvelopeFitConfig` field, argparse keywords beyond

@@ -12,9 +12,11 @@ learned envelope there, cells of the grid's range and Sun-angle levels; docs/ren
 
 Writes ``plan/trajectories.parquet`` (:mod:`planner.trajectories`, label column ``lambda_obs``)
 and ``plan/plans.json`` (the planner's summaries with the SCvx histories); its summary holds one
-entry per plan with the fuel ``sum_t ||u_t||``, the delta-v, the largest range and whether the
-plan leaves the measured ranges (where the envelope is an extrapolation), and with a margin its
-two parts at the last node; the summary's ``sensor_error`` holds the calibrated model.
+entry per plan with the fuel ``sum_t ||u_t||``, the delta-v, the largest range, its elevations
+and whether the plan leaves the measured ranges or elevations (where the envelope is an
+extrapolation: the grid must cover the directions the plans fly through), and with a margin its
+two parts at the last node; the summary's ``sensor_error`` holds the calibrated model and
+``measured_elevation_deg`` the measure grid's elevation range.
 """
 
 from __future__ import annotations
@@ -44,12 +46,18 @@ class PlanKey:
     loop: ClosedLoopConfig
 
 
-def _entry(plan: Any, dt: float, range_m: list[float]) -> dict[str, Any]:
+def elevation_deg(P: np.ndarray) -> np.ndarray:
+    """Elevation above the Hill x-y plane (degrees) of the positions ``P: [N, 3]``."""
+    return np.degrees(np.arctan2(P[:, 2], np.linalg.norm(P[:, :2], axis=1)))
+
+
+def _entry(plan: Any, dt: float, range_m: list[float], measured_el: list[float]) -> dict[str, Any]:
     """The stage summary's entry of one plan (``X: [T+1, 6]``, ``U: [T, 3]``; with a chance
     margin, its two parts as the planner computed them, ``RendezvousPlan.margin_terms``)."""
     lo, hi = range_m
     fuel = float(np.linalg.norm(plan.U, axis=1).sum())
     ranges = np.linalg.norm(plan.X[:, :3], axis=1)
+    el = elevation_deg(plan.X[:, :3])
     entry = {k: v for k, v in plan.summary().items() if k not in ("history", "mc")}
     if plan.margin_terms is not None:
         dispersion, bias = plan.margin_terms
@@ -62,6 +70,10 @@ def _entry(plan: Any, dt: float, range_m: list[float]) -> dict[str, Any]:
         "delta_v_mps": fuel * dt,
         "max_range_m": float(ranges.max()),
         "leaves_measured_ranges": bool(ranges.min() < lo - 1e-6 or ranges.max() > hi + 1e-6),
+        "elevation_deg": [float(el.min()), float(el.max())],
+        "leaves_measured_elevations": bool(
+            el.min() < measured_el[0] - 1e-6 or el.max() > measured_el[1] + 1e-6
+        ),
     }
 
 
@@ -90,6 +102,7 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
     from envelope.envelope_file import load_envelope
     from planner.rendezvous import Rendezvous
     from planner.sensor_error import BALL
+    from render.grids import states_from_grid
 
     scenario = ctx.scenario
     loop = ctx.cfg.evaluate.loop
@@ -108,8 +121,11 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
         )
         writer.write_json("plans.json", [p.summary() for p in plans])
     range_m = results["measure"]["range_m"]
+    grid_el = elevation_deg(states_from_grid(ctx.cfg.measure.grid)[:, :3])
+    measured_el = [float(grid_el.min()), float(grid_el.max())]
     return {
-        "plans": [_entry(p, scenario.dt, range_m) for p in plans],
+        "plans": [_entry(p, scenario.dt, range_m, measured_el) for p in plans],
+        "measured_elevation_deg": measured_el,
         "keepout_delta": scenario.keepout_delta,
         "sensor_error": error.summary() if scenario.keepout_delta is not None else None,
     }
