@@ -50,8 +50,8 @@ class PipelineGrid(GridConfig):
     """``[measure.grid]``: render's grid with the pipeline's defaults. Spherical shells over the
     ranges the rendezvous visits (it starts at 23.3 m and ends on the 10 m keep-out sphere), every
     azimuth (plans with the learned envelope also fly through ``y < 0``), elevations up to
-    +-60 degrees (plans with a sharper sensor flew to 63 degrees, where an envelope measured up
-    to 30 degrees only extrapolates), Sun angles 0 to 180 degrees (default Sun ``-x``), and two
+    +-60 degrees (plans with a sharper sensor flew at 63-66 degrees, where an envelope measured
+    up to 30 degrees only extrapolates; the plan stage flags plans beyond the measured ones), Sun angles 0 to 180 degrees (default Sun ``-x``), and two
     velocities per axis: 3 x 8 x 5 positions x 8 velocities = 960 states."""
 
     kind: Literal["spherical", "cartesian", "list"] = "spherical"

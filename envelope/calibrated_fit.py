@@ -98,13 +98,16 @@ def range_sun_groups(
     """Group the states by range and Sun angle: the cells of the interior edges.
 
     ``range_m, sun_angle_rad: [M]``; ``range_edges_m`` and ``sun_edges_deg`` are increasing
-    interior edges (empty: one bin). Returns ``code: [M]`` (``0..len(names)-1``, row-major over
+    interior edges (empty: one bin); a bin holds its lower edge (values rounded to 1e-6 first).
+    Returns ``code: [M]`` (``0..len(names)-1``, row-major over
     range bins then Sun bins) and the cells' names, e.g. ``"range 13.8-21.2 m, Sun 60-120 deg"``.
     """
     r_edges = [0.0, *range_edges_m, np.inf]
     s_edges = [0.0, *sun_edges_deg, 180.0]
-    r_bin = np.digitize(range_m, range_edges_m)
-    s_bin = np.digitize(np.degrees(sun_angle_rad), sun_edges_deg)
+    # Rounded first: grid states that lie on an edge (a Sun angle of 90 deg computed as
+    # 89.99999999999999) fall in the bin above it on every platform.
+    r_bin = np.digitize(np.round(range_m, 6), range_edges_m)
+    s_bin = np.digitize(np.round(np.degrees(sun_angle_rad), 6), sun_edges_deg)
     names = [
         f"range {r_edges[i]:g}-{r_edges[i + 1]:g} m, Sun {s_edges[j]:g}-{s_edges[j + 1]:g} deg"
         for i in range(len(r_edges) - 1)
@@ -169,7 +172,8 @@ def fit_calibrated(
     Raises
     ------
     ValueError
-        Bad ``alpha``, zero or too few calibration states, or bad fit options.
+        Bad ``alpha``, zero or too few calibration states (in a group, naming it), or bad fit
+        options.
     """
     calibration = calibration or CalibrationOptions()
     options = options or FitOptions(form="lsq", upper=False)

@@ -80,7 +80,8 @@ class Calibration:
     n : calibration states; n_samples : their scores used.
     seed : seed of the per-state sample draw (``samples="one"``).
     groups : with group-conditional calibration (:func:`calibrate_groups`), per group its
-        ``name``, calibration states ``n`` and own ``value``; ``value`` is the largest.
+        ``name``, calibration states ``n`` and own ``value`` (``None`` for a group without
+        calibration states); ``value`` is the largest.
     """
 
     kind: str
@@ -202,6 +203,7 @@ def calibrate(
     kind: str = "scale",
     samples: str = "all",
     seed: int = 0,
+    warn: bool = True,
 ) -> Calibration:
     """Conformal scale (or offset) of ``Lambda_0`` from the calibration states.
 
@@ -213,6 +215,7 @@ def calibrate(
     alpha : miscoverage level in ``(0, 1)``.
     kind : ``"scale"`` (``Lambda = s Lambda_0``) or ``"offset"`` (``Lambda_0 + o``).
     samples : ``"all"`` (state-weighted, every sample) or ``"one"`` (one per state).
+    warn : warn when ``n`` is small (:func:`check_calibration_size`).
 
     Raises
     ------
@@ -221,7 +224,7 @@ def calibrate(
         without samples, or ``Lambda_0 <= 0`` at a calibration state for a scale.
     """
     states = np.asarray(states, dtype=np.int64)
-    check_calibration_size(states.size, alpha)
+    check_calibration_size(states.size, alpha, warn)
     scores, group = calibration_scores(
         np.asarray(lam0, dtype=float), states, sample_state, sample_norm, kind, samples, seed
     )
@@ -249,7 +252,8 @@ def calibrate_groups(
     ``P(||z|| <= s_g Lambda_0(x)) >= 1 - alpha``, and ``s >= s_g``; so the promise holds within
     every group, not only on average over the grid: a planner that seeks the states of one
     group (where ``Lambda`` is smallest) still gets it there. Groups without calibration states
-    are skipped (no promise for their states).
+    are recorded with ``n = 0`` and no value (no promise for their states). No slack warning is
+    given per group (cells are small by design; each group's ``n`` is recorded).
 
     Parameters
     ----------
@@ -262,28 +266,35 @@ def calibrate_groups(
     Raises
     ------
     ValueError
-        As :func:`calibrate`, naming the group with too few calibration states.
+        As :func:`calibrate`, naming the group with too few calibration states; group codes
+        that do not index ``names``.
     """
     states = np.asarray(states, dtype=np.int64)
     check_calibration_size(states.size, alpha, warn=False)
     code = np.asarray(state_group, dtype=np.int64)[states]
-    groups, total = [], 0
+    if not names or code.min() < 0 or code.max() >= len(names):
+        raise ValueError(
+            f"calibration groups: codes {code.min()}..{code.max()} do not index the "
+            f"{len(names)} group names"
+        )
+    groups, found, total = [], [], 0
     for g, name in enumerate(names):
         own = states[code == g]
         if own.size == 0:
+            groups.append({"name": name, "n": 0, "value": None})
             continue
+        rule = (alpha, kind, samples, seed)
         try:
-            check_calibration_size(own.size, alpha, warn=False)
+            cal = calibrate(lam0, own, sample_state, sample_norm, *rule, warn=False)
         except ValueError as err:
             detail = str(err).removeprefix("calibration: ")
-            raise ValueError(f"calibration group {name}: {detail}") from None
-        scores, group = calibration_scores(
-            np.asarray(lam0, dtype=float), own, sample_state, sample_norm, kind, samples, seed
-        )
-        value = pooled_threshold(scores, group, own.size, alpha)
-        groups.append({"name": name, "n": int(own.size), "value": value})
-        total += scores.size
-    best = max(groups, key=lambda item: item["value"])["value"]
+            raise ValueError(
+                f"calibration group {name}: {detail}; use fewer cells, a larger calibration "
+                "share, or no cells"
+            ) from None
+        groups.append({"name": name, "n": cal.n, "value": cal.value})
+        found.append(cal.value)
+        total += cal.n_samples
     return Calibration(
-        kind, best, float(alpha), samples, int(states.size), total, seed, tuple(groups)
+        kind, max(found), float(alpha), samples, int(states.size), total, seed, tuple(groups)
     )

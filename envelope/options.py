@@ -33,8 +33,8 @@ class EnvelopeOptions:
     margin : metres added to every target.
     max_gap : cap on ``Lambda - L`` at every training state (metres), or none.
     weight : per-state weight in the objective (``samples``: accepted sample count;
-        ``relative``: ``1 / L_i^2``, so the fit minimizes the relative gap ``(Lambda - L) / L``,
-        the quantity a calibration scale corrects).
+        ``relative``: ``1 / L_i^2``, so the ``lsq`` fit minimizes the squared relative gap
+        ``((Lambda - L) / L)^2``, the quantity a calibration scale corrects).
     empty_states : grid states whose samples were all rejected: an ``error`` or ``drop``ped.
     method : direct solve or constraint generation (``auto``: cg above 2000 states).
     compare : also fit the other form and compare.

@@ -53,6 +53,9 @@ def test_range_sun_cells_and_a_too_small_cell() -> None:
     assert (
         names[0] == "range 0-15 m, Sun 0-60 deg" and names[8] == "range 20-inf m, Sun 120-180 deg"
     )
+    # On an edge up to rounding (arccos noise): in the bin above it, whichever side the noise is.
+    near = np.radians(np.array([90.0 - 1e-12, 90.0 + 1e-12, 60.0 - 1e-12]))
+    assert range_sun_groups(np.full(3, 10.0), near, [15.0], [90.0])[0].tolist() == [1, 1, 0]
     one, only = range_sun_groups(r, sun, [], [])
     assert one.tolist() == [0] * 5 and only == ["range 0-inf m, Sun 0-180 deg"]
     # 30 states, 10 of them in group 1: too few for alpha = 0.05, named in the error.
@@ -60,6 +63,12 @@ def test_range_sun_cells_and_a_too_small_cell() -> None:
     group = (np.arange(30) < 10).astype(int)
     with pytest.raises(ValueError, match="calibration group b: 10 calibration states are too few"):
         calibrate_groups(np.ones(30), np.arange(30), group, ["a", "b"], state, norm)
+    with pytest.raises(ValueError, match="codes 0..1 do not index the 1 group names"):
+        calibrate_groups(np.ones(30), np.arange(30), group, ["a"], state, norm)
+    # A group without calibration states is recorded with n = 0 and no value.
+    three = calibrate_groups(np.ones(30), np.arange(30), np.zeros(30), ["a", "b"], state, norm)
+    assert three.groups[1] == {"name": "b", "n": 0, "value": None}
+    assert three.value == three.groups[0]["value"]
 
 
 @pytest.mark.parametrize(

@@ -49,7 +49,7 @@ FIT_FLAGS: tuple[tuple[str, dict[str, Any], str], ...] = (
         "weight",
         {},
         "per-state weight in the objective (samples: accepted sample count; relative: 1/L^2, "
-        "the relative gap)",
+        "with lsq the squared relative gap)",
     ),
     (
         "empty_states",
