@@ -113,7 +113,7 @@ def _check_scalar(key: str, value: Any, hint: Any) -> Any:
     raise ConfigError(f"{key}: unsupported option type {hint!r}")
 
 
-def build(schema: type[T], values: Mapping[str, Any], prefix: str = "") -> T:
+def build(schema: type[T], values: Mapping[str, Any], prefix: str = "", base: Any = None) -> T:
     """Build a ``schema`` instance from a mapping, validating every key and value.
 
     Parameters
@@ -121,9 +121,15 @@ def build(schema: type[T], values: Mapping[str, Any], prefix: str = "") -> T:
     schema
         A dataclass type whose field annotations are the option types.
     values
-        Raw values (from TOML or the command line). Missing keys take the dataclass default.
+        Raw values (from TOML or the command line). Missing keys take the dataclass default,
+        or ``base``'s value when given.
     prefix
         Key prefix used in error messages for nested tables.
+    base
+        A ``schema`` instance whose values the missing keys take. A nested table is merged
+        over its field's default instance the same way: a field declared with another
+        instance than its type's defaults (e.g. the pipeline's ``[plan.scvx]``, the
+        rendezvous SCvx settings) keeps that instance's values for the keys a table leaves out.
 
     Raises
     ------
@@ -137,13 +143,30 @@ def build(schema: type[T], values: Mapping[str, Any], prefix: str = "") -> T:
     if unknown:
         known = ", ".join(sorted(fields))
         raise ConfigError(f"unknown config key '{prefix}{unknown[0]}' (known keys: {known})")
-    clean = {k: _check_value(prefix + k, v, hints[k]) for k, v in values.items()}
+    clean = {}
+    for k, v in values.items():
+        if dataclasses.is_dataclass(hints[k]) and isinstance(v, Mapping):
+            default = getattr(base, k) if base is not None else _field_default(fields[k])
+            clean[k] = build(hints[k], v, prefix=f"{prefix}{k}.", base=default)
+        else:
+            clean[k] = _check_value(prefix + k, v, hints[k])
+    if base is not None:
+        clean = {k: getattr(base, k) for k in fields if k not in clean} | clean
     try:
         return schema(**clean)
     except ConfigError:
         raise
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{prefix.rstrip('.') or schema.__name__}: {exc}") from exc
+
+
+def _field_default(field: dataclasses.Field) -> Any:
+    """The field's default value (``None`` when it has none)."""
+    if field.default is not dataclasses.MISSING:
+        return field.default
+    if field.default_factory is not dataclasses.MISSING:
+        return field.default_factory()
+    return None
 
 
 def read_toml(path: Path) -> dict[str, Any]:

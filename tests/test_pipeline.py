@@ -3,6 +3,7 @@ and the closed-loop wiring (rows -> measurements -> observer)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -282,3 +283,20 @@ def test_shipped_default_config_is_the_embedded_default() -> None:
 
     path = TINY.with_name("pipeline_default.toml")
     assert resolve(PipelineConfig, path) == PipelineConfig()
+
+
+def test_a_partial_table_keeps_the_pipelines_defaults_of_that_table() -> None:
+    """A ``[plan.scvx]`` table with one key changes that key only: the others keep the
+    pipeline's rendezvous SCvx settings (solver RICCATI, tol_step 1e-6), not the generic
+    ``SCvxSettings`` defaults; an unknown key in it is still an error naming it."""
+    from eatraj.config import ConfigError, build
+    from eatraj.pipeline_config import PipelineConfig
+    from planner.rendezvous_scenario import RENDEZVOUS_SCVX
+    from planner.scvx_settings import SCvxSettings
+
+    cfg = build(PipelineConfig, {"plan": {"scvx": {"max_iterations": 300}}})
+    assert cfg.plan.scvx == dataclasses.replace(RENDEZVOUS_SCVX, max_iterations=300)
+    assert cfg.plan.scvx.solver != SCvxSettings().solver
+    assert cfg.plan.lambda_obs == PipelineConfig().plan.lambda_obs
+    with pytest.raises(ConfigError, match="unknown config key 'plan.scvx.iters'"):
+        build(PipelineConfig, {"plan": {"scvx": {"iters": 3}}})
