@@ -277,13 +277,13 @@ def calibrate_groups(
             f"calibration groups: codes {code.min()}..{code.max()} do not index the "
             f"{len(names)} group names"
         )
-    groups, found, total = [], [], 0
+    rule = (alpha, kind, samples, seed)
+    groups, total = [], 0
     for g, name in enumerate(names):
         own = states[code == g]
         if own.size == 0:
             groups.append({"name": name, "n": 0, "value": None})
             continue
-        rule = (alpha, kind, samples, seed)
         try:
             cal = calibrate(lam0, own, sample_state, sample_norm, *rule, warn=False)
         except ValueError as err:
@@ -293,8 +293,8 @@ def calibrate_groups(
                 "share, or no cells"
             ) from None
         groups.append({"name": name, "n": cal.n, "value": cal.value})
-        found.append(cal.value)
         total += cal.n_samples
+    value = max(g["value"] for g in groups if g["n"])
     return Calibration(
-        kind, max(found), float(alpha), samples, int(states.size), total, seed, tuple(groups)
+        kind, value, float(alpha), samples, int(states.size), total, seed, tuple(groups)
     )

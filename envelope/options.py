@@ -7,10 +7,10 @@ new field with its default and, where it can be wrong, a check in ``__post_init_
 
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import dataclass, field
 from typing import Literal
-
-import numpy as np
 
 COORDS = tuple(f"x{i}" for i in range(6))
 """The state coordinates the quadratic may use."""
@@ -90,7 +90,7 @@ class EnvelopeOptions:
             raise ValueError(f"alpha must lie in (0, 1), got {self.alpha}")
         if not 0.0 < self.calibration < 1.0:
             raise ValueError(f"calibration must lie in (0, 1), got {self.calibration}")
-        _check_edges("calibration_range_edges_m", self.calibration_range_edges_m, 0.0, np.inf)
+        _check_edges("calibration_range_edges_m", self.calibration_range_edges_m, 0.0, math.inf)
         _check_edges("calibration_sun_edges_deg", self.calibration_sun_edges_deg, 0.0, 180.0)
         if not self.estimators:
             raise ValueError("estimators: give at least one")
@@ -121,8 +121,8 @@ class EnvelopeOptions:
 
 def _check_edges(name: str, edges: list[float], lo: float, hi: float) -> None:
     """Raise ``ValueError`` unless ``edges`` increase strictly inside ``(lo, hi)``."""
-    e = np.asarray(edges, dtype=float)
-    if e.size and (np.any(np.diff(e) <= 0) or e[0] <= lo or e[-1] >= hi):
+    e = [lo, *edges, hi]
+    if any(b <= a for a, b in itertools.pairwise(e)):
         raise ValueError(
             f"{name} must increase strictly inside ({lo:g}, {hi:g}), got {list(edges)}"
         )
