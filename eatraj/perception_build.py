@@ -7,7 +7,8 @@ another build), then runs it (:mod:`perception.curriculum`) with the ``eatraj`` 
 train`` from the previous phase's weights), ``RUN/model.safetensors`` and ``RUN/eval`` (``eatraj
 perception eval`` on the test protocol); each from a TOML file of its resolved options written
 next to its output. ``RUN/keypoints.json`` holds the target's keypoints (chosen on the mesh when
-no keypoints file is given), ``RUN/summary.json`` the stage times and the eval headline. The
+no keypoints file is given), ``RUN/summary.json`` the stage times (this run's, and summed over
+every run from ``RUN/timing.json``, :mod:`perception.build_timing`) and the eval headline. The
 same command resumes.
 """
 
@@ -21,6 +22,7 @@ from eatraj import package_version
 from eatraj.config import build, config_hash, read_toml, to_dict, to_toml
 from eatraj.job_options import add_command, resolve_job
 from perception.build import BuildConfig, merge, with_scene
+from perception.build_timing import BuildTiming
 from perception.curriculum import (
     Curriculum,
     PhaseRun,
@@ -143,9 +145,17 @@ def handler(args: argparse.Namespace) -> int:
     record = {"format": BUILD_FORMAT, "config_hash": digest, "config": to_dict(cfg)}
     write_json(out / "build.json", record)
     write_json(out / "keypoints.json", target.keypoints_json())
-    seconds, total = run_curriculum(plan, out, target, _Commands())
-    summary = build_summary(to_dict(cfg), package_version(), plan, out, target, seconds, total)
+    timing = BuildTiming.load(out)
+    seconds, total = run_curriculum(plan, out, target, _Commands(), timing)
+    summary = build_summary(
+        to_dict(cfg), package_version(), plan, out, target, seconds, total, timing
+    )
     with RunWriter(out) as run:
         run.write_json("summary.json", summary)
-    print(f"built {out / 'model.safetensors'} ({len(plan.phases)} phases, {total / 60:.1f} min)")
+    runs = timing.summary()
+    bound = "" if runs["complete"] else " at least"
+    print(
+        f"built {out / 'model.safetensors'} ({len(plan.phases)} phases, {total / 60:.1f} min "
+        f"this run,{bound} {runs['seconds_all_runs'] / 60:.1f} min over {runs['runs']} run(s))"
+    )
     return 0

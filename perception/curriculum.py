@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from perception.build import eta_seconds, stage_weights
+from perception.build_timing import BuildTiming
 from render.manifest import TMP_PREFIX, atomic_write, remove_dead_writes
 
 
@@ -89,7 +90,7 @@ def check_seeds(training_seeds: list[int], eval_seeds: list[int]) -> None:
         )
 
 
-_JSON_TEMPORARY = re.compile(r"^\.tmp-(done|build|keypoints)\.json\.(?P<pid>\d+)$")
+_JSON_TEMPORARY = re.compile(r"^\.tmp-(done|build|keypoints|timing)\.json\.(?P<pid>\d+)$")
 """Temporaries of the build's own JSON files (:func:`write_json`): ``.tmp-<file>.<pid>``."""
 
 
@@ -174,10 +175,12 @@ def _phase_stage(phase: PhaseRun, kind: str, commands: Commands) -> None:
 
 
 def run_curriculum(
-    plan: Curriculum, out: Path, target: Any, commands: Commands
+    plan: Curriculum, out: Path, target: Any, commands: Commands, timing: BuildTiming
 ) -> tuple[dict[str, float], float]:
     """Run (or resume) every stage of ``plan`` into ``out``, then write the final model;
-    returns the seconds of each stage this run and in all."""
+    returns the seconds of each stage this run and in all. Every stage's seconds (an interrupted
+    one's too) are added to ``timing``, the ledger of all runs, which is saved to ``out`` after
+    each stage and when the run ends (:mod:`perception.build_timing`)."""
     phases = plan.phases
     stages = stage_weights(
         [p.rows for p in phases],
@@ -187,18 +190,30 @@ def run_curriculum(
     )
     remove_dead_json_temporaries(out, phases)
     progress, seconds = Progress(stages), {}
-    for kind, i, weight in stages:
-        label = "eval" if kind == "eval" else f"phase {phases[i].name} {kind}"
-        start = time.perf_counter()
-        if kind == "eval":
+    timing.begin_run()
+    timing.save(out)
+    status = "interrupted"
+    try:
+        for kind, i, weight in stages:
+            label = "eval" if kind == "eval" else f"phase {phases[i].name} {kind}"
+            start = time.perf_counter()
+            try:
+                if kind == "eval":
+                    final_model(plan, out, target)
+                    commands.evaluate(plan.evaluation, out)
+                else:
+                    _phase_stage(phases[i], kind, commands)
+            finally:
+                seconds[label] = time.perf_counter() - start
+                timing.add(label, seconds[label])
+                timing.save(out)
+            progress.step(label, weight)
+        if plan.evaluation is None:
             final_model(plan, out, target)
-            commands.evaluate(plan.evaluation, out)
-        else:
-            _phase_stage(phases[i], kind, commands)
-        seconds[label] = time.perf_counter() - start
-        progress.step(label, weight)
-    if plan.evaluation is None:
-        final_model(plan, out, target)
+        status = "finished"
+    finally:
+        timing.end_run(status)
+        timing.save(out)
     return seconds, time.perf_counter() - progress.start
 
 
@@ -210,10 +225,12 @@ def build_summary(
     target: Any,
     seconds: dict[str, float],
     total: float,
+    timing: BuildTiming,
 ) -> dict[str, Any]:
     """``RUN/summary.json`` of a build into ``out``: the options (``config``, a JSON-ready
     dictionary), the target, the phases, the seconds of each stage this run (``seconds``) and
-    in all (``total``), and the eval headline (well and poorly lit, targets, eval set) of
+    in all (``total``), the same summed over every run of the build (``timing``, under
+    ``"timing"``), and the eval headline (well and poorly lit, targets, eval set) of
     ``RUN/eval/summary.json`` when the build evaluates."""
     evaluation = None
     if plan.evaluation is not None and (out / "eval" / "summary.json").is_file():
@@ -228,5 +245,6 @@ def build_summary(
         "eval_root_seeds": plan.eval_seeds,
         "stage_seconds": seconds,
         "seconds_this_run": total,
+        "timing": timing.summary(),
         "eval": evaluation,
     }

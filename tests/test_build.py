@@ -87,7 +87,12 @@ def test_build_end_to_end_and_resume(tmp_path: Path, capsys: pytest.CaptureFixtu
     stamps = [m.stat().st_mtime_ns for m in models]
     assert main(["perception", "build", "--config", str(config), "--out", str(out)]) == 0
     assert [m.stat().st_mtime_ns for m in models] == stamps
-    capsys.readouterr()
+    timing = json.loads((out / "summary.json").read_text())["timing"]
+    assert timing["runs"] == 2 and timing["complete"]
+    first = summary["stage_seconds"]
+    assert timing["stage_seconds_all_runs"]["phase a train"] >= first["phase a train"]
+    assert timing["seconds_all_runs"] > summary["seconds_this_run"]
+    assert "over 2 run(s)" in capsys.readouterr().out
     # Another build into the same directory is refused.
     config.write_text(TINY.replace("root_seed = 302", "root_seed = 303"))
     assert main(["perception", "build", "--config", str(config), "--out", str(out)]) == 1
@@ -142,3 +147,66 @@ def test_a_killed_builds_json_temporaries_are_removed_and_nothing_else(tmp_path:
     assert sorted(removed) == sorted([dead_top, dead_phase])
     assert not dead_top.exists() and not dead_phase.exists()
     assert alive.exists() and user.exists() and link.is_symlink()
+
+
+class _Interrupted:
+    """Commands whose render takes a moment and whose training is interrupted (Ctrl-C)."""
+
+    def render(self, cfg: object, out: Path) -> None:
+        import time
+
+        time.sleep(0.02)
+
+    def train(self, cfg: object, out: Path) -> None:
+        raise KeyboardInterrupt
+
+    def evaluate(self, cfg: object, out: Path) -> None:
+        raise AssertionError("not reached")
+
+
+def test_the_timing_ledger_sums_interrupted_runs_and_distrusts_a_damaged_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from types import SimpleNamespace
+
+    from perception.build_timing import NAME, BuildTiming
+    from perception.curriculum import Curriculum, PhaseRun, run_curriculum
+
+    phase = PhaseRun("a", tmp_path / "phases" / "a", None, SimpleNamespace(epochs=1), 10, "k")
+    plan = Curriculum([phase], None, [], 0)
+    for n_run in (1, 2):
+        timing = BuildTiming.load(tmp_path)
+        with pytest.raises(KeyboardInterrupt):
+            run_curriculum(plan, tmp_path, None, _Interrupted(), timing)
+        again = BuildTiming.load(tmp_path).summary()
+        assert again["runs"] == n_run and again["complete"]
+        assert set(again["stage_seconds_all_runs"]) == {"phase a render", "phase a train"}
+        assert again["stage_seconds_all_runs"]["phase a render"] >= 0.02 * n_run
+        assert again["seconds_all_runs"] >= 0.02 * n_run
+    assert [r["status"] for r in BuildTiming.load(tmp_path).runs] == ["interrupted"] * 2
+    # A run killed outright leaves "running": the totals become a lower bound.
+    killed = BuildTiming.load(tmp_path)
+    killed.begin_run()
+    killed.save(tmp_path)
+    later = BuildTiming.load(tmp_path)
+    later.begin_run()
+    assert not later.complete and later.summary()["runs"] == 4
+    # One changed byte: the ledger is not trusted, and the build says so.
+    path = tmp_path / NAME
+    path.write_text(path.read_text().replace('"interrupted"', '"finished"', 1))
+    capsys.readouterr()
+    reset = BuildTiming.load(tmp_path)
+    assert (
+        reset.reset
+        and not reset.runs
+        and "unreadable (checksum mismatch)" in capsys.readouterr().err
+    )
+    reset.begin_run()
+    assert not reset.complete
+    # A link in the ledger's place is not followed.
+    path.unlink()
+    elsewhere = tmp_path / "elsewhere.json"
+    killed.save(tmp_path)
+    (tmp_path / NAME).rename(elsewhere)
+    path.symlink_to(elsewhere)
+    assert BuildTiming.load(tmp_path).reset and "not a regular file" in capsys.readouterr().err
