@@ -20,7 +20,7 @@ RENDEZVOUS_SCVX = SCvxSettings(
     trust_region_max=1e2,
     tol_cost=1e-7,
     tol_step=1e-6,
-    max_iterations=100,
+    max_iterations=200,
     solver="RICCATI",
     fallback_solvers=("QOCO", "CLARABEL", "SCS"),
 )
@@ -31,7 +31,10 @@ independent optimum). The structured interior-point method ``RICCATI``
 (:mod:`planner.riccati_ipm`) first, where the cost comes stage-wise: on the identical
 subproblems it took 0.38 of QOCO's time and 0.20 of Clarabel's, with no failures in 114
 instances (``benchmarks/bench_solvers.py``). QOCO, Clarabel, then SCS take over when it does
-not end ``optimal`` or cannot take the subproblem."""
+not end ``optimal`` or cannot take the subproblem. ``max_iterations = 200``: with the pipeline's
+default envelope (960-state grid, four calibration cells) ``lambda_obs = 3`` settles on the
+certified rule at iteration 102, the slow slide along the keep-out sphere (docs/rendezvous.md);
+with 100 it stopped one step short, feasible but not certified."""
 
 
 @dataclass(frozen=True)
