@@ -187,7 +187,10 @@ def calibration_scores(
     if samples == "one":
         order = np.argsort(group, kind="stable")
         first = np.concatenate([[0], np.cumsum(count)[:-1]])
-        u = np.random.default_rng(np.random.SeedSequence([seed])).uniform(size=states.size)
+        # One uniform per grid state, indexed by the state: a state's pick depends on the seed
+        # and the state only, so calibration cells draw independently of one another and a
+        # state picks the same sample pooled or within its cell.
+        u = np.random.default_rng(np.random.SeedSequence([seed])).uniform(size=lam0.size)[states]
         pick = order[first + np.minimum(np.floor(u * count).astype(np.int64), count - 1)]
         group, norm = group[pick], norm[pick]
     lam = lam0[states][group]

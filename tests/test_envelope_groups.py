@@ -45,6 +45,24 @@ def test_group_scale_covers_every_group() -> None:
     assert both.to_dict()["groups"][1]["n"] == 80
 
 
+def test_one_sample_per_state_is_drawn_per_state_not_per_position() -> None:
+    """With ``samples="one"`` a state's pick depends on the seed and the state alone: the same
+    pooled or within its cell, and two cells with identical sample patterns draw differently
+    (they used to share the draw of their i-th state)."""
+    from envelope.conformal import calibration_scores
+
+    M, k = 60, 8
+    state = np.repeat(np.arange(M), k)
+    norm = np.tile(np.arange(1.0, k + 1.0), M)  # every state holds the samples 1..k in order
+    lam0 = np.ones(M)
+    pooled, _ = calibration_scores(lam0, np.arange(M), state, norm, "scale", "one", 3)
+    a, _ = calibration_scores(lam0, np.arange(30), state, norm, "scale", "one", 3)
+    b, _ = calibration_scores(lam0, np.arange(30, M), state, norm, "scale", "one", 3)
+    assert np.array_equal(np.concatenate([a, b]), pooled)
+    assert not np.array_equal(a, b)
+    assert set(np.unique(pooled)) <= set(np.arange(1.0, k + 1.0))
+
+
 def test_range_sun_cells_and_a_too_small_cell() -> None:
     r = np.array([10.0, 10.0, 17.5, 25.0, 25.0])
     sun = np.radians([30.0, 100.0, 150.0, 59.0, 179.0])

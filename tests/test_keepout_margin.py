@@ -175,7 +175,8 @@ def test_margin_is_monotone_in_the_systematic_terms(short_plan) -> None:
     cfg = ClosedLoopConfig()
     errors = [RadialError(b, v, 0.001) for b, v in ((0.0, 0.2), (0.1, 0.2), (0.2, 0.2), (0.2, 0.4))]
     margins = [
-        keepout_margin(MarginLoop(rz.model, rz.sensor, cfg, e), plan.X, plan.U, 0.01) for e in errors
+        keepout_margin(MarginLoop(rz.model, rz.sensor, cfg, e), plan.X, plan.U, 0.01)
+        for e in errors
     ]
     for lo, hi in zip(margins, margins[1:], strict=False):
         assert np.all(hi >= lo)
