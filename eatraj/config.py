@@ -129,7 +129,8 @@ def build(schema: type[T], values: Mapping[str, Any], prefix: str = "", base: An
         A ``schema`` instance whose values the missing keys take. A nested table is merged
         over its field's default instance the same way: a field declared with another
         instance than its type's defaults (e.g. the pipeline's ``[plan.scvx]``, the
-        rendezvous SCvx settings) keeps that instance's values for the keys a table leaves out.
+        rendezvous SCvx settings) keeps that instance's values for the keys a table leaves out;
+        so does a field of type ``Settings | None`` whose default is an instance.
 
     Raises
     ------
@@ -145,9 +146,11 @@ def build(schema: type[T], values: Mapping[str, Any], prefix: str = "", base: An
         raise ConfigError(f"unknown config key '{prefix}{unknown[0]}' (known keys: {known})")
     clean = {}
     for k, v in values.items():
-        if dataclasses.is_dataclass(hints[k]) and isinstance(v, Mapping):
+        table = _table_type(hints[k])
+        if table is not None and isinstance(v, Mapping):
             default = getattr(base, k) if base is not None else _field_default(fields[k])
-            clean[k] = build(hints[k], v, prefix=f"{prefix}{k}.", base=default)
+            merged = default if isinstance(default, table) else None
+            clean[k] = build(table, v, prefix=f"{prefix}{k}.", base=merged)
         else:
             clean[k] = _check_value(prefix + k, v, hints[k])
     if base is not None:
@@ -158,6 +161,18 @@ def build(schema: type[T], values: Mapping[str, Any], prefix: str = "", base: An
         raise
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{prefix.rstrip('.') or schema.__name__}: {exc}") from exc
+
+
+def _table_type(hint: Any) -> type | None:
+    """The dataclass a TOML table of a field of type ``hint`` builds: ``hint`` itself, or the
+    one dataclass member of a union such as ``Settings | None``; ``None`` otherwise."""
+    if dataclasses.is_dataclass(hint):
+        return hint
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        members = [a for a in typing.get_args(hint) if dataclasses.is_dataclass(a)]
+        if len(members) == 1:
+            return members[0]
+    return None
 
 
 def _field_default(field: dataclasses.Field) -> Any:

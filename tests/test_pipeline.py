@@ -300,3 +300,28 @@ def test_a_partial_table_keeps_the_pipelines_defaults_of_that_table() -> None:
     assert cfg.plan.lambda_obs == PipelineConfig().plan.lambda_obs
     with pytest.raises(ConfigError, match="unknown config key 'plan.scvx.iters'"):
         build(PipelineConfig, {"plan": {"scvx": {"iters": 3}}})
+
+
+@dataclasses.dataclass(frozen=True)
+class _Inner:
+    a: int = 1
+    b: str = "x"
+
+
+@dataclasses.dataclass(frozen=True)
+class _Outer:
+    given: _Inner | None = dataclasses.field(default_factory=lambda: _Inner(a=5, b="y"))
+    empty: _Inner | None = None
+
+
+def test_a_partial_table_for_an_optional_settings_field_merges_over_its_default() -> None:
+    """A field typed ``Settings | None`` whose default is an instance merges a partial table
+    over that instance (not over the type's defaults); a ``None`` default builds the table
+    from the type's defaults; a non-table value is still checked against the union."""
+    from eatraj.config import ConfigError, build
+
+    cfg = build(_Outer, {"given": {"a": 7}, "empty": {"b": "z"}})
+    assert cfg.given == _Inner(a=7, b="y") and cfg.empty == _Inner(a=1, b="z")
+    assert build(_Outer, {"given": None}).given is None
+    with pytest.raises(ConfigError, match="given"):
+        build(_Outer, {"given": 3})
