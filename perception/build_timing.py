@@ -127,7 +127,8 @@ class BuildTiming:
 
     @property
     def complete(self) -> bool:
-        """Whether the totals hold every second of every run (module docstring)."""
+        """Whether the totals hold every second of every run (module docstring); meant after
+        :meth:`begin_run`: the last entry is this run, which is still running."""
         return not self.reset and all(r["status"] != "running" for r in self.runs[:-1])
 
     def summary(self) -> dict[str, Any]:

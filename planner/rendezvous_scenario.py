@@ -34,7 +34,7 @@ instances (``benchmarks/bench_solvers.py``). QOCO, Clarabel, then SCS take over 
 not end ``optimal`` or cannot take the subproblem. ``max_iterations = 200``: with the pipeline's
 default envelope (960-state grid, four calibration cells) ``lambda_obs = 3`` settles on the
 certified rule at iteration 102, the slow slide along the keep-out sphere (docs/rendezvous.md);
-with 100 it stopped one step short, feasible but not certified."""
+with 100 it stopped two iterations short, feasible but not certified."""
 
 
 @dataclass(frozen=True)

@@ -209,4 +209,11 @@ def test_the_timing_ledger_sums_interrupted_runs_and_distrusts_a_damaged_file(
     killed.save(tmp_path)
     (tmp_path / NAME).rename(elsewhere)
     path.symlink_to(elsewhere)
-    assert BuildTiming.load(tmp_path).reset and "not a regular file" in capsys.readouterr().err
+    held = elsewhere.read_bytes()
+    relinked = BuildTiming.load(tmp_path)
+    assert relinked.reset and "not a regular file" in capsys.readouterr().err
+    # Saving replaces the link by a file of its own; the file it pointed to is not touched.
+    relinked.begin_run()
+    relinked.save(tmp_path)
+    assert not path.is_symlink() and path.is_file() and elsewhere.read_bytes() == held
+    assert BuildTiming.load(tmp_path).runs == relinked.runs
