@@ -11,7 +11,8 @@ is merged into every phase's scene and into the evaluation's, so one target reac
 Progress and ETA: every stage (a phase's render, its training, the evaluation) has a cost
 weight (:func:`stage_weights`: rendered rows, ``TRAIN_WEIGHT`` per trained sample and epoch,
 ``EVAL_WEIGHT`` per evaluated sample, in units of one rendered sample); the ETA is the measured
-rate over the weights done so far times the weight left.
+rate over the weights done so far (their seconds over every run of the build, from its time
+ledger, :mod:`perception.build_timing`) times the weight left.
 """
 
 from __future__ import annotations

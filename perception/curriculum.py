@@ -113,26 +113,36 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
 
 
 class Progress:
-    """Build-wide progress: a bar on a terminal, a line per stage with the ETA."""
+    """Build-wide progress: a bar on a terminal, a line per stage with the ETA.
+
+    The rate behind the ETA is the seconds the finished stages took over every run of the build
+    (the ledger's, :mod:`perception.build_timing`) per unit of their weight, so a resumed build,
+    whose finished stages are skipped in no time, does not take them for fast work.
+    """
 
     def __init__(self, stages: list[tuple[str, int, float]]) -> None:
         from tqdm import tqdm
 
         self.total = sum(w for _, _, w in stages)
-        self.done, self.start = 0.0, time.perf_counter()
+        self.done, self.spent, self.start = 0.0, 0.0, time.perf_counter()
         self.bar = tqdm(total=self.total, unit="w", desc="build", disable=not sys.stderr.isatty())
 
-    def step(self, label: str, weight: float) -> None:
+    def step(self, label: str, weight: float, seconds_all_runs: float) -> float:
+        """Count stage ``label`` (``weight``) done, ``seconds_all_runs`` spent on it in every run
+        of the build; print the line and return the ETA in seconds."""
         self.done += weight
+        self.spent += seconds_all_runs
         self.bar.update(weight)
         elapsed = time.perf_counter() - self.start
-        eta = eta_seconds(elapsed, self.done, self.total)
+        eta = eta_seconds(self.spent, self.done, self.total)
         print(
             f"build: {label} done ({100 * self.done / self.total:.0f}% of the work, "
-            f"{elapsed / 60:.1f} min, ETA {eta / 60:.1f} min)",
+            f"{elapsed / 60:.1f} min this run, {self.spent / 60:.1f} min over all runs, "
+            f"ETA {eta / 60:.1f} min)",
             file=sys.stderr,
             flush=True,
         )
+        return eta
 
 
 def final_model(plan: Curriculum, out: Path, target: Any) -> None:
@@ -207,7 +217,7 @@ def run_curriculum(
                 seconds[label] = time.perf_counter() - start
                 timing.add(label, seconds[label])
                 timing.save(out)
-            progress.step(label, weight)
+            progress.step(label, weight, timing.stages[label])
         if plan.evaluation is None:
             final_model(plan, out, target)
         status = "finished"

@@ -217,3 +217,16 @@ def test_the_timing_ledger_sums_interrupted_runs_and_distrusts_a_damaged_file(
     relinked.save(tmp_path)
     assert not path.is_symlink() and path.is_file() and elsewhere.read_bytes() == held
     assert BuildTiming.load(tmp_path).runs == relinked.runs
+
+
+def test_the_eta_of_a_resumed_build_uses_the_seconds_of_earlier_runs(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """A stage finished in an earlier run is skipped in no time now; the ETA still prices the
+    work left at the rate the finished work took (100 s per 10 weight units)."""
+    from perception.curriculum import Progress
+
+    progress = Progress([("render", 0, 10.0), ("train", 0, 30.0)])
+    eta = progress.step("phase a render", 10.0, 100.0)
+    assert eta == pytest.approx(300.0)
+    assert "1.7 min over all runs, ETA 5.0 min" in capsys.readouterr().err
