@@ -30,8 +30,8 @@ from perception.curriculum import (
     check_run_dir,
     check_seeds,
     run_curriculum,
-    write_json,
 )
+from render.manifest import write_json
 from render.outputs import RunWriter
 
 BUILD_FORMAT = "eatraj-build/1"

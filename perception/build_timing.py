@@ -28,7 +28,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from render.manifest import atomic_write
+from render.manifest import write_json
 
 NAME = "timing.json"
 FORMAT = "eatraj-build-timing/1"
@@ -123,7 +123,7 @@ class BuildTiming:
         """Write the ledger to ``out/timing.json`` atomically, with the checksum of its body."""
         body = {"stages": self.stages, "runs": self.runs, "reset": self.reset}
         data = {"format": FORMAT, "body": body, "sha256": _digest(body)}
-        atomic_write(Path(out) / NAME, (json.dumps(data, indent=1, sort_keys=True) + "\n").encode())
+        write_json(Path(out) / NAME, data)
 
     @property
     def complete(self) -> bool:

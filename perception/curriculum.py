@@ -24,7 +24,7 @@ from typing import Any, Protocol
 
 from perception.build import eta_seconds, stage_weights
 from perception.build_timing import BuildTiming
-from render.manifest import TMP_PREFIX, atomic_write, remove_dead_writes
+from render.manifest import TMP_PREFIX, remove_dead_writes, write_json
 
 
 @dataclass(frozen=True)
@@ -91,12 +91,14 @@ def check_seeds(training_seeds: list[int], eval_seeds: list[int]) -> None:
 
 
 _JSON_TEMPORARY = re.compile(r"^\.tmp-(done|build|keypoints|timing)\.json\.(?P<pid>\d+)$")
-"""Temporaries of the build's own JSON files (:func:`write_json`): ``.tmp-<file>.<pid>``."""
+"""Temporaries of the build's own JSON files (:func:`render.manifest.write_json`):
+``.tmp-<file>.<pid>``."""
 
 
 def remove_dead_json_temporaries(out: Path, phases: list[PhaseRun]) -> list[Path]:
     """Remove what a killed build left of its JSON writes in ``out`` and the phase folders
-    (regular files named as :func:`write_json` names them, whose writer is gone); returns them."""
+    (regular files named as :func:`render.manifest.write_json` names them, whose writer is
+    gone); returns them."""
     folders = [Path(out), *(p.dir for p in phases)]
     return [
         path
@@ -104,12 +106,6 @@ def remove_dead_json_temporaries(out: Path, phases: list[PhaseRun]) -> list[Path
         if folder.is_dir()
         for path in remove_dead_writes(folder, TMP_PREFIX, _JSON_TEMPORARY, folders=False)
     ]
-
-
-def write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write ``data`` to ``path`` as JSON, atomically (:func:`render.manifest.atomic_write`)."""
-    text = json.dumps(data, indent=1, sort_keys=True, default=str) + "\n"
-    atomic_write(Path(path), text.encode())
 
 
 class Progress:

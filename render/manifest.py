@@ -182,6 +182,12 @@ def atomic_write(path: Path, data: bytes) -> None:
         raise
 
 
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` to ``path`` as sorted-key JSON, atomically (:func:`atomic_write`)."""
+    text = json.dumps(data, indent=1, sort_keys=True, default=str) + "\n"
+    atomic_write(Path(path), text.encode())
+
+
 def remove_dead_writes(
     out: Path, prefix: str, pattern: re.Pattern[str], folders: bool
 ) -> list[Path]:

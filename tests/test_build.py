@@ -103,8 +103,9 @@ def test_phase_options_round_trip_through_toml_and_the_run_dir_is_checked(tmp_pa
     import tomllib
 
     from eatraj.config import build, to_dict, to_toml
-    from perception.curriculum import check_run_dir, check_seeds, write_json
+    from perception.curriculum import check_run_dir, check_seeds
     from perception.eval_protocol import EvalConfig
+    from render.manifest import write_json
     from render.options import RenderConfig
 
     for cfg in (RenderConfig(root_seed=7, samples_per_state=3), EvalConfig(root_seeds=[5, 6])):
