@@ -8,8 +8,10 @@ first 16 hex digits of the SHA-256 of ``riccati_ipm.py``: a build of other sourc
 loaded, and importing the built module costs no numba import and no JIT start-up (about
 0.4 s per process). Without a matching build (another machine, no C compiler, an edited
 kernel) the JIT kernel runs, compiled once per install and cached by numba. Both target this
-CPU and agree to round-off (bit for bit on the tests' instance; the vectorized sums may group
-differently elsewhere: the default pipeline's plans differ by at most 7e-7 deg).
+CPU and agree to round-off, not always bit for bit: the JIT kernel run from the cache that the
+build filled matches it bit for bit on the tests' instance, a JIT compile with a cold cache
+(inlined differently) to about 3e-8 relative, and on the default pipeline's plans the two differ
+by at most 7e-7 deg.
 """
 
 from __future__ import annotations

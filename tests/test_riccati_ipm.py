@@ -240,7 +240,11 @@ def test_max_range_plans_equal_the_cvxpy_path() -> None:
     assert np.linalg.norm(native.X[:, :3], axis=1).max() <= 26.0 + 1e-9
 
 
-def test_the_ahead_of_time_build_gives_the_jit_kernels_bits() -> None:
+def test_the_ahead_of_time_build_agrees_with_the_jit_kernel_to_round_off() -> None:
+    """Same kernel, compiled twice: equal to round-off, not always bit for bit. A JIT compile
+    with numba's cache cold inlines the callees into ``solve`` and differs from the build by
+    about 3e-8 relative on this instance (the build, and a JIT run from the cache the build
+    filled, agree bit for bit)."""
     solve, kind = riccati.kernel()
     if kind != "ahead-of-time":
         pytest.skip("no ahead-of-time build of this source (setup.sh makes one)")
@@ -248,8 +252,10 @@ def test_the_ahead_of_time_build_gives_the_jit_kernels_bits() -> None:
     built = riccati.solve(d["A"], d["B"], d["x0"], d["Q"], d["q"], d["R"], d["lo"], d["hi"],
                           d["rho"], d["G"], d["g"], True, 2.0, cones(d, True, 1.2))  # fmt: skip
     jit = solve_native(d, True, 2.0, 1.2)
-    for a, b in zip(built, jit, strict=True):
-        np.testing.assert_array_equal(a, b)
+    *values, status, iterations = built
+    assert (status, iterations) == jit[-2:]
+    for a, b in zip(values, jit[:-2], strict=True):  # X, U, S, mu, obj
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9)
 
 
 def test_a_build_of_other_source_is_not_loaded(tmp_path, monkeypatch) -> None:
