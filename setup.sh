@@ -9,7 +9,7 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install --quiet --require-hashes --no-deps -r requirements.lock
 .venv/bin/python -m pip install --quiet --no-deps --no-build-isolation -e .
-# The RICCATI subproblem solver ahead of time (about 10 s); without it plans compile it at first use.
+# The RICCATI subproblem solver ahead of time (about 40 s); without it plans compile it at first use.
 .venv/bin/python -m planner.riccati_build > /dev/null || true
 if ! .venv/bin/python -m pip check > /dev/null; then
   .venv/bin/python -m pip check >&2 || true
