@@ -128,9 +128,10 @@ def _plan(cfg: BuildConfig, out: Path) -> Curriculum:
     ecfg = build(EvalConfig, e_values | {"model": str(out / "model.safetensors")} | workers)
     eval_seeds = list(ecfg.root_seeds)
     if cfg.evaluate:
-        check_seeds(seeds, eval_seeds)
+        check_seeds(seeds, eval_seeds, cfg.selection_seeds)
     rows = len(states_from_grid(ecfg.grid)) * ecfg.samples_per_state * len(eval_seeds)
-    return Curriculum(phases, ecfg if cfg.evaluate else None, eval_seeds, rows)
+    evaluation = ecfg if cfg.evaluate else None
+    return Curriculum(phases, evaluation, eval_seeds, rows, list(cfg.selection_seeds))
 
 
 def handler(args: argparse.Namespace) -> int:

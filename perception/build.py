@@ -57,6 +57,7 @@ class BuildConfig:
     scene: Any = None
     evaluate: bool = True
     eval_options: Any = None
+    selection_seeds: list[int] = field(default_factory=list)
     workers: int = 2
 
     def __post_init__(self) -> None:

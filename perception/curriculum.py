@@ -18,7 +18,7 @@ import json
 import re
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -44,12 +44,14 @@ class PhaseRun:
 @dataclass(frozen=True)
 class Curriculum:
     """The resolved build: its phases, the eval options (``evaluation``:
-    :class:`perception.eval_protocol.EvalConfig`, ``None``: no evaluation), its seeds and rows."""
+    :class:`perception.eval_protocol.EvalConfig`, ``None``: no evaluation), its seeds and rows,
+    and the validation seeds its settings were chosen on (``selection_seeds``)."""
 
     phases: list[PhaseRun]
     evaluation: Any
     eval_seeds: list[int]
     eval_rows: int
+    selection_seeds: list[int] = field(default_factory=list)
 
 
 class Commands(Protocol):
@@ -81,13 +83,16 @@ def check_run_dir(out: Path, digest: str) -> None:
         raise ValueError(f"output directory {out} holds other files; use an empty or new --out")
 
 
-def check_seeds(training_seeds: list[int], eval_seeds: list[int]) -> None:
-    """Refuse an evaluation on a root seed that a training set of the build used."""
-    shared = sorted(set(training_seeds) & set(eval_seeds))
-    if shared:
-        raise ValueError(
-            f"eval root seed {shared[0]} is also a training set's root seed; evaluate on fresh seeds"
-        )
+def check_seeds(
+    training_seeds: list[int], eval_seeds: list[int], selection_seeds: list[int] | None = None
+) -> None:
+    """Refuse an evaluation on a root seed that a training set of the build used or that the
+    build's settings were chosen on (``selection_seeds``)."""
+    for seeds, what in ((training_seeds, "a training set's root seed"),
+                        (selection_seeds or [], "a selection seed (selection_seeds)")):  # fmt: skip
+        shared = sorted(set(seeds) & set(eval_seeds))
+        if shared:
+            raise ValueError(f"eval root seed {shared[0]} is also {what}; evaluate on fresh seeds")
 
 
 _JSON_TEMPORARY = re.compile(r"^\.tmp-(done|build|keypoints|timing)\.json\.(?P<pid>\d+)$")
@@ -142,8 +147,9 @@ class Progress:
 
 
 def final_model(plan: Curriculum, out: Path, target: Any) -> None:
-    """``RUN/model.safetensors``: the last phase's weights, provenance with target and seeds
-    (kept when an earlier run wrote the same provenance)."""
+    """``RUN/model.safetensors``: the last phase's weights, provenance with target and seeds,
+    the build's ``selection_seeds`` added to ``selection_root_seeds`` (kept when an earlier run
+    wrote the same provenance)."""
     from perception.provenance import build_provenance
     from perception.weights import ModelInfo, load_weights, read_info, save_weights
 
@@ -158,7 +164,9 @@ def final_model(plan: Curriculum, out: Path, target: Any) -> None:
         }
         for p in plan.phases
     ]
-    provenance = build_provenance(info.provenance, target, phases, plan.eval_seeds)
+    provenance = build_provenance(
+        info.provenance, target, phases, plan.eval_seeds, plan.selection_seeds
+    )
     path = out / "model.safetensors"
     if path.is_file() and read_info(path).provenance == provenance:
         return  # written by an earlier run (safetensors headers are not byte-stable)

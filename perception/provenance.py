@@ -67,14 +67,22 @@ def training_provenance(
 
 
 def build_provenance(
-    provenance: dict[str, Any], target: Any, phases: list[dict[str, Any]], eval_seeds: list[int]
+    provenance: dict[str, Any],
+    target: Any,
+    phases: list[dict[str, Any]],
+    eval_seeds: list[int],
+    selection_seeds: list[int],
 ) -> dict[str, Any]:
     """A built model's provenance: the last phase's ``provenance`` with the target's content
-    hash (``target``: :class:`render.target.Target`) and ``build``, the ``phases`` (name,
-    seeds, epochs, rows) and the evaluation's root seeds."""
+    hash (``target``: :class:`render.target.Target`), ``build``, the ``phases`` (name, seeds,
+    epochs, rows) and the evaluation's root seeds, and the build's ``selection_seeds`` added to
+    ``selection_root_seeds``."""
     from perception.model_target import TARGET_FIELD
+    from perception.weights import SELECTION_SEEDS
 
+    chosen = sorted(set(provenance.get(SELECTION_SEEDS, [])) | set(selection_seeds))
     return provenance | {
+        SELECTION_SEEDS: chosen,
         TARGET_FIELD: target.sha256,
         "build": {"target": target.name, "phases": phases, "eval_root_seeds": eval_seeds},
     }

@@ -32,7 +32,7 @@ batch_size = 8
 holdout_fraction = 0.2
 """
 TINY = (
-    f'workers = 0\n[scene]\ntarget = "{WING}/single_wing.obj"\n'
+    f'workers = 0\nselection_seeds = [7001]\n[scene]\ntarget = "{WING}/single_wing.obj"\n'
     f'target_keypoints = "{WING}/keypoints.json"\n'
     + PHASE.format(name="a", repo=REPO, seed=301)
     + PHASE.format(name="b", repo=REPO, seed=302)
@@ -72,6 +72,7 @@ def test_build_end_to_end_and_resume(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert info.keypoints == target.keypoint_names
     assert info.provenance[TARGET_FIELD] == target.sha256
     assert sorted(info.training_seeds) == [301, 302]
+    assert info.selection_seeds == [7001]  # the build's selection_seeds, for eval to refuse
     build = info.provenance["build"]
     assert [p["render_root_seed"] for p in build["phases"]] == [301, 302]
     assert build["eval_root_seeds"] and not set(build["eval_root_seeds"]) & {301, 302}
@@ -97,6 +98,12 @@ def test_build_end_to_end_and_resume(tmp_path: Path, capsys: pytest.CaptureFixtu
     config.write_text(TINY.replace("root_seed = 302", "root_seed = 303"))
     assert main(["perception", "build", "--config", str(config), "--out", str(out)]) == 1
     assert "holds another build" in capsys.readouterr().err
+    # An eval seed that the build's settings were chosen on is refused before anything is written.
+    config.write_text(TINY.replace("n_boot = 200", "n_boot = 200\nroot_seeds = [7001]"))
+    fresh = tmp_path / "fresh"
+    assert main(["perception", "build", "--config", str(config), "--out", str(fresh)]) == 1
+    assert "eval root seed 7001 is also a selection seed" in capsys.readouterr().err
+    assert not fresh.exists()
 
 
 def test_phase_options_round_trip_through_toml_and_the_run_dir_is_checked(tmp_path: Path) -> None:
@@ -125,6 +132,8 @@ def test_phase_options_round_trip_through_toml_and_the_run_dir_is_checked(tmp_pa
     check_seeds([301, 302], [9101])
     with pytest.raises(ValueError, match="eval root seed 302"):
         check_seeds([301, 302], [302, 9101])
+    with pytest.raises(ValueError, match="eval root seed 7001 is also a selection seed"):
+        check_seeds([301, 302], [9101, 7001], [7001, 7002])
 
 
 def test_a_killed_builds_json_temporaries_are_removed_and_nothing_else(tmp_path: Path) -> None:
