@@ -1056,6 +1056,11 @@ TARGET_CASES: list[Case] = [
                 "training seed is an eval seed",
                 '[[phases]]\nname = "a"\n[phases.render_options]\nroot_seed = 9101\n',
             ),
+            (
+                "selection seed is an eval seed",
+                'selection_seeds = [9101]\n[[phases]]\nname = "a"\n',
+            ),
+            ("selection seeds not a list", 'selection_seeds = "x"\n[[phases]]\nname = "a"\n'),
             ("target of an unknown format", '[scene]\ntarget = "t.stl"\n[[phases]]\nname = "a"\n'),
         ],
     ),
