@@ -222,15 +222,21 @@ def to_dict(config: Any) -> dict[str, Any]:
     """JSON-ready dictionary of a (possibly nested) config dataclass.
 
     A field with ``metadata={"omit_if_default": True}`` is left out while it has its default
-    (an option added later then leaves the hashes of existing configurations unchanged).
+    (``default``, or what ``default_factory`` makes): an option added later then leaves the
+    hashes of existing configurations unchanged.
     """
+
+    def at_default(f: dataclasses.Field, value: Any) -> bool:
+        if f.default_factory is not dataclasses.MISSING:
+            return value == f.default_factory()
+        return value == f.default
 
     def convert(value: Any) -> Any:
         if dataclasses.is_dataclass(value):
             return {
                 f.name: convert(getattr(value, f.name))
                 for f in dataclasses.fields(value)
-                if not (f.metadata.get("omit_if_default") and getattr(value, f.name) == f.default)
+                if not (f.metadata.get("omit_if_default") and at_default(f, getattr(value, f.name)))
             }
         if isinstance(value, list | tuple):
             return [convert(v) for v in value]

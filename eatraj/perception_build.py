@@ -1,8 +1,9 @@
 """``eatraj perception build``: from a target to a trained, evaluated keypoint sensor in one command.
 
 Resolves and checks a build config's curriculum (:mod:`perception.build`) before anything is
-written (unknown keys, the target, seeds shared by training and evaluation, a ``RUN`` holding
-another build), then runs it (:mod:`perception.curriculum`) with the ``eatraj`` commands:
+written (unknown keys, the target, eval seeds that a training set used or that the settings
+were chosen on, a ``RUN`` holding another build), then runs it (:mod:`perception.curriculum`)
+with the ``eatraj`` commands:
 ``RUN/phases/<name>/data`` (``eatraj render``), ``RUN/phases/<name>/train`` (``eatraj perception
 train`` from the previous phase's weights), ``RUN/model.safetensors`` and ``RUN/eval`` (``eatraj
 perception eval`` on the test protocol); each from a TOML file of its resolved options written
@@ -103,7 +104,7 @@ def _plan(cfg: BuildConfig, out: Path) -> Curriculum:
     from render.grids import states_from_grid
     from render.options import RenderConfig
 
-    phases, prev, targets, seeds = [], None, set(), []
+    phases, prev, targets, seeds, chosen = [], None, set(), [], list(cfg.selection_seeds)
     workers = {"workers": cfg.workers}
     for phase in cfg.phases:
         base = out / "phases" / phase.name
@@ -116,6 +117,7 @@ def _plan(cfg: BuildConfig, out: Path) -> Curriculum:
         tcfg = _options(TrainConfig, phase.train, phase.train_options, data, f"{what} train")
         if phase.init is not None:
             seeds += read_info(phase.init).training_seeds
+            chosen += read_info(phase.init).selection_seeds
         seeds.append(rcfg.root_seed)
         targets.add(rcfg.scene.load_target().sha256)
         rows = len(states_from_grid(rcfg.grid)) * rcfg.samples_per_state
@@ -128,7 +130,7 @@ def _plan(cfg: BuildConfig, out: Path) -> Curriculum:
     ecfg = build(EvalConfig, e_values | {"model": str(out / "model.safetensors")} | workers)
     eval_seeds = list(ecfg.root_seeds)
     if cfg.evaluate:
-        check_seeds(seeds, eval_seeds, cfg.selection_seeds)
+        check_seeds(seeds, eval_seeds, chosen)
     rows = len(states_from_grid(ecfg.grid)) * ecfg.samples_per_state * len(eval_seeds)
     evaluation = ecfg if cfg.evaluate else None
     return Curriculum(phases, evaluation, eval_seeds, rows, list(cfg.selection_seeds))

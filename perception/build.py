@@ -6,7 +6,8 @@ its training set from a render config (``render``: a ``eatraj render`` TOML file
 file, with ``train_options`` merged over it), starting from the weights of phase ``i - 1``
 (phase 1 from ``init``, or from scratch). The build's ``[scene]`` table (the target above all)
 is merged into every phase's scene and into the evaluation's, so one target reaches every set;
-``eval_options`` are ``perception eval`` options.
+``eval_options`` are ``perception eval`` options; ``selection_seeds`` the validation seeds the
+build's settings were chosen on (recorded in the built model, refused as eval seeds).
 
 Progress and ETA: every stage (a phase's render, its training, the evaluation) has a cost
 weight (:func:`stage_weights`: rendered rows, ``TRAIN_WEIGHT`` per trained sample and epoch,
@@ -57,7 +58,7 @@ class BuildConfig:
     scene: Any = None
     evaluate: bool = True
     eval_options: Any = None
-    selection_seeds: list[int] = field(default_factory=list)
+    selection_seeds: list[int] = field(default_factory=list, metadata={"omit_if_default": True})
     workers: int = 2
 
     def __post_init__(self) -> None:
@@ -73,6 +74,9 @@ class BuildConfig:
                 raise ValueError(f"{key} must be a table")
         if self.workers < 0:
             raise ValueError("workers must be non-negative")
+        seeds = self.selection_seeds
+        if any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
+            raise ValueError(f"selection_seeds {seeds}: give distinct non-negative root seeds")
 
 
 def merge(base: dict[str, Any], over: dict[str, Any] | None) -> dict[str, Any]:

@@ -18,7 +18,7 @@ import json
 import re
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -51,7 +51,7 @@ class Curriculum:
     evaluation: Any
     eval_seeds: list[int]
     eval_rows: int
-    selection_seeds: list[int] = field(default_factory=list)
+    selection_seeds: list[int]
 
 
 class Commands(Protocol):
@@ -84,12 +84,12 @@ def check_run_dir(out: Path, digest: str) -> None:
 
 
 def check_seeds(
-    training_seeds: list[int], eval_seeds: list[int], selection_seeds: list[int] | None = None
+    training_seeds: list[int], eval_seeds: list[int], selection_seeds: list[int]
 ) -> None:
     """Refuse an evaluation on a root seed that a training set of the build used or that the
-    build's settings were chosen on (``selection_seeds``)."""
-    for seeds, what in ((training_seeds, "a training set's root seed"),
-                        (selection_seeds or [], "a selection seed (selection_seeds)")):  # fmt: skip
+    settings of the build or of its init model were chosen on (``selection_seeds``)."""
+    uses = {"a training set's root seed": training_seeds, "a selection seed": selection_seeds}
+    for what, seeds in uses.items():
         shared = sorted(set(seeds) & set(eval_seeds))
         if shared:
             raise ValueError(f"eval root seed {shared[0]} is also {what}; evaluate on fresh seeds")

@@ -3,8 +3,9 @@
 A trained model records its dataset, the root seeds of every render set its training used
 (``dataset_root_seeds``, with those of the model it started from) and of the validation sets it
 or its sensor settings were chosen on (``selection_root_seeds``), the options and the command
-(:func:`training_provenance`); a built model adds the target's content hash and the seeds of
-every curriculum phase and of its evaluation (:func:`build_provenance`). ``perception eval``
+(:func:`training_provenance`); a built model adds the target's content hash, the seeds of
+every curriculum phase and of its evaluation, and the build's ``selection_seeds`` to
+``selection_root_seeds`` (:func:`build_provenance`). ``perception eval``
 refuses test seeds found there (:func:`perception.eval_protocol.check_eval_seeds`).
 """
 

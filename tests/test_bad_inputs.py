@@ -1061,6 +1061,12 @@ TARGET_CASES: list[Case] = [
                 'selection_seeds = [9101]\n[[phases]]\nname = "a"\n',
             ),
             ("selection seeds not a list", 'selection_seeds = "x"\n[[phases]]\nname = "a"\n'),
+            ("negative selection seed", 'selection_seeds = [-1]\n[[phases]]\nname = "a"\n'),
+            (
+                "eval seed the init model was selected on",
+                f'[[phases]]\nname = "a"\ninit = "{REPO}/data/models/keypoint_cnn.safetensors"\n'
+                "[eval_options]\nroot_seeds = [7001]\n",
+            ),
             ("target of an unknown format", '[scene]\ntarget = "t.stl"\n[[phases]]\nname = "a"\n'),
         ],
     ),

@@ -73,6 +73,10 @@ def test_build_end_to_end_and_resume(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert info.provenance[TARGET_FIELD] == target.sha256
     assert sorted(info.training_seeds) == [301, 302]
     assert info.selection_seeds == [7001]  # the build's selection_seeds, for eval to refuse
+    refused = tmp_path / "refused"
+    argv = ["perception", "eval", "--model", str(out / "model.safetensors"), "--seed", "7001"]
+    assert main([*argv, "--out", str(refused)]) == 1
+    assert "7001" in capsys.readouterr().err and not refused.exists()
     build = info.provenance["build"]
     assert [p["render_root_seed"] for p in build["phases"]] == [301, 302]
     assert build["eval_root_seeds"] and not set(build["eval_root_seeds"]) & {301, 302}
@@ -129,9 +133,9 @@ def test_phase_options_round_trip_through_toml_and_the_run_dir_is_checked(tmp_pa
     check_run_dir(run, "abc")
     with pytest.raises(ValueError, match="holds another build"):
         check_run_dir(run, "def")
-    check_seeds([301, 302], [9101])
+    check_seeds([301, 302], [9101], [7001])
     with pytest.raises(ValueError, match="eval root seed 302"):
-        check_seeds([301, 302], [302, 9101])
+        check_seeds([301, 302], [302, 9101], [])
     with pytest.raises(ValueError, match="eval root seed 7001 is also a selection seed"):
         check_seeds([301, 302], [9101, 7001], [7001, 7002])
 
@@ -183,7 +187,7 @@ def test_the_timing_ledger_sums_interrupted_runs_and_distrusts_a_damaged_file(
     from perception.curriculum import Curriculum, PhaseRun, run_curriculum
 
     phase = PhaseRun("a", tmp_path / "phases" / "a", None, SimpleNamespace(epochs=1), 10, "k")
-    plan = Curriculum([phase], None, [], 0)
+    plan = Curriculum([phase], None, [], 0, [])
     for n_run in (1, 2):
         timing = BuildTiming.load(tmp_path)
         with pytest.raises(KeyboardInterrupt):
@@ -240,3 +244,16 @@ def test_the_eta_of_a_resumed_build_uses_the_seconds_of_earlier_runs(
     eta = progress.step("phase a render", 10.0, 100.0)
     assert eta == pytest.approx(300.0)
     assert "1.7 min over all runs, ETA 5.0 min" in capsys.readouterr().err
+
+
+def test_a_built_models_selection_seeds_join_those_it_inherited() -> None:
+    from types import SimpleNamespace
+
+    from perception.provenance import build_provenance
+
+    last_phase = {"selection_root_seeds": [7004, 7001], "dataset_root_seeds": [301]}
+    target = SimpleNamespace(sha256="ab", name="t")
+    built = build_provenance(last_phase, target, [], [9101], [7002, 7001])
+    assert built["selection_root_seeds"] == [7001, 7002, 7004]
+    assert built["dataset_root_seeds"] == [301] and built["build"]["eval_root_seeds"] == [9101]
+    assert last_phase["selection_root_seeds"] == [7004, 7001]  # the input is not modified
