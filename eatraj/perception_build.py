@@ -116,8 +116,9 @@ def _plan(cfg: BuildConfig, out: Path) -> Curriculum:
         data = {"data": str(base / "data"), "init": None if init is None else str(init)}
         tcfg = _options(TrainConfig, phase.train, phase.train_options, data, f"{what} train")
         if phase.init is not None:
-            seeds += read_info(phase.init).training_seeds
-            chosen += read_info(phase.init).selection_seeds
+            init_info = read_info(phase.init)
+            seeds += init_info.training_seeds
+            chosen += init_info.selection_seeds
         seeds.append(rcfg.root_seed)
         targets.add(rcfg.scene.load_target().sha256)
         rows = len(states_from_grid(rcfg.grid)) * rcfg.samples_per_state
