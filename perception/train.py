@@ -18,8 +18,10 @@ Determinism: the held-out split, the batch order and the augmentations of epoch 
 generators seeded by ``SeedSequence([seed, e])``; with ``torch.use_deterministic_algorithms`` and
 a fixed thread count, a run (and a resumed run) gives the same weights for the same seed.
 
-Init (``config.init``): the weights of a model of the same keypoints, or of a model of another
-target with as many keypoints (its heatmaps then learn the new target's keypoints, in order).
+Init (``config.init``): the weights of a model of the same keypoints, of a model of another
+target with as many keypoints (its heatmaps then learn the new target's keypoints, in order), or
+of a model whose keypoints are some of the dataset's (its heads copied by keypoint name, the new
+keypoints' rows freshly initialized: :mod:`perception.head_transfer`).
 
 Device: the CPU, or the GPU when torch finds one (:func:`training_device`); checkpoints and the
 returned network are on the CPU either way.
@@ -49,6 +51,7 @@ from tqdm import tqdm
 
 from perception.augment import augment_batch
 from perception.dataset import KeypointData
+from perception.head_transfer import transfer_weights
 from perception.model_target import model_target_sha256
 from perception.network import ARCHITECTURE, KeypointNet, pixels_to_cells
 from perception.options import TrainConfig
@@ -321,12 +324,15 @@ def train(
         log.info("resuming after epoch %d from %s", start, ckpt)
     elif config.init is not None:
         init_net, info = load_weights(config.init)
+        init_names, names = tuple(info.keypoints), tuple(data.keypoint_names)
         other_target = model_target_sha256(info) != data.target_sha256
-        if tuple(info.keypoints) != tuple(data.keypoint_names) and not (
-            other_target and len(info.keypoints) == len(data.keypoint_names)
-        ):
+        if len(init_names) < len(names) and set(init_names) <= set(names):
+            transfer_weights(init_net, init_names, net.cpu(), names)
+            net.to(device, memory_format=torch.channels_last)
+        elif init_names == names or (other_target and len(init_names) == len(names)):
+            net.load_state_dict(init_net.state_dict())
+        else:
             raise ValueError(f"init model {config.init} has other keypoints than the dataset")
-        net.load_state_dict(init_net.state_dict())
         log.info("starting from the weights of %s", config.init)
     out.mkdir(parents=True, exist_ok=True)  # after every input check: a refused run writes nothing
     k = len(data.keypoint_names)
