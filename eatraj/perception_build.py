@@ -25,6 +25,7 @@ from eatraj.job_options import add_command, resolve_job
 from perception.build import BuildConfig, merge, with_scene
 from perception.build_timing import BuildTiming
 from perception.curriculum import (
+    BUILD_RECORD,
     Curriculum,
     PhaseRun,
     build_summary,
@@ -32,6 +33,7 @@ from perception.curriculum import (
     check_seeds,
     run_curriculum,
 )
+from render.checked_records import write_checked_json
 from render.manifest import write_json
 from render.outputs import RunWriter
 
@@ -147,7 +149,7 @@ def handler(args: argparse.Namespace) -> int:
     target = plan.phases[0].render.scene.load_target()
     out.mkdir(parents=True, exist_ok=True)
     record = {"format": BUILD_FORMAT, "config_hash": digest, "config": to_dict(cfg)}
-    write_json(out / "build.json", record)
+    write_checked_json(out / BUILD_RECORD, record)
     write_json(out / "keypoints.json", target.keypoints_json())
     timing = BuildTiming.load(out)
     seconds, total = run_curriculum(plan, out, target, _Commands(), timing)

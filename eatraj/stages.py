@@ -2,14 +2,16 @@
 
 A stage writes into ``out/<name>/`` and, when it completes, records ``out/<name>/stage.json``
 with its *key* (the hash of its own configuration chained with the keys of the stages before
-it), its summary and its outputs with their SHA-256 (:mod:`eatraj.stage_outputs`). On a later
-run a stage whose ``stage.json`` holds the same key and whose recorded outputs are intact is
-skipped (its recorded summary is reused), so re-running an unchanged chain takes seconds and a
-changed setting reruns that stage and every stage after it. A damaged or missing output reruns
-the stage and those after it, with one log line saying so. ``from_stage`` forces a rerun from a
-named stage on. After a rerun, the files the previous run recorded and this one did not write
-are removed; no other file in the stage's directory is touched, and a stage directory that is
-a symbolic link is refused.
+it), its summary and its outputs with their SHA-256 (:mod:`eatraj.stage_outputs`), and the
+SHA-256 of that record (:mod:`render.checked_records`). On a later run a stage whose
+``stage.json`` is intact, holds the same key and whose recorded outputs are intact is skipped
+(its recorded summary is reused), so re-running an unchanged chain takes seconds and a changed
+setting reruns that stage and every stage after it. A damaged or missing output, or a
+``stage.json`` that cannot be trusted (damaged, a link, or without its checksum: written before
+records carried one), reruns the stage and those after it, with one log line naming the file.
+``from_stage`` forces a rerun from a named stage on. After a rerun, the files the previous run
+recorded (in an intact ``stage.json``) and this one did not write are removed; no other file in
+the stage's directory is touched, and a stage directory that is a symbolic link is refused.
 
 A failure inside a stage is re-raised as :class:`StageError` naming the stage; the outputs of
 the stages before it are untouched.
@@ -20,8 +22,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -30,6 +30,7 @@ from typing import Any
 
 from eatraj import stage_outputs
 from eatraj.config import config_hash
+from render.checked_records import read_checked_json, write_checked_json
 from render.outputs import dumps_json
 
 MARKER = "stage.json"
@@ -65,18 +66,34 @@ def _chain_key(previous: str, config: Any) -> str:
     return hashlib.sha256(f"{previous}:{config_hash(config)}".encode()).hexdigest()
 
 
-def _read_marker(stage_dir: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads((stage_dir / MARKER).read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
+def read_marker(stage_dir: Path) -> dict[str, Any]:
+    """The record ``stage_dir/stage.json`` of the stage's last completed run, its checksum
+    verified (:func:`render.checked_records.read_checked_json`).
+
+    Raises
+    ------
+    ValueError
+        The file is missing, a symbolic link, malformed, without its checksum or damaged (one
+        line naming it).
+    OSError
+        The file cannot be read.
+    """
+    return read_checked_json(stage_dir / MARKER)
+
+
+def _trusted_marker(stage_dir: Path, name: str, may_skip: bool) -> dict[str, Any] | None:
+    """The verified record of stage ``name``; ``None`` when there is none or it cannot be
+    trusted, with one warning naming the file when the stage could have been skipped
+    (``may_skip``; a stage that reruns anyway needs none)."""
+    path = stage_dir / MARKER
+    if not path.exists() and not path.is_symlink():
         return None
-
-
-def _write_marker(stage_dir: Path, record: dict[str, Any]) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{MARKER}.", dir=stage_dir)
-    with os.fdopen(fd, "w") as fh:
-        fh.write(dumps_json(record))
-    os.replace(tmp, stage_dir / MARKER)
+    try:
+        return read_marker(stage_dir)
+    except (ValueError, OSError) as exc:
+        if may_skip:
+            log.warning("stage %s: %s; rerunning %s and the stages after it", name, exc, name)
+        return None
 
 
 def _reusable(stage_dir: Path, marker: dict[str, Any] | None, key: str, name: str) -> bool:
@@ -118,7 +135,7 @@ def _run_stage(
         stage_dir, {rel: digest for rel, digest in previous.items() if rel not in outputs}
     )
     record = {"key": key, "seconds": seconds, "summary": summary, "outputs": outputs}
-    _write_marker(stage_dir, record)
+    write_checked_json(stage_dir / MARKER, record)
     return record
 
 
@@ -146,7 +163,7 @@ def run_chain(
     for i, stage in enumerate(stages):
         key = _chain_key(key, stage.config)
         stage_dir = Path(out) / stage.name
-        marker = _read_marker(stage_dir)
+        marker = _trusted_marker(stage_dir, stage.name, i < forced)
         if i < forced and _reusable(stage_dir, marker, key, stage.name):
             records[stage.name] = {**marker, "skipped": True}
             summaries[stage.name] = marker["summary"]

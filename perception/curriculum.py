@@ -9,7 +9,12 @@ this module orders the stages, skips finished phases and reports progress.
 
 Resume: a finished phase leaves ``done.json`` with its key (the hash of its resolved options)
 and is skipped when the key matches; ``RUN/build.json`` holds the build's hash, and a ``RUN``
-holding another build or unrelated files is refused (:func:`check_run_dir`).
+holding another build or unrelated files is refused (:func:`check_run_dir`). Both records carry
+the SHA-256 of their content (:mod:`render.checked_records`), checked when they are read: a
+``done.json`` that is damaged or a link is a warning and the phase runs again (its render
+resumes by shard, its training by epoch); a ``build.json`` that is damaged or a link is refused,
+since the build it records is unknown. One written before records carried a checksum counts
+only when it holds this build's hash or the phase's key itself (:func:`_recorded_hash`).
 """
 
 from __future__ import annotations
@@ -24,7 +29,13 @@ from typing import Any, Protocol
 
 from perception.build import eta_seconds, stage_weights
 from perception.build_timing import BuildTiming
-from render.manifest import TMP_PREFIX, remove_dead_writes, write_json
+from render.checked_records import UncheckedRecord, read_checked_json, write_checked_json
+from render.manifest import TMP_PREFIX, remove_dead_writes
+
+BUILD_RECORD = "build.json"
+"""The build's record in ``RUN``: its format, config hash and options, with a checksum."""
+DONE = "done.json"
+"""A finished phase's record in its directory: its key and name, with a checksum."""
 
 
 @dataclass(frozen=True)
@@ -64,16 +75,43 @@ class Commands(Protocol):
     def evaluate(self, cfg: Any, out: Path) -> None: ...
 
 
+def _recorded_hash(path: Path, field: str) -> Any:
+    """The ``field`` of the record ``path``, its checksum verified. Of a record without one
+    (written before records carried it) as it stands: it is only compared with a hash this
+    build computes, which a damaged value cannot match.
+
+    Raises
+    ------
+    ValueError
+        The file is missing, a link, malformed or damaged (one line naming it).
+    OSError
+        The file cannot be read.
+    """
+    try:
+        return read_checked_json(path).get(field)
+    except UncheckedRecord as exc:
+        return exc.record.get(field)
+
+
 def check_run_dir(out: Path, digest: str) -> None:
-    """Refuse a run directory that holds another build (``digest``: this build's hash) or
-    unrelated files."""
+    """Refuse a run directory that holds another build (``digest``: this build's hash), a
+    ``build.json`` that is damaged or a link, or unrelated files.
+
+    Raises
+    ------
+    ValueError
+        One line naming the directory or the file.
+    """
     if not out.exists():
         return
     if not out.is_dir():
         raise ValueError(f"--out {out} is not a directory")
-    record = out / "build.json"
-    if record.is_file():
-        held = json.loads(record.read_text()).get("config_hash")
+    record = out / BUILD_RECORD
+    if record.is_file() or record.is_symlink():
+        try:
+            held = _recorded_hash(record, "config_hash")
+        except (ValueError, OSError) as exc:
+            raise ValueError(f"{exc}; the build it records is unknown: use another --out") from exc
         if held != digest:
             raise ValueError(
                 f"output directory {out} holds another build (config hash {str(held)[:12]}, this "
@@ -96,13 +134,13 @@ def check_seeds(
 
 
 _JSON_TEMPORARY = re.compile(r"^\.tmp-(done|build|keypoints|timing)\.json\.(?P<pid>\d+)$")
-"""Temporaries of the build's own JSON files (:func:`render.manifest.write_json`):
-``.tmp-<file>.<pid>``."""
+"""Temporaries of the build's own JSON files (:func:`render.manifest.atomic_write`, which
+``write_json`` and ``write_checked_json`` use): ``.tmp-<file>.<pid>``."""
 
 
 def remove_dead_json_temporaries(out: Path, phases: list[PhaseRun]) -> list[Path]:
     """Remove what a killed build left of its JSON writes in ``out`` and the phase folders
-    (regular files named as :func:`render.manifest.write_json` names them, whose writer is
+    (regular files named as :func:`render.manifest.atomic_write` names them, whose writer is
     gone); returns them."""
     folders = [Path(out), *(p.dir for p in phases)]
     return [
@@ -175,17 +213,33 @@ def final_model(plan: Curriculum, out: Path, target: Any) -> None:
     )
 
 
-def _phase_stage(phase: PhaseRun, kind: str, commands: Commands) -> None:
-    """Render or train one phase (skipped when its ``done.json`` matches)."""
-    done = phase.dir / "done.json"
-    if done.is_file() and json.loads(done.read_text()).get("hash") == phase.key:
+def _phase_done(phase: PhaseRun) -> bool:
+    """Whether the phase finished: its ``done.json`` holds its key (:func:`_recorded_hash`).
+    One that is damaged or a link is one warning naming it."""
+    done = phase.dir / DONE
+    if not done.exists() and not done.is_symlink():
+        return False
+    try:
+        return _recorded_hash(done, "hash") == phase.key
+    except (ValueError, OSError) as exc:
+        print(
+            f"warning: {exc}; phase {phase.name} runs again (its render resumes by shard, its "
+            "training by epoch)",
+            file=sys.stderr,
+        )
+        return False
+
+
+def _phase_stage(phase: PhaseRun, kind: str, commands: Commands, done: bool) -> None:
+    """Render or train one phase (skipped when it is ``done``, :func:`_phase_done`)."""
+    if done:
         return
     phase.dir.mkdir(parents=True, exist_ok=True)
     if kind == "render":
         commands.render(phase.render, phase.dir)
         return
     commands.train(phase.train, phase.dir)
-    write_json(done, {"hash": phase.key, "phase": phase.name})
+    write_checked_json(phase.dir / DONE, {"hash": phase.key, "phase": phase.name})
 
 
 def run_curriculum(
@@ -203,6 +257,7 @@ def run_curriculum(
         plan.eval_rows if plan.evaluation is not None else 0,
     )
     remove_dead_json_temporaries(out, phases)
+    done = [_phase_done(p) for p in phases]
     progress, seconds = Progress(stages), {}
     timing.begin_run()
     timing.save(out)
@@ -216,7 +271,7 @@ def run_curriculum(
                     final_model(plan, out, target)
                     commands.evaluate(plan.evaluation, out)
                 else:
-                    _phase_stage(phases[i], kind, commands)
+                    _phase_stage(phases[i], kind, commands, done[i])
             finally:
                 seconds[label] = time.perf_counter() - start
                 timing.add(label, seconds[label])
@@ -245,7 +300,9 @@ def build_summary(
     dictionary), the target, the phases, the seconds of each stage this run (``seconds``) and
     in all (``total``), the same summed over every run of the build (``timing``, under
     ``"timing"``), and the eval headline (well and poorly lit, targets, eval set) of
-    ``RUN/eval/summary.json`` when the build evaluates."""
+    ``RUN/eval/summary.json`` when the build evaluates. That file carries no checksum to verify
+    (``perception eval`` writes it through :class:`render.outputs.RunWriter`, which records
+    none); this run's eval stage has just written it."""
     evaluation = None
     if plan.evaluation is not None and (out / "eval" / "summary.json").is_file():
         summary = json.loads((out / "eval" / "summary.json").read_text())

@@ -27,12 +27,18 @@ Device: the CPU, or the GPU when torch finds one (:func:`training_device`); chec
 returned network are on the CPU either way.
 
 Checkpoints: after every epoch ``checkpoint.safetensors`` (network, Adam moments, epoch, history,
-config hash) is written atomically in the output directory; running again with the same
-configuration resumes after the last complete epoch, a different configuration is refused.
+config hash) is written atomically in the output directory with the SHA-256 of its content
+(:func:`checkpoint_sha256`, in its metadata); running again with the same configuration resumes
+after the last complete epoch, a different configuration is refused, and a checkpoint whose
+content does not match its checksum (or that is truncated) is refused and left in place. One
+without a checksum (written before checkpoints carried one) is resumed from with a warning, its
+structure, shapes and configuration still checked: refused, it would make every earlier run,
+and every finished phase of an earlier build, train again from scratch.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -61,6 +67,8 @@ from perception.weights import load_weights
 log = logging.getLogger(__name__)
 
 CHECKPOINT = "checkpoint.safetensors"
+CHECKSUM = "sha256"
+"""The checkpoint metadata key of :func:`checkpoint_sha256`."""
 
 
 def _generator(seed: int, *stream: int) -> torch.Generator:
@@ -175,6 +183,17 @@ def predict(
     return np.concatenate(uvs), np.concatenate(confs)
 
 
+def checkpoint_sha256(tensors: dict[str, Tensor], meta: dict[str, str]) -> str:
+    """SHA-256 of a checkpoint's content: its metadata ``meta`` (sorted-key JSON) and then, by
+    sorted name, each tensor's name, dtype and shape (JSON) and its raw bytes."""
+    digest = hashlib.sha256(json.dumps(meta, sort_keys=True).encode())
+    for name in sorted(tensors):
+        tensor = tensors[name].detach().cpu().contiguous()
+        digest.update(json.dumps([name, str(tensor.dtype), list(tensor.shape)]).encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy())
+    return digest.hexdigest()
+
+
 def _save_checkpoint(
     path: Path,
     net: KeypointNet,
@@ -198,6 +217,7 @@ def _save_checkpoint(
         "steps": json.dumps(steps),
         "architecture": ARCHITECTURE,
     }
+    meta[CHECKSUM] = checkpoint_sha256(tensors, meta)
     tmp = path.with_name(path.name + ".tmp")
     save_file(tensors, str(tmp), metadata=meta)
     tmp.replace(path)
@@ -208,11 +228,14 @@ def _load_checkpoint(
 ) -> tuple[int, list[dict[str, Any]]]:
     """Restore ``net`` and ``opt`` from a checkpoint; returns ``(epoch, history)``.
 
+    A checkpoint without a checksum (written before checkpoints carried one) is used with a
+    warning (module docstring).
+
     Raises
     ------
     ValueError
-        The checkpoint belongs to another configuration, or it is truncated or damaged (one
-        line naming it; the run directory is left as it is).
+        The checkpoint belongs to another configuration, or it is truncated, damaged or does
+        not match its checksum (one line naming it; the run directory is left as it is).
     """
     damaged = ValueError(
         f"checkpoint {path} is damaged or truncated; remove it to restart the training "
@@ -221,14 +244,22 @@ def _load_checkpoint(
     try:
         with safe_open(str(path), framework="pt") as fh:
             meta = fh.metadata() or {}
-            same_run = meta.get("config_hash") == config_digest
-            tensors = {k: fh.get_tensor(k) for k in fh.keys()} if same_run else {}
+            tensors = {k: fh.get_tensor(k) for k in fh.keys()}
     except (SafetensorError, OSError) as exc:
         raise damaged from exc
-    if not same_run:
+    recorded = meta.pop(CHECKSUM, None)
+    if recorded is not None and recorded != checkpoint_sha256(tensors, meta):
+        raise damaged
+    if meta.get("config_hash") != config_digest:
         raise ValueError(
             f"{path.parent} holds a training run with a different configuration or dataset; "
             "use another --out directory"
+        )
+    if recorded is None:
+        log.warning(
+            "checkpoint %s carries no checksum (written before checkpoints carried one); "
+            "resuming from it unverified",
+            path,
         )
     try:
         net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})

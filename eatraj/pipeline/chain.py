@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import json
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +17,7 @@ from eatraj.config import to_dict
 from eatraj.pipeline.context import Context
 from eatraj.pipeline_config import PipelineConfig
 from eatraj.stages import Stage, check_stage_dirs, run_chain
+from render.checked_records import checked_json, read_checked_json
 from render.manifest import directory_lock
 from render.outputs import RunWriter
 from report.pipeline import headline
@@ -42,8 +42,10 @@ REPORT_FILES = {"markdown": "report/report.md", "html": "report/report.html"}
 
 
 def check_summary(out: Path) -> None:
-    """Refuse an ``out`` whose ``summary.json`` this program's pipeline did not write (another
-    command's, a link, unreadable): a run removes its previous summary when it starts.
+    """Refuse an ``out`` whose ``summary.json`` this program's pipeline did not write: another
+    command's, a link, unreadable, damaged, or without its checksum (written before pipeline
+    summaries carried one, :mod:`render.checked_records`), since a run removes its previous
+    summary when it starts.
 
     Raises
     ------
@@ -53,16 +55,15 @@ def check_summary(out: Path) -> None:
     path = Path(out) / SUMMARY
     if not path.exists() and not path.is_symlink():
         return
-    data = None
-    if path.is_file() and not path.is_symlink():
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, ValueError):
-            data = None
-    if not (isinstance(data, dict) and data.get("report") == REPORT_FILES):
+    try:
+        own = read_checked_json(path).get("report") == REPORT_FILES
+    except (OSError, ValueError):
+        own = False
+    if not own:
         raise ValueError(
             f"--out {out}: {SUMMARY} there is not a pipeline run's summary (another command's "
-            "output, a link or a damaged file); move it or choose another --out"
+            "output, a link, a damaged file or one written before summaries carried a "
+            "checksum); move it or choose another --out"
         )
 
 
@@ -103,7 +104,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, from_stage: str | None = None) 
         records = run_chain(stages, out, from_stage)
         summary = _summary(cfg, records)
         with RunWriter(out) as writer:
-            writer.write_json(SUMMARY, summary)
+            writer.write_text(SUMMARY, checked_json(summary))
     return summary
 
 

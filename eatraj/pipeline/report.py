@@ -2,25 +2,23 @@
 
 The content (headline numbers, verdict, tables, figures) is :mod:`report.pipeline`; this stage
 only hands it the run directory, the earlier stages' summaries and wall seconds (their
-:data:`eatraj.stages.MARKER` records) and the ``[report]`` options.
+:data:`eatraj.stages.MARKER` records, checksums verified: :func:`eatraj.stages.read_marker`)
+and the ``[report]`` options.
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 from eatraj.pipeline.context import Context
-from eatraj.stages import MARKER, Stage
+from eatraj.stages import Stage, read_marker
 from render.outputs import RunWriter
 from report.pipeline import write_report
 
 
 def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, Any]:
-    seconds = [
-        (name, json.loads((ctx.out / name / MARKER).read_text())["seconds"]) for name in results
-    ]
+    seconds = [(name, read_marker(ctx.out / name)["seconds"]) for name in results]
     with RunWriter(stage_dir) as run:
         return write_report(ctx.out, run, results, ctx.scenario, ctx.cfg.report.dpi, seconds)
 

@@ -1,0 +1,90 @@
+"""JSON records that carry the SHA-256 of their content: written atomically, read back verified.
+
+A record is a JSON object written as standard JSON (:func:`render.outputs.dumps_json`: NaN and
+infinities become ``null``, numpy values plain numbers) with one key added, ``record_sha256``:
+the SHA-256 of the canonical JSON (sorted keys, no spaces) of the rest of the object. The other
+keys are left as they are, so a reader that ignores the checksum reads the record as before.
+:func:`read_checked_json` returns the record without that key only when the file is a regular
+file (not a symbolic link) holding a JSON object whose content matches it; otherwise it raises
+``ValueError`` naming the file and what is wrong, :class:`UncheckedRecord` for a record without
+the key (one written before records carried it).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from render.manifest import atomic_write
+from render.outputs import dumps_json
+
+CHECKSUM = "record_sha256"
+"""The key of a record's checksum."""
+
+
+class UncheckedRecord(ValueError):
+    """A JSON object without :data:`CHECKSUM` (written before records carried one).
+
+    Attributes
+    ----------
+    record
+        The object as parsed, unverified.
+    """
+
+    def __init__(self, message: str, record: dict[str, Any]) -> None:
+        super().__init__(message)
+        self.record = record
+
+
+def _digest(body: Mapping[str, Any]) -> str:
+    text = json.dumps(body, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def checked_json(data: Mapping[str, Any]) -> str:
+    """The text of the record ``data`` with its checksum (module docstring)."""
+    body = json.loads(dumps_json(dict(data)))
+    return dumps_json({**body, CHECKSUM: _digest(body)})
+
+
+def write_checked_json(path: Path, data: Mapping[str, Any]) -> None:
+    """Write the record ``data`` with its checksum to ``path`` atomically
+    (:func:`render.manifest.atomic_write`)."""
+    atomic_write(Path(path), checked_json(data).encode())
+
+
+def read_checked_json(path: Path) -> dict[str, Any]:
+    """The record in ``path`` without its checksum, verified (module docstring).
+
+    Raises
+    ------
+    UncheckedRecord
+        The file holds a JSON object without a checksum.
+    ValueError
+        The file is missing, a symbolic link or not a regular file, not a JSON object, or its
+        content does not match its checksum (one line naming the file).
+    OSError
+        The file cannot be read.
+    """
+    path = Path(path)
+    if path.is_symlink():
+        raise ValueError(f"{path} is a symbolic link")
+    if not path.is_file():
+        raise ValueError(f"{path} is missing or not a regular file")
+    try:
+        data = json.loads(path.read_bytes())
+    except ValueError as exc:  # not UTF-8, or not JSON
+        raise ValueError(f"{path} is not valid JSON ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} is not a JSON object")
+    recorded = data.pop(CHECKSUM, None)
+    if recorded is None:
+        raise UncheckedRecord(
+            f"{path} carries no {CHECKSUM} (written before records carried a checksum)", data
+        )
+    if recorded != _digest(data):
+        raise ValueError(f"{path} is damaged (its content does not match its {CHECKSUM})")
+    return data
