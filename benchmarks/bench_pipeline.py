@@ -10,13 +10,15 @@ rates, then runs it again unchanged and prints the re-run time. Measures only; a
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 from eatraj.cli import main
+from eatraj.pipeline.chain import SUMMARY
+from eatraj.stages import read_marker
+from render.checked_records import read_checked_json
 
 
 def _run(args: list[str]) -> float:
@@ -34,9 +36,10 @@ def bench(config: Path | None, workers: int | None, out: Path) -> None:
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         sys.exit(f"bench_pipeline: --out {out} is not a new or empty directory (nothing removed)")
     fresh = _run(args)
-    summary = json.loads((out / "summary.json").read_text())
-    measure = json.loads((out / "measure" / "stage.json").read_text())["summary"]
-    evaluate = json.loads((out / "evaluate" / "stage.json").read_text())["summary"]
+    # Records this run has just written: their checksums are verified.
+    summary = read_checked_json(out / SUMMARY)
+    measure = read_marker(out / "measure")["summary"]
+    evaluate = read_marker(out / "evaluate")["summary"]
     rerun = _run(args)
     print(f"\n{'stage':<10} {'wall s':>8}")
     for name, stage in summary["stages"].items():

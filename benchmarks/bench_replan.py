@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -27,6 +26,7 @@ import numpy as np
 
 from eatraj.pipeline.plan import sensor_error_of
 from eatraj.pipeline_config import PipelineConfig
+from eatraj.stages import read_marker
 from envelope.envelope_file import load_envelope
 from planner.closed_loop import EnvelopeMeasure, Flight, fly, replan_cost
 from planner.cw import ClohessyWiltshire
@@ -117,7 +117,8 @@ def main() -> None:
     p.add_argument("--test-seed", type=int, default=12)
     args = p.parse_args()
     cfg = PipelineConfig()
-    plan_summary = json.loads((args.run / "plan" / "stage.json").read_text())["summary"]
+    # A run directory of an earlier version (stage.json without a checksum) is read as it is.
+    plan_summary = read_marker(args.run / "plan", accept_unchecked=True)["summary"]
     scenario = dataclasses.replace(cfg.scenario, keepout_delta=plan_summary.get("keepout_delta"))
     env = load_envelope(args.run / "envelope" / "envelope.json", state_dim=6)
     every = read_trajectories(args.run / "plan" / "trajectories.parquet")
@@ -127,7 +128,7 @@ def main() -> None:
     loop = cfg.evaluate.loop
     options: dict = {"settings": cfg.plan.scvx, "loop": loop}
     if scenario.keepout_delta is not None:  # the plan stage's calibrated error model
-        measure = json.loads((args.run / "measure" / "stage.json").read_text())["summary"]
+        measure = read_marker(args.run / "measure", accept_unchecked=True)["summary"]
         error = sensor_error_of(args.run / measure["dataset"], env, loop.min_Lambda)
         if error.summary() != plan_summary["sensor_error"]:
             raise SystemExit(f"sensor error {error.summary()} is not the plan stage's")

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from eatraj.stages import read_marker
 from envelope.diagnostics import clopper_pearson
 from envelope.envelope_file import load_envelope
 from planner.closed_loop import ClosedLoopConfig, EnvelopeMeasure, Flight, fly
@@ -76,7 +77,7 @@ def timing(run: str) -> None:
     from planner.sensor_error import RadialError
 
     env = load_envelope(Path(run, "envelope", "envelope.json"), 6)
-    stage = json.loads(Path(run, "plan", "stage.json").read_text())["summary"]
+    stage = read_marker(Path(run, "plan"), accept_unchecked=True)["summary"]
     error = RadialError(**stage["sensor_error"])
     cfg = PipelineConfig()
     for rep in range(2):
@@ -97,11 +98,11 @@ def pipeline(runs: list[str]) -> None:
     """The ``pipeline`` table (module docstring)."""
     for run in runs:
         summaries = json.loads(Path(run, "plan", "plans.json").read_text())
-        entries = json.loads(Path(run, "plan", "stage.json").read_text())["summary"]["plans"]
+        entries = read_marker(Path(run, "plan"), accept_unchecked=True)["summary"]["plans"]
         summaries = [
             s | {k: e.get(k) for k in PARTS} for s, e in zip(summaries, entries, strict=True)
         ]
-        stage = json.loads(Path(run, "evaluate", "stage.json").read_text())
+        stage = read_marker(Path(run, "evaluate"), accept_unchecked=True)
         for p, e in zip(summaries, stage["summary"]["plans"], strict=True):
             for src in ("perception", "envelope"):
                 print(row(f"{run} {src}", p, e["closed_loop"][src]))

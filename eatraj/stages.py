@@ -7,11 +7,13 @@ SHA-256 of that record (:mod:`render.checked_records`). On a later run a stage w
 ``stage.json`` is intact, holds the same key and whose recorded outputs are intact is skipped
 (its recorded summary is reused), so re-running an unchanged chain takes seconds and a changed
 setting reruns that stage and every stage after it. A damaged or missing output, or a
-``stage.json`` that cannot be trusted (damaged, a link, or without its checksum: written before
-records carried one), reruns the stage and those after it, with one log line naming the file.
-``from_stage`` forces a rerun from a named stage on. After a rerun, the files the previous run
-recorded (in an intact ``stage.json``) and this one did not write are removed; no other file in
-the stage's directory is touched, and a stage directory that is a symbolic link is refused.
+``stage.json`` that cannot be trusted (damaged, malformed, or without its checksum: written
+before records carried one), reruns the stage and those after it, with one log line naming the
+file. ``from_stage`` forces a rerun from a named stage on. After a rerun, the files the previous
+run recorded (in an intact ``stage.json``) and this one did not write are removed; no other file
+in the stage's directory is touched. A stage directory or a ``stage.json`` that is a symbolic
+link is refused before anything is written (a rerun replaces ``stage.json``, and the link is not
+the program's to remove).
 
 A failure inside a stage is re-raised as :class:`StageError` naming the stage; the outputs of
 the stages before it are untouched.
@@ -66,19 +68,21 @@ def _chain_key(previous: str, config: Any) -> str:
     return hashlib.sha256(f"{previous}:{config_hash(config)}".encode()).hexdigest()
 
 
-def read_marker(stage_dir: Path) -> dict[str, Any]:
+def read_marker(stage_dir: Path, *, accept_unchecked: bool = False) -> dict[str, Any]:
     """The record ``stage_dir/stage.json`` of the stage's last completed run, its checksum
-    verified (:func:`render.checked_records.read_checked_json`).
+    verified (:func:`render.checked_records.read_checked_json`). ``accept_unchecked``: one
+    without a checksum (written by an earlier version) is returned as it stands, for readers of
+    earlier run directories (the benchmarks); the chain itself never reuses one.
 
     Raises
     ------
     ValueError
-        The file is missing, a symbolic link, malformed, without its checksum or damaged (one
-        line naming it).
+        The file is missing, a symbolic link, malformed, damaged, or without its checksum unless
+        ``accept_unchecked`` (one line naming it).
     OSError
         The file cannot be read.
     """
-    return read_checked_json(stage_dir / MARKER)
+    return read_checked_json(stage_dir / MARKER, accept_unchecked=accept_unchecked)
 
 
 def _trusted_marker(stage_dir: Path, name: str, may_skip: bool) -> dict[str, Any] | None:
@@ -148,7 +152,8 @@ def run_chain(
     Raises
     ------
     ValueError
-        If ``from_stage`` names no stage, or a stage directory is a symbolic link.
+        If ``from_stage`` names no stage, or a stage directory or ``stage.json`` is a symbolic
+        link (:func:`check_stage_dirs`).
     StageError
         If a stage raises ``ValueError``, ``RuntimeError`` or ``OSError``.
     """
@@ -177,8 +182,9 @@ def run_chain(
 
 
 def check_stage_dirs(out: Path, names: Sequence[str]) -> None:
-    """Refuse a run directory or stage directory that is a symbolic link (nothing is written
-    through a link), or a stage path that is not a directory.
+    """Refuse a run directory, stage directory or stage record (``stage.json``) that is a
+    symbolic link (nothing is written through a link, and a rerun would remove the record's
+    link), or a stage path that is not a directory.
 
     Raises
     ------
@@ -197,3 +203,8 @@ def check_stage_dirs(out: Path, names: Sequence[str]) -> None:
             )
         if path.exists() and not path.is_dir():
             raise ValueError(f"{path} exists and is not a directory (the {name} stage's)")
+        if (path / MARKER).is_symlink():
+            raise ValueError(
+                f"{path / MARKER} is a symbolic link, not a record the {name} stage wrote; "
+                "remove the link or use another --out"
+            )

@@ -11,10 +11,12 @@ Resume: a finished phase leaves ``done.json`` with its key (the hash of its reso
 and is skipped when the key matches; ``RUN/build.json`` holds the build's hash, and a ``RUN``
 holding another build or unrelated files is refused (:func:`check_run_dir`). Both records carry
 the SHA-256 of their content (:mod:`render.checked_records`), checked when they are read: a
-``done.json`` that is damaged or a link is a warning and the phase runs again (its render
-resumes by shard, its training by epoch); a ``build.json`` that is damaged or a link is refused,
-since the build it records is unknown. One written before records carried a checksum counts
-only when it holds this build's hash or the phase's key itself (:func:`_recorded_hash`).
+``done.json`` that is damaged, malformed or a link is refused (:func:`_phase_done`: running its
+phase again would rewrite the phase's model, and for the last phase the finished build's model,
+which its eval's measurement job would then refuse), and so is a ``build.json`` that is damaged
+or a link, since the build it records is unknown; both are left as they are. One written before
+records carried a checksum counts only when it holds this build's hash or the phase's key itself
+(:func:`_recorded_hash`); a ``done.json`` of another key means the phase is not done.
 """
 
 from __future__ import annotations
@@ -213,21 +215,32 @@ def final_model(plan: Curriculum, out: Path, target: Any) -> None:
     )
 
 
-def _phase_done(phase: PhaseRun) -> bool:
+def _phase_done(phase: PhaseRun, eval_dir: Path | None = None) -> bool:
     """Whether the phase finished: its ``done.json`` holds its key (:func:`_recorded_hash`).
-    One that is damaged or a link is one warning naming it."""
+    ``eval_dir``: for the last phase of a build that evaluates, the eval's folder
+    (``RUN/eval``), which the message names too.
+
+    Raises
+    ------
+    ValueError
+        The ``done.json`` is damaged, malformed, a link or unreadable (one line naming it; the
+        file is left as it is). Running the phase again would rewrite its model, and a finished
+        build's last model is the one its eval's measurement job is bound to: rerun alone, it
+        would make that job refuse every later run ("holds a different job"), losing the build;
+        so the message for the last phase says to delete ``RUN/eval`` as well.
+    """
     done = phase.dir / DONE
     if not done.exists() and not done.is_symlink():
         return False
     try:
         return _recorded_hash(done, "hash") == phase.key
     except (ValueError, OSError) as exc:
-        print(
-            f"warning: {exc}; phase {phase.name} runs again (its render resumes by shard, its "
-            "training by epoch)",
-            file=sys.stderr,
+        redo = (
+            f"it to run phase {phase.name}"
+            if eval_dir is None
+            else f"it and {eval_dir} to run phase {phase.name} and the eval"
         )
-        return False
+        raise ValueError(f"{exc}; delete {redo} again, or use another --out") from exc
 
 
 def _phase_stage(phase: PhaseRun, kind: str, commands: Commands, done: bool) -> None:
@@ -248,7 +261,14 @@ def run_curriculum(
     """Run (or resume) every stage of ``plan`` into ``out``, then write the final model;
     returns the seconds of each stage this run and in all. Every stage's seconds (an interrupted
     one's too) are added to ``timing``, the ledger of all runs, which is saved to ``out`` after
-    each stage and when the run ends (:mod:`perception.build_timing`)."""
+    each stage and when the run ends (:mod:`perception.build_timing`).
+
+    Raises
+    ------
+    ValueError
+        A phase's ``done.json`` is damaged, malformed or a link (:func:`_phase_done`), before any
+        stage runs or the ledger is written.
+    """
     phases = plan.phases
     stages = stage_weights(
         [p.rows for p in phases],
@@ -256,8 +276,10 @@ def run_curriculum(
         [p.train.epochs for p in phases],
         plan.eval_rows if plan.evaluation is not None else 0,
     )
+    # First: a damaged done.json is refused before anything runs.
+    last_eval = Path(out) / "eval" if plan.evaluation is not None else None
+    done = [_phase_done(p, last_eval if p is phases[-1] else None) for p in phases]
     remove_dead_json_temporaries(out, phases)
-    done = [_phase_done(p) for p in phases]
     progress, seconds = Progress(stages), {}
     timing.begin_run()
     timing.save(out)

@@ -33,6 +33,7 @@ from safetensors.torch import save_file
 
 from eatraj.cli import main
 from perception.network import KeypointNet
+from render.checked_records import checked_json
 from render.engines import DaskEngine
 from render.manifest import directory_lock
 from render.target import load_target
@@ -961,6 +962,22 @@ MEASURE_SMOKE = (REPO / "data" / "configs" / "measure_smoke.toml").read_text()
 B = "perception build --config {d}/c.toml --out {d}/out"
 
 
+BUILD_RECORD = checked_json({"format": "eatraj-build/1", "config_hash": "0" * 64, "config": {}})
+"""A build record as ``perception build`` writes it (its checksum intact), of another build."""
+
+
+def linked_record(link: str) -> Callable[[Ctx], None]:
+    """Setup: ``{d}/<link>`` (its folders made) is a symbolic link to ``{d}/elsewhere.json``, a
+    record whose checksum is intact (a link is refused for what it is, not for its content)."""
+
+    def setup(c: Ctx) -> None:
+        (c.d / "elsewhere.json").write_text(BUILD_RECORD)
+        (c.d / link).parent.mkdir(parents=True)
+        (c.d / link).symlink_to(c.d / "elsewhere.json")
+
+    return setup
+
+
 def target_config(scene: str, files: dict[str, str] | None = None) -> Callable[[Ctx], None]:
     """Write ``c.toml`` (the smoke render config plus ``[scene]`` lines, ``{d}`` replaced by the
     case folder) and ``files`` into the case folder."""
@@ -1076,6 +1093,29 @@ TARGET_CASES: list[Case] = [
         B,
         cfg('[[phases]]\nname = "a"\n'),
         mkdirs("out", files={"out/notes.md": "mine"}),
+    ),
+    Case(
+        "perception build",
+        "--out/build.json damaged (one value edited)",
+        B,
+        cfg('[[phases]]\nname = "a"\n'),
+        mkdirs(
+            "out", files={"out/build.json": BUILD_RECORD.replace('"config": {}', '"config": 1')}
+        ),
+    ),
+    Case(
+        "perception build",
+        "--out/build.json a symlink to a build record",
+        B,
+        cfg('[[phases]]\nname = "a"\n'),
+        linked_record("out/build.json"),
+    ),
+    Case(
+        "pipeline",
+        "--out/measure/stage.json a symlink to a record",
+        P + " --config {d}/c.toml",
+        cfg('model = "none.safetensors"\n'),
+        linked_record("out/measure/stage.json"),
     ),
 ]
 CASES += TARGET_CASES

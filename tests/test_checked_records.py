@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -79,8 +80,35 @@ def test_a_record_reads_back_verified_and_any_change_is_refused(tmp_path: Path) 
     link.symlink_to(tmp_path / "real.json")
     with pytest.raises(ValueError, match="is a symbolic link"):
         read_checked_json(link)
+    assert (tmp_path / "real.json").read_text() == checked_json({"a": 1})
     with pytest.raises(ValueError, match="is missing"):
         read_checked_json(tmp_path / "none.json")
+    with pytest.raises(ValueError, match="not a regular file"):
+        read_checked_json(tmp_path)
+    os.mkfifo(tmp_path / "fifo")  # opened without blocking, refused for what it is
+    with pytest.raises(ValueError, match="not a regular file"):
+        read_checked_json(tmp_path / "fifo")
+    # The checksum covers the parsed content: the same record laid out otherwise still reads.
+    data = json.loads(text)
+    path.write_text(json.dumps(dict(reversed(list(data.items())))))
+    assert read_checked_json(path)["a"] == 1.5
+    # A reader of earlier run directories takes a record without a checksum as it stands.
+    path.write_text(text)
+    _strip_checksum(path)
+    assert read_checked_json(path, accept_unchecked=True)["a"] == 1.5
+    path.write_text(text)
+    _edit_value(path, {"a": 2.5})
+    with pytest.raises(ValueError, match="is damaged"):
+        read_checked_json(path, accept_unchecked=True)
+
+
+def test_a_record_that_holds_the_checksum_key_is_not_written(tmp_path: Path) -> None:
+    for write in (checked_json, lambda d: write_checked_json(tmp_path / "r.json", d)):
+        with pytest.raises(ValueError, match="holds the key 'record_sha256'"):
+            write({"a": 1, RECORD_CHECKSUM: "0" * 64})
+    assert not list(tmp_path.iterdir())
+    write_checked_json(tmp_path / "r.json", {"a": {RECORD_CHECKSUM: 1}})  # only the top level
+    assert read_checked_json(tmp_path / "r.json") == {"a": {RECORD_CHECKSUM: 1}}
 
 
 @dataclass(frozen=True)
@@ -131,6 +159,28 @@ def test_a_stage_marker_that_cannot_be_trusted_reruns_its_stage(
     assert read_marker(tmp_path / "only")["summary"] == {"files": 1}  # rewritten, intact
 
 
+def test_a_stage_marker_that_is_a_link_is_refused_before_anything_is_written(
+    tmp_path: Path,
+) -> None:
+    calls: list[str] = []
+    out = tmp_path / "out"
+    run_chain([_writer(calls, ["a.txt"])], out)
+    marker = out / "only" / MARKER
+    elsewhere = tmp_path / "elsewhere.json"
+    elsewhere.write_bytes(marker.read_bytes())  # an intact record: refused for being a link
+    marker.unlink()
+    marker.symlink_to(elsewhere)
+    before = {p: p.read_bytes() for p in (out / "only").iterdir() if not p.is_symlink()}
+    with pytest.raises(ValueError) as caught:
+        run_chain([_writer(calls, ["b.txt"])], out)
+    message = str(caught.value)
+    assert "\n" not in message and f"{marker} is a symbolic link" in message
+    assert "remove the link or use another --out" in message
+    assert calls == ["a.txt"] and marker.is_symlink() and marker.readlink() == elsewhere
+    assert {p: p.read_bytes() for p in (out / "only").iterdir() if not p.is_symlink()} == before
+    assert json.loads(elsewhere.read_text())["summary"] == {"files": 1}
+
+
 def test_damaged_markers_of_stages_that_rerun_anyway_warn_once(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
@@ -163,23 +213,39 @@ def test_the_outputs_of_a_damaged_marker_are_not_removed(tmp_path: Path) -> None
     assert (tmp_path / "only" / "a.txt").is_file() and (tmp_path / "only" / "b.txt").is_file()
 
 
-def test_only_an_intact_pipeline_summary_counts_as_the_pipelines(tmp_path: Path) -> None:
+def test_a_pipeline_summary_intact_or_of_an_earlier_version_counts_as_the_pipelines(
+    tmp_path: Path,
+) -> None:
     path = tmp_path / SUMMARY
     path.write_text(checked_json({"report": REPORT_FILES, "total_seconds": 1.0}))
     check_summary(tmp_path)
     text = path.read_text()
+    # Written before summaries carried a checksum: known by its report entry, as then.
+    _strip_checksum(path)
+    check_summary(tmp_path)
+    elsewhere = tmp_path / "elsewhere.json"
+    elsewhere.write_text(text)
     damages = [
         lambda: _edit_value(path, {"total_seconds": 2.0}),
         lambda: _flip_byte(path, text.index("1.0")),
-        lambda: _strip_checksum(path),
+        lambda: path.write_text(json.dumps({"report": {"markdown": "x.md"}})),  # another's
+        lambda: path.write_text(text[:30]),
+        lambda: (path.unlink(), path.symlink_to(elsewhere)),
     ]
     for damage in damages:
+        path.unlink()
         path.write_text(text)
         damage()
-        before = path.read_bytes()
-        with pytest.raises(ValueError, match="summary.json there is not a pipeline run's summary"):
+        before = path.readlink() if path.is_symlink() else path.read_bytes()
+        with pytest.raises(ValueError) as caught:
             check_summary(tmp_path)
-        assert path.read_bytes() == before
+        message = str(caught.value)
+        assert (
+            "\n" not in message and "summary.json there is not a pipeline run's summary" in message
+        )
+        assert "a link or a damaged file" in message
+        assert (path.readlink() if path.is_symlink() else path.read_bytes()) == before
+    assert elsewhere.read_text() == text
 
 
 class _Commands:
@@ -196,41 +262,52 @@ class _Commands:
         self.calls.append("eval")
 
 
-def test_a_done_json_that_cannot_be_trusted_makes_its_phase_run_again(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_a_done_json_that_cannot_be_trusted_is_refused_and_kept(tmp_path: Path) -> None:
     phase = PhaseRun("a", tmp_path / "a", None, None, 10, "key-a")
     commands = _Commands()
     assert not _phase_done(phase)
     _phase_stage(phase, "train", commands, False)
     done = phase.dir / "done.json"
     assert read_checked_json(done) == {"hash": "key-a", "phase": "a"}
-    assert _phase_done(phase) and capsys.readouterr().err == ""
+    assert _phase_done(phase)
     _phase_stage(phase, "render", commands, True)
     assert commands.calls == ["train"]
     text = done.read_text()
+    elsewhere = tmp_path / "elsewhere.json"
+    elsewhere.write_text(text)
     damages = [
-        lambda: _flip_byte(done, text.index("key-a") + 4),
-        lambda: _edit_value(done, {"hash": "key-b"}),
-        lambda: done.write_text(text[:10]),
+        (lambda: _flip_byte(done, text.index("key-a") + 4), "is damaged"),
+        (lambda: _edit_value(done, {"hash": "key-b"}), "is damaged"),
+        (lambda: done.write_text(text[:10]), "is not valid JSON"),
+        (lambda: done.write_text("[]"), "is not a JSON object"),
+        (lambda: (done.unlink(), done.symlink_to(elsewhere)), "is a symbolic link"),
     ]
-    for damage in damages:
+    for damage, what in damages:
+        done.unlink()
         done.write_text(text)
         damage()
-        assert not _phase_done(phase)
-        err = capsys.readouterr().err.splitlines()
-        assert len(err) == 1 and str(done) in err[0] and "phase a runs again" in err[0], err
+        before = done.readlink() if done.is_symlink() else done.read_bytes()
+        with pytest.raises(ValueError) as caught:
+            _phase_done(phase)
+        message = str(caught.value)
+        assert "\n" not in message and message.startswith(f"{done} {what}"), message
+        assert message.endswith("; delete it to run phase a again, or use another --out")
+        assert (done.readlink() if done.is_symlink() else done.read_bytes()) == before
+    assert elsewhere.read_text() == text
+    # The last phase of a build that evaluates: its eval is bound to the model a rerun replaces.
+    with pytest.raises(ValueError) as caught:
+        _phase_done(phase, tmp_path / "eval")
+    assert str(caught.value).endswith(
+        f"; delete it and {tmp_path / 'eval'} to run phase a and the eval again, or use "
+        "another --out"
+    )
     # Written before done.json carried a checksum: it counts only with the phase's key itself.
+    done.unlink()
     done.write_text(text)
     _strip_checksum(done)
     assert _phase_done(phase)
     done.write_text(json.dumps({"hash": "key-b", "phase": "a"}))
-    assert not _phase_done(phase) and capsys.readouterr().err == ""
-    done.unlink()
-    (tmp_path / "elsewhere.json").write_text(text)
-    done.symlink_to(tmp_path / "elsewhere.json")
-    assert not _phase_done(phase) and "is a symbolic link" in capsys.readouterr().err
-    assert (tmp_path / "elsewhere.json").read_text() == text
+    assert not _phase_done(phase)
 
 
 def test_a_damaged_build_json_is_refused_and_kept(tmp_path: Path) -> None:
@@ -252,7 +329,20 @@ def test_a_damaged_build_json_is_refused_and_kept(tmp_path: Path) -> None:
         message = str(caught.value)
         assert "\n" not in message and str(record) in message and "is damaged" in message
         assert "use another --out" in message and record.read_bytes() == before
+    # A link to an intact record of this very build: refused for being a link (a folder with
+    # a build.json is not "holding other files", so only this check catches it).
+    elsewhere = tmp_path.parent / f"{tmp_path.name}-elsewhere.json"
+    elsewhere.write_text(text)
+    record.unlink()
+    record.symlink_to(elsewhere)
+    with pytest.raises(ValueError) as caught:
+        check_run_dir(tmp_path, "abc")
+    message = str(caught.value)
+    assert "\n" not in message and message.startswith(f"{record} is a symbolic link")
+    assert message.endswith("the build it records is unknown: use another --out")
+    assert record.readlink() == elsewhere and elsewhere.read_text() == text
     # Written before build.json carried a checksum: this build's hash alone is taken as its.
+    record.unlink()
     record.write_text(text)
     _strip_checksum(record)
     check_run_dir(tmp_path, "abc")
@@ -315,8 +405,8 @@ def test_a_checkpoint_is_verified_and_a_damaged_one_refused_and_kept(
 
 
 @pytest.mark.slow
-def test_an_earlier_builds_run_directory_resumes_and_a_damaged_done_json_reruns_its_phase(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], caplog: pytest.LogCaptureFixture
+def test_an_earlier_builds_run_directory_resumes_and_a_damaged_done_json_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     from test_build import TINY
 
@@ -335,18 +425,41 @@ def test_an_earlier_builds_run_directory_resumes_and_a_damaged_done_json_reruns_
             tensors, meta = {k: fh.get_tensor(k) for k in fh.keys()}, dict(fh.metadata())
         del meta[CHECKSUM]
         save_file(tensors, str(checkpoint), metadata=meta)
-    models = sorted(out.glob("phases/*/train/model.safetensors"))
+    models = sorted(out.glob("phases/*/train/model.safetensors")) + [out / "model.safetensors"]
     stamps = [m.stat().st_mtime_ns for m in models]
     capsys.readouterr()
     assert main(argv) == 0
     assert [m.stat().st_mtime_ns for m in models] == stamps  # both phases done: nothing rerun
     assert "warning" not in capsys.readouterr().err
     assert read_checked_json(out / "build.json")["config_hash"]  # rewritten with its checksum
-    done = out / "phases" / "a" / "done.json"
+    # The last phase's done.json damaged: rerunning the phase would rewrite the build's model,
+    # which its eval's measurement job would then refuse on every later run. Refused instead.
+    done = out / "phases" / "b" / "done.json"
     write_checked_json(done, json.loads(done.read_text()))
     _edit_value(done, {"phase": "x"})
+    damaged = done.read_bytes()
+    assert main(argv) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert err == [
+        f"eatraj perception build: error: {done} is damaged (its content does not match its "
+        f"record_sha256); delete it and {out / 'eval'} to run phase b and the eval again, or use "
+        "another --out"
+    ]
+    assert done.read_bytes() == damaged
+    assert [m.stat().st_mtime_ns for m in models] == stamps
+    # Put back as it was, the build resumes with nothing to redo: the build is not lost.
+    body = {k: v for k, v in json.loads(damaged).items() if k != RECORD_CHECKSUM}
+    write_checked_json(done, {**body, "phase": "b"})
     assert main(argv) == 0
-    err = capsys.readouterr().err
-    assert f"warning: {done} is damaged" in err and "phase a runs again" in err
-    assert "checkpoint.safetensors carries no checksum" in caplog.text  # phase a resumed from it
-    assert read_checked_json(done)["phase"] == "a"
+    assert [m.stat().st_mtime_ns for m in models] == stamps
+    assert "error" not in capsys.readouterr().err
+    # A damaged done.json of the first phase: the message names that phase only.
+    first = out / "phases" / "a" / "done.json"
+    write_checked_json(first, json.loads(first.read_text()))  # still as the earlier version's
+    _edit_value(first, {"phase": "x"})
+    assert main(argv) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].endswith(
+        f"{first} is damaged (its content does not match its record_sha256); delete it to run "
+        "phase a again, or use another --out"
+    ), err

@@ -41,11 +41,22 @@ REPORT_FILES = {"markdown": "report/report.md", "html": "report/report.html"}
 """The ``report`` entry of every pipeline ``summary.json`` (how a run's own summary is known)."""
 
 
+def is_pipeline_summary(path: Path) -> bool:
+    """Whether ``path`` is a pipeline run's ``summary.json``: a regular file (not a link) whose
+    ``report`` entry is :data:`REPORT_FILES`, its checksum intact (:mod:`render.checked_records`).
+    One without a checksum counts too when its ``report`` entry is :data:`REPORT_FILES`: it is
+    the summary of a version before summaries carried one, known the way that version knew it.
+    A damaged one (its checksum does not match) does not."""
+    try:
+        return read_checked_json(path, accept_unchecked=True).get("report") == REPORT_FILES
+    except (OSError, ValueError):
+        return False
+
+
 def check_summary(out: Path) -> None:
-    """Refuse an ``out`` whose ``summary.json`` this program's pipeline did not write: another
-    command's, a link, unreadable, damaged, or without its checksum (written before pipeline
-    summaries carried one, :mod:`render.checked_records`), since a run removes its previous
-    summary when it starts.
+    """Refuse an ``out`` whose ``summary.json`` this program's pipeline did not write
+    (:func:`is_pipeline_summary`: another command's, a link, unreadable, or damaged), since a run
+    removes its previous summary when it starts.
 
     Raises
     ------
@@ -55,15 +66,10 @@ def check_summary(out: Path) -> None:
     path = Path(out) / SUMMARY
     if not path.exists() and not path.is_symlink():
         return
-    try:
-        own = read_checked_json(path).get("report") == REPORT_FILES
-    except (OSError, ValueError):
-        own = False
-    if not own:
+    if not is_pipeline_summary(path):
         raise ValueError(
             f"--out {out}: {SUMMARY} there is not a pipeline run's summary (another command's "
-            "output, a link, a damaged file or one written before summaries carried a "
-            "checksum); move it or choose another --out"
+            "output, a link or a damaged file); move it or choose another --out"
         )
 
 
@@ -90,7 +96,7 @@ def run_pipeline(cfg: PipelineConfig, out: Path, from_stage: str | None = None) 
     Raises
     ------
     ValueError
-        For an unknown ``from_stage``, a link where a stage directory belongs, a
+        For an unknown ``from_stage``, a link where a stage directory or ``stage.json`` belongs, a
         ``summary.json`` that is not a pipeline run's, an ``out`` in use by another run; :class:`eatraj.stages.StageError` (a ``ValueError``) naming the
         stage that failed, with the outputs of the earlier stages kept.
     """
