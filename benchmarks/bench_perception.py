@@ -37,8 +37,7 @@ from perception.options import DetectorConfig
 from perception.pnp import estimate_pose
 from render.grids import spherical_grid
 from render.job import JobSpec, run_job
-from render.scene import Scene
-from render.target import load_target
+from render.scene import Scene, SceneConfig
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "data" / "models" / "keypoint_cnn.safetensors"
 
@@ -95,7 +94,14 @@ def main() -> None:
         default=None,
         help="detector pass-2 zoom fills (default: the detector's default)",
     )
+    parser.add_argument(
+        "--target-keypoints",
+        type=Path,
+        default=None,
+        help="the target's keypoints file of a model of other keypoints (default: target.json's)",
+    )
     args = parser.parse_args()
+    scene_config = SceneConfig(target_keypoints=args.target_keypoints)
     default = DetectorConfig()
     config = DetectorConfig(
         view_angles_deg=tuple(args.view_angles or default.view_angles_deg),
@@ -111,7 +117,7 @@ def main() -> None:
 
     # Parts, in this process with one torch thread (as in a measurement worker).
     torch.set_num_threads(1)
-    scene = Scene()
+    scene = Scene(scene_config)
     start = time.perf_counter()
     samples = [scene.render(np.asarray(it.x), it.seed) for it in items]
     t_render = (time.perf_counter() - start) / len(items)
@@ -121,7 +127,7 @@ def main() -> None:
     start = time.perf_counter()
     uv, conf = detector.detect(images)
     t_detect = (time.perf_counter() - start) / len(items)
-    body = load_target().keypoints
+    body = scene_config.load_target().keypoints
     start = time.perf_counter()
     for i, s in enumerate(samples):
         estimate_pose(uv[i], conf[i], body, s.K, s.R_CH)
@@ -137,7 +143,7 @@ def main() -> None:
         out = Path(tempfile.mkdtemp(prefix="bench-measure-"))
         try:
             res = run_job(
-                MeasureTask(str(args.model), detector=config),
+                MeasureTask(str(args.model), scene_config, detector=config),
                 spec,
                 out / "d",
                 workers=workers,
