@@ -7,7 +7,10 @@ roll-outs at once (arrays ``[R, T+1, 6]``) on the exact-ZOH Clohessy-Wiltshire m
 1. the sensor measures at the **true** state: ``Y_t = measure(t, X_t)``, ``X_t: [R, 6]``,
    ``Y_t: [R, 3]`` (a NaN row is a missing measurement, e.g. a rejected PnP estimate);
 2. the estimator corrects with ``Y_t`` (the Kalman filter of :mod:`planner.kalman`, with
-   ``R_t = (Lambda(xpred)^2 / 5) I`` and innovation gating, or the Luenberger observer of
+   ``R_t = (Lambda(xpred)^2 / 5) I`` (``filter_noise = "ball"``, the envelope's uniform-ball
+   noise) or the rendered sensor's calibrated error model with ``n`` the predicted line of sight
+   (``"calibrated"``, :meth:`planner.sensor_error.RadialError.filter_covariance`) and
+   innovation gating, or the Luenberger observer of
    :mod:`planner.observer`, predictor form, gains by pole placement, no gate);
 3. the controller commands ``u_t = sat(ubar_t - K_t (xhat_t - xbar_t))`` (:mod:`planner.lqr`,
    Bryson weights, terminal weight ``terminal_weight * Q``);
@@ -59,6 +62,7 @@ from planner.disturbances import (
 )
 from planner.lqr import bryson_weights, lqr_control, lqr_gains
 from planner.observer import default_poles, observer_gains
+from planner.sensor_error import RadialError, line_of_sight
 from planner.sensors import Sensor
 from planner.sets import unit_ball_from_normals
 
@@ -66,6 +70,7 @@ Measure = Callable[[int, np.ndarray], np.ndarray]
 """``measure(t, X_true: [R, 6]) -> Y: [R, 3]`` (NaN row: missing)."""
 
 ESTIMATORS = ("kalman", "luenberger")
+FILTER_NOISES = ("ball", "calibrated")
 
 
 class Replan(Protocol):
@@ -121,6 +126,9 @@ class ClosedLoopConfig:
     gate_probability : chi-square probability of the Kalman innovation gate, or ``None``
         (no gating; :func:`planner.kalman.gate_threshold`).
     min_Lambda : floor of ``Lambda`` in the Kalman measurement covariance (m).
+    filter_noise : the Kalman filter's measurement covariance: ``"ball"`` (the envelope's
+        uniform-ball noise, ``(Lambda^2 / 5) I``) or ``"calibrated"`` (the sensor's error model
+        :class:`planner.sensor_error.RadialError`, which the flight is then given).
     lqr_position_m, lqr_velocity_mps, lqr_input_mps2 : Bryson deviations of the LQR weights.
     terminal_weight : ``Q_T = terminal_weight * Q``.
     u_max : bound on ``||u||`` (m/s^2) or ``None`` (the default scenario has none).
@@ -131,6 +139,10 @@ class ClosedLoopConfig:
     estimator: Literal["kalman", "luenberger"] = "kalman"
     gate_probability: float | None = kalman.DEFAULT_GATE_PROBABILITY
     min_Lambda: float = 0.01
+    filter_noise: Literal["ball", "calibrated"] = field(
+        default="ball",
+        metadata={"omit_if_default": True},  # configs and hashes as before it
+    )
     lqr_position_m: float = 0.1
     lqr_velocity_mps: float = 0.01
     lqr_input_mps2: float = 1e-3
@@ -148,6 +160,11 @@ class ClosedLoopConfig:
             kalman.gate_threshold(self.gate_probability)
         if not (np.isfinite(self.min_Lambda) and self.min_Lambda > 0):
             raise ValueError(f"min_Lambda must be positive, got {self.min_Lambda}")
+        if self.filter_noise not in FILTER_NOISES:
+            raise ValueError(
+                f"filter_noise: unknown model {self.filter_noise!r} (use one of "
+                f"{list(FILTER_NOISES)})"
+            )
         bryson_weights(self.lqr_position_m, self.lqr_velocity_mps, self.lqr_input_mps2)
         if not (np.isfinite(self.terminal_weight) and self.terminal_weight >= 0):
             raise ValueError(f"terminal_weight must be nonnegative, got {self.terminal_weight}")
@@ -164,13 +181,19 @@ class ClosedLoopConfig:
 
 
 class KalmanEstimator:
-    """Kalman filter state of ``R`` roll-outs (:mod:`planner.kalman`)."""
+    """Kalman filter state of ``R`` roll-outs (:mod:`planner.kalman`); ``noise``: the error
+    model of ``cfg.filter_noise = "calibrated"`` (unused with ``"ball"``)."""
 
     def __init__(
-        self, model: ClohessyWiltshire, sensor: Sensor, cfg: ClosedLoopConfig, xhat0: np.ndarray
+        self,
+        model: ClohessyWiltshire,
+        sensor: Sensor,
+        cfg: ClosedLoopConfig,
+        xhat0: np.ndarray,
+        noise: RadialError | None = None,
     ) -> None:
         R = xhat0.shape[0]
-        self.model, self.sensor, self.cfg = model, sensor, cfg
+        self.model, self.sensor, self.cfg, self.noise = model, sensor, cfg, noise
         self.dist = cfg.disturbances
         self.gate = (
             None if cfg.gate_probability is None else kalman.gate_threshold(cfg.gate_probability)
@@ -179,7 +202,11 @@ class KalmanEstimator:
         self.P = np.broadcast_to(self.dist.P0_array, (R, 6, 6)).copy()
 
     def correct(self, Y: np.ndarray) -> kalman.Update:
-        var = kalman.ball_covariance(np.maximum(self.sensor.size(self.xhat), self.cfg.min_Lambda))
+        Lam = np.maximum(self.sensor.size(self.xhat), self.cfg.min_Lambda)
+        if self.noise is None:
+            var = kalman.ball_covariance(Lam)
+        else:
+            var = self.noise.filter_covariance(Lam, line_of_sight(self.xhat[:, :3]))
         up = kalman.update(self.xhat, self.P, self.model.C, Y, var, self.gate)
         self.xhat, self.P = up.xhat, up.P
         return up
@@ -245,6 +272,8 @@ class Flight:
         commands (it does not steer): the max estimation error with and without gating on the
         same roll-outs (:meth:`metrics` ``ungated_*``). Only with the gated Kalman estimator.
     replan : a replanning policy (:class:`Replan`) or ``None`` (the plan is tracked throughout).
+    noise : the sensor's error model (:class:`planner.sensor_error.RadialError`), the filter's
+        measurement covariance with ``cfg.filter_noise = "calibrated"`` (required then).
 
     Attributes
     ----------
@@ -265,9 +294,16 @@ class Flight:
         keepout_radius: float,
         shadow_ungated: bool = False,
         replan: Replan | None = None,
+        noise: RadialError | None = None,
     ) -> None:
         if rollouts < 1:
             raise ValueError(f"rollouts must be at least 1, got {rollouts}")
+        if cfg.filter_noise == "calibrated" and noise is None:
+            raise ValueError(
+                "filter_noise = 'calibrated' needs the sensor's calibrated error model (the "
+                "pipeline's plan stage calibrates it on the measure stage's samples)"
+            )
+        noise = noise if cfg.filter_noise == "calibrated" else None
         self.model, self.sensor, self.cfg = model, sensor, cfg
         self.Xbar, self.Ubar = np.asarray(X, dtype=float), np.asarray(U, dtype=float)
         T = self.Ubar.shape[0]
@@ -297,7 +333,7 @@ class Flight:
         xhat0 = np.broadcast_to(self.Xbar[0], (rollouts, 6)).copy()
         if cfg.estimator == "kalman":
             self.est: KalmanEstimator | LuenbergerEstimator = KalmanEstimator(
-                model, sensor, cfg, xhat0
+                model, sensor, cfg, xhat0, noise
             )
         else:
             Kobs = observer_gains(
@@ -309,7 +345,7 @@ class Flight:
             if cfg.estimator != "kalman" or cfg.gate_probability is None:
                 raise ValueError("shadow_ungated needs the Kalman estimator with a gate")
             ungated = dataclasses.replace(cfg, gate_probability=None)
-            self.shadow = KalmanEstimator(model, sensor, ungated, xhat0)
+            self.shadow = KalmanEstimator(model, sensor, ungated, xhat0, noise)
             self.Xhat_ungated = np.empty((rollouts, T + 1, 6))
 
     def truth(self, t: int) -> np.ndarray:

@@ -93,14 +93,16 @@ def update(
     xhat : ``[R, n]`` predicted estimates; P : ``[R, n, n]`` predicted covariances.
     C : ``[p, n]``.
     Y : ``[R, p]`` measurements, a NaN row is missing.
-    meas_var : ``[R]`` per-axis measurement variance (e.g. :func:`ball_covariance`).
+    meas_var : ``[R]`` per-axis variance of an isotropic measurement noise (e.g.
+        :func:`ball_covariance`), or ``[R, p, p]`` its covariance.
     gate : threshold on ``d^2`` or ``None`` (no gating).
     """
     R, p = Y.shape
     present = ~np.isnan(Y).any(axis=-1)
     nu = np.where(present[:, None], Y - xhat @ C.T, 0.0)  # [R, p]
     PCt = P @ C.T  # [R, n, p]
-    S = C @ PCt + meas_var[:, None, None] * np.eye(p)  # [R, p, p]
+    Rz = meas_var[:, None, None] * np.eye(p) if meas_var.ndim == 1 else meas_var  # [R, p, p]
+    S = C @ PCt + Rz  # [R, p, p]
     Sinv_nu = np.linalg.solve(S, nu[..., None])[..., 0]
     d2 = np.where(present, np.sum(nu * Sinv_nu, axis=-1), np.nan)
     gated = present & (d2 > gate) if gate is not None else np.zeros(R, dtype=bool)
@@ -109,9 +111,12 @@ def update(
     x_new = xhat + np.einsum("rnp,rp->rn", gain, nu)
     IKC = np.eye(P.shape[-1]) - gain @ C
     # Joseph form: PSD for any gain, exact for the optimal one.
-    P_new = IKC @ P @ np.swapaxes(IKC, -1, -2) + meas_var[:, None, None] * (
-        gain @ np.swapaxes(gain, -1, -2)
-    )
+    if meas_var.ndim == 1:
+        P_new = IKC @ P @ np.swapaxes(IKC, -1, -2) + meas_var[:, None, None] * (
+            gain @ np.swapaxes(gain, -1, -2)
+        )
+    else:
+        P_new = IKC @ P @ np.swapaxes(IKC, -1, -2) + gain @ Rz @ np.swapaxes(gain, -1, -2)
     P_new = 0.5 * (P_new + np.swapaxes(P_new, -1, -2))
     return Update(
         xhat=np.where(used[:, None], x_new, xhat),

@@ -2,7 +2,7 @@
 
 Problem. A plan ``xbar: [T+1, 6]``, ``ubar: [T, 3]`` is flown in closed loop
 (:mod:`planner.closed_loop`: a Kalman filter with the envelope's measurement covariance
-``(Lambda^2 / 5) I``, a tracking LQR on the estimate, the disturbances of
+``(Lambda^2 / 5) I`` or the sensor's calibrated one (``filter_noise``), a tracking LQR on the estimate, the disturbances of
 :mod:`planner.disturbances`). The true position is ``p_t = pbar_t + dp_t`` with a random
 deviation ``dp_t``; the chance constraint is
 
@@ -39,9 +39,11 @@ e_t)``, ``x_{t+1} = A x_t + B (u_t + eta_t)``, ``eta_t`` the execution error plu
     e^-_{t+1} = A e_t - B eta_t,      e_t = (I - L_t C) e^-_t + L_t z_t
 
 with ``dx_0 = e0``, ``e^-_0 = -e0``, ``e0 ~ N(0, P0)``, ``cov(eta_t) = Sigma_u(ubar_t) +
-sigma_a^2 I``, ``cov(z_t)`` that of the sensor error model, ``r_t = max(Lambda(xbar_t),
-min_Lambda)^2 / 5``, and the gain ``L_t`` of the filter's own covariance recursion
-(:mod:`planner.kalman`, whose predicted covariance is driven by the same ``r_t``). The joint
+sigma_a^2 I``, ``cov(z_t)`` that of the sensor error model, the filter's measurement covariance ``R^f_t =
+r_t I`` with ``r_t = max(Lambda(xbar_t), min_Lambda)^2 / 5`` (``filter_noise = "ball"``) or the
+error model's :meth:`planner.sensor_error.RadialError.filter_covariance` at the nominal
+(``"calibrated"``), and the gain ``L_t`` of the filter's own covariance recursion
+(:mod:`planner.kalman`, whose predicted covariance is driven by the same ``R^f_t``). The joint
 covariance of ``[dx_t, e_t]`` follows exactly; ``Sigma_t`` is its position block. The LQR gains
 ``K_t`` are those of :mod:`planner.lqr` with the :class:`planner.closed_loop.ClosedLoopConfig`
 weights; they do not depend on the plan, so :class:`MarginLoop` (the loop's model, sensor,
@@ -69,7 +71,7 @@ cov(e_t)``; for a consistent filter (its error orthogonal to its estimate) the p
 larger (conservative) and time consistent: a replan that learns nothing (``xhat_t = xbar_t``)
 has the plan's margin on the nodes ``t..T`` and returns the rest of the plan (test), where the
 conditioned margin would shrink by ``V``'s part at every replan, new information or not.
-``P_t^r`` is the filter's belief under its ball model ``r_t``: it has neither the sensor's
+``P_t^r`` is the filter's belief under its model ``R^f_t``: it has neither the sensor's
 calibrated noise (``J``'s error block has) nor the tracking deviation.
 
 Approximations, and when they are conservative:
@@ -103,7 +105,7 @@ from planner.closed_loop import ClosedLoopConfig
 from planner.cw import ClohessyWiltshire
 from planner.disturbances import execution_covariance
 from planner.kalman import ball_covariance
-from planner.sensor_error import BALL, RadialError
+from planner.sensor_error import BALL, RadialError, line_of_sight
 from planner.sensors import Sensor
 
 
@@ -121,8 +123,7 @@ def chance_margin(Sigma: np.ndarray, normals: np.ndarray, z: float) -> np.ndarra
 def _normals(X: np.ndarray) -> np.ndarray:
     """Outward unit normals of the sphere at the nominal positions: ``X: [T+1, 6]`` ->
     ``[T+1, 3]``."""
-    P = X[:, :3]
-    return P / np.maximum(np.linalg.norm(P, axis=-1, keepdims=True), 1e-300)
+    return line_of_sight(X[:, :3])
 
 
 @dataclass(frozen=True)
@@ -206,9 +207,11 @@ def _recursion(
     dist = cfg.disturbances
     W_eta = execution_covariance(dist, U) + dist.accel_sigma**2 * np.eye(3)  # [T, 3, 3]
     Lam = np.maximum(loop.sensor.size(X), cfg.min_Lambda)  # [T+1]
-    r = ball_covariance(Lam)  # the filter's model, [T+1]
     normals = _normals(X)
     R_eps = loop.error.covariance(Lam, normals)  # the sensor's noise, [T+1, 3, 3]
+    # The filter's model: [T+1, 3, 3] (calibrated), or the per-axis variance [T+1] (ball).
+    calibrated = cfg.filter_noise == "calibrated"
+    Rf = loop.error.filter_covariance(Lam, normals) if calibrated else ball_covariance(Lam)
     if start is None:
         P0 = dist.P0_array
         P = P0.copy()  # filter's predicted covariance
@@ -224,7 +227,7 @@ def _recursion(
     F[n:, n:] = A
     for t in range(T + 1):
         if start is None or t > 0:
-            S = C @ P @ C.T + r[t] * np.eye(C.shape[0])
+            S = C @ P @ C.T + (Rf[t] if calibrated else Rf[t] * np.eye(C.shape[0]))
             L = np.linalg.solve(S, C @ P).T  # [n, p]
             IKC = Id - L @ C
             M[n:, n:] = IKC
@@ -235,7 +238,7 @@ def _recursion(
                 D[n:, 3 * t : 3 * t + 3] += L
             mean = M @ mean
             mean[n:] += L @ (normals[t] * Lam[t])
-            P = IKC @ P @ IKC.T + r[t] * (L @ L.T)
+            P = IKC @ P @ IKC.T + (L @ Rf[t] @ L.T if calibrated else Rf[t] * (L @ L.T))
         yield t, J, P, D, mean
         if t == T:
             break

@@ -71,6 +71,16 @@ class RadialError:
         shape = self.radial_var * nn + self.lateral_var * (np.eye(3) - nn)
         return np.asarray(Lambda, dtype=float)[:, None, None] ** 2 * shape
 
+    def filter_covariance(self, Lambda: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """The Kalman filter's model of this error, ``[N, 3, 3]`` from ``Lambda: [N]`` and unit
+        ``normals: [N, 3]``: the noise's covariance with the bias bound added as radial
+        variance, ``Lambda^2 ((kappa_r + c_b^2) n n' + kappa_l (I - n n'))`` (a white-noise
+        filter cannot follow a slowly varying bias; counting its bound as variance keeps the
+        filter from trusting the range more than the sensor allows)."""
+        nn = np.einsum("ti,tj->tij", normals, normals)
+        shape = (self.radial_var + self.bias**2) * nn + self.lateral_var * (np.eye(3) - nn)
+        return np.asarray(Lambda, dtype=float)[:, None, None] ** 2 * shape
+
     def summary(self) -> dict[str, float]:
         """JSON-ready terms."""
         return {"bias": self.bias, "radial_var": self.radial_var, "lateral_var": self.lateral_var}
@@ -79,6 +89,11 @@ class RadialError:
 BALL = RadialError()
 """The envelope's uniform-ball noise (``c_b = 0``, ``kappa = 1/5``): the margin of the ball
 model."""
+
+
+def line_of_sight(P: np.ndarray) -> np.ndarray:
+    """Unit vectors ``n = p / ||p||`` of positions ``P: [..., 3]`` (``[..., 3]``)."""
+    return P / np.maximum(np.linalg.norm(P, axis=-1, keepdims=True), 1e-300)
 
 
 def radial_components(P: np.ndarray, Z: np.ndarray, Lambda: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -1117,6 +1117,12 @@ TARGET_CASES: list[Case] = [
         cfg('model = "none.safetensors"\n'),
         linked_record("out/measure/stage.json"),
     ),
+    Case(
+        "pipeline",
+        "evaluate loop filter_noise unknown",
+        P + " --config {d}/c.toml",
+        cfg('[evaluate.loop]\nfilter_noise = "tiny"\n'),
+    ),
 ]
 CASES += TARGET_CASES
 

@@ -32,6 +32,7 @@ and the share of accepted measurements inside the predicted set.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -152,12 +153,19 @@ def _replanner(ctx: Context, env: Any, results: dict[str, Any]) -> Any:
     if ev.replan_interval is None:
         return None
     from planner.replan import Replanner
-    from planner.sensor_error import RadialError
 
     options: dict[str, Any] = {"settings": ctx.cfg.plan.scvx, "loop": ev.loop}
     if scenario.keepout_delta is not None:
-        options["sensor_error"] = RadialError(**results["plan"]["sensor_error"])
+        options["sensor_error"] = _sensor_error(results)
     return Replanner(scenario, env, **options)
+
+
+def _sensor_error(results: dict[str, Any]) -> Any:
+    """The rendered sensor's error model the plan stage calibrated (its summary's
+    ``sensor_error``; :class:`planner.sensor_error.RadialError`)."""
+    from planner.sensor_error import RadialError
+
+    return RadialError(**results["plan"]["sensor_error"])
 
 
 def _flights(
@@ -168,12 +176,16 @@ def _flights(
     sensor: Any,
     rollouts: int,
     replanner: Any,
+    noise: Any,
 ) -> list:
-    """One :class:`planner.closed_loop.Flight` of ``rollouts`` per plan (run index ``k``)."""
+    """One :class:`planner.closed_loop.Flight` of ``rollouts`` per plan (run index ``k``); with
+    ``[evaluate.loop] filter_noise = "calibrated"`` the filter's measurement covariance is
+    ``noise`` (:class:`planner.sensor_error.RadialError`), or the ball model where ``noise`` is
+    ``None``."""
     from planner.closed_loop import Flight
 
     ev = ctx.cfg.evaluate
-    loop = ev.loop
+    loop = ev.loop if noise is not None else dataclasses.replace(ev.loop, filter_noise="ball")
     shadow = loop.estimator == "kalman" and loop.gate_probability is not None
     return [
         Flight(
@@ -188,6 +200,7 @@ def _flights(
             ctx.scenario.keepout_radius,
             shadow,
             None if replanner is None else replanner.policy(lam, ev.replan_interval),
+            noise,
         )
         for k, (r, lam) in enumerate(zip(runs, lambdas, strict=True))
     ]
@@ -211,10 +224,16 @@ def _run_closed_loop(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> 
     sensor = QuadraticSensor.from_envelope(env)
     replanner = _replanner(ctx, env, results)
     nodes = len(runs[0].X)
+    # The envelope's measurements are uniform in its balls: the ball model is their covariance;
+    # the calibrated model is the rendered sensor's.
+    noise = _sensor_error(results) if ev.loop.filter_noise == "calibrated" else None
     flown = {
-        source: _flights(ctx, runs, lambdas, model, sensor, R, replanner)
-        for source, R in zip(
-            tables.SOURCES, (ev.loop_envelope_rollouts, ev.perception_rollouts), strict=True
+        source: _flights(ctx, runs, lambdas, model, sensor, R, replanner, n)
+        for source, R, n in zip(
+            tables.SOURCES,
+            (ev.loop_envelope_rollouts, ev.perception_rollouts),
+            (None, noise),
+            strict=True,
         )
     }
     _fly_envelope(ctx, flown["envelope"], sensor, nodes)

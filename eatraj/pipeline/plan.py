@@ -108,7 +108,8 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
     loop = ctx.cfg.evaluate.loop
     env = load_envelope(ctx.out / results["envelope"]["envelope_file"], state_dim=6)
     error = BALL
-    if scenario.keepout_delta is not None:
+    calibrate = scenario.keepout_delta is not None or loop.filter_noise == "calibrated"
+    if calibrate:
         error = sensor_error_of(ctx.out / results["measure"]["dataset"], env, loop.min_Lambda)
     problem = Rendezvous(scenario, env, ctx.cfg.plan.scvx, loop=loop, sensor_error=error)
     plans = [problem.plan(lam) for lam in ctx.cfg.plan.lambda_obs]
@@ -127,7 +128,7 @@ def _run(ctx: Context, stage_dir: Path, results: dict[str, Any]) -> dict[str, An
         "plans": [_entry(p, scenario.dt, range_m, measured_el) for p in plans],
         "measured_elevation_deg": measured_el,
         "keepout_delta": scenario.keepout_delta,
-        "sensor_error": error.summary() if scenario.keepout_delta is not None else None,
+        "sensor_error": error.summary() if calibrate else None,
     }
 
 
