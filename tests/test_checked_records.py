@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -49,6 +50,19 @@ def _strip_checksum(path: Path) -> None:
     data = json.loads(path.read_text())
     del data[RECORD_CHECKSUM]
     path.write_text(json.dumps(data))
+
+
+def _refusal(path: Path, text: str, damage: Callable[[], Any], call: Callable[[], Any]) -> str:
+    """Write ``text`` to ``path``, ``damage()`` it, assert that ``call()`` raises a
+    ``ValueError`` and leaves the file (or link) as it was; return the message."""
+    path.unlink()
+    path.write_text(text)
+    damage()
+    before = path.readlink() if path.is_symlink() else path.read_bytes()
+    with pytest.raises(ValueError) as caught:
+        call()
+    assert (path.readlink() if path.is_symlink() else path.read_bytes()) == before
+    return str(caught.value)
 
 
 def test_a_record_reads_back_verified_and_any_change_is_refused(tmp_path: Path) -> None:
@@ -233,18 +247,11 @@ def test_a_pipeline_summary_intact_or_of_an_earlier_version_counts_as_the_pipeli
         lambda: (path.unlink(), path.symlink_to(elsewhere)),
     ]
     for damage in damages:
-        path.unlink()
-        path.write_text(text)
-        damage()
-        before = path.readlink() if path.is_symlink() else path.read_bytes()
-        with pytest.raises(ValueError) as caught:
-            check_summary(tmp_path)
-        message = str(caught.value)
+        message = _refusal(path, text, damage, lambda: check_summary(tmp_path))
         assert (
             "\n" not in message and "summary.json there is not a pipeline run's summary" in message
         )
         assert "a link or a damaged file" in message
-        assert (path.readlink() if path.is_symlink() else path.read_bytes()) == before
     assert elsewhere.read_text() == text
 
 
@@ -283,16 +290,9 @@ def test_a_done_json_that_cannot_be_trusted_is_refused_and_kept(tmp_path: Path) 
         (lambda: (done.unlink(), done.symlink_to(elsewhere)), "is a symbolic link"),
     ]
     for damage, what in damages:
-        done.unlink()
-        done.write_text(text)
-        damage()
-        before = done.readlink() if done.is_symlink() else done.read_bytes()
-        with pytest.raises(ValueError) as caught:
-            _phase_done(phase)
-        message = str(caught.value)
+        message = _refusal(done, text, damage, lambda: _phase_done(phase))
         assert "\n" not in message and message.startswith(f"{done} {what}"), message
         assert message.endswith("; delete it to run phase a again, or use another --out")
-        assert (done.readlink() if done.is_symlink() else done.read_bytes()) == before
     assert elsewhere.read_text() == text
     # The last phase of a build that evaluates: its eval is bound to the model a rerun replaces.
     with pytest.raises(ValueError) as caught:
