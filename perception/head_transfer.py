@@ -29,19 +29,36 @@ _HEADS = ("head.weight", "head.bias", "confidence.weight", "confidence.bias")
 def transfer_weights(
     init_net: KeypointNet, init_names: Sequence[str], net: KeypointNet, names: Sequence[str]
 ) -> None:
-    """Copy ``init_net`` (keypoints ``init_names``) into ``net`` (keypoints ``names``) in place.
+    """Copy ``init_net`` into ``net`` in place (module docstring).
+
+    Parameters
+    ----------
+    init_net
+        The trained network, ``K0`` keypoints.
+    init_names
+        Its keypoint names ``[K0]``, in heatmap order.
+    net
+        The network to start, ``K`` keypoints (its fresh initialization is kept for the new ones).
+    names
+        Its keypoint names ``[K]``, a superset of ``init_names``.
 
     Raises
     ------
     ValueError
-        A keypoint of ``init_names`` is not in ``names``, or the networks' widths differ.
+        A keypoint of ``init_names`` is not in ``names``, a name list does not match its
+        network's keypoint count, or the networks' widths differ.
     """
+    if (init_net.n_keypoints, net.n_keypoints) != (len(init_names), len(names)):
+        raise ValueError(
+            f"networks of {init_net.n_keypoints} and {net.n_keypoints} keypoints, names for "
+            f"{len(init_names)} and {len(names)}"
+        )
     missing = [n for n in init_names if n not in names]
     if missing:
         raise ValueError(f"init model keypoint {missing[0]!r} is not a keypoint of the dataset")
     if init_net.width != net.width:
         raise ValueError(f"init model widths {init_net.width} differ from {net.width}")
-    src, dst = init_net.state_dict(), net.state_dict()
+    src, dst = init_net.state_dict(), net.state_dict()  # dst shares the parameters' storage
     rows = torch.tensor([list(names).index(n) for n in init_names])
     pooled = dst["confidence.weight"].shape[1] - len(names)
     with torch.no_grad():
@@ -55,4 +72,3 @@ def transfer_weights(
         conf[rows, pooled:] = 0.0
         conf[rows, :pooled] = src["confidence.weight"][:, :pooled]
         conf[rows[:, None], pooled + rows[None, :]] = src["confidence.weight"][:, pooled:]
-    net.load_state_dict(dst)

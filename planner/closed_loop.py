@@ -165,6 +165,11 @@ class ClosedLoopConfig:
                 f"filter_noise: unknown model {self.filter_noise!r} (use one of "
                 f"{list(FILTER_NOISES)})"
             )
+        if self.filter_noise == "calibrated" and self.estimator != "kalman":
+            raise ValueError(
+                "filter_noise = 'calibrated' is the Kalman filter's measurement covariance; "
+                f"the {self.estimator} estimator has none (use estimator = 'kalman')"
+            )
         bryson_weights(self.lqr_position_m, self.lqr_velocity_mps, self.lqr_input_mps2)
         if not (np.isfinite(self.terminal_weight) and self.terminal_weight >= 0):
             raise ValueError(f"terminal_weight must be nonnegative, got {self.terminal_weight}")

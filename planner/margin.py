@@ -2,8 +2,8 @@
 
 Problem. A plan ``xbar: [T+1, 6]``, ``ubar: [T, 3]`` is flown in closed loop
 (:mod:`planner.closed_loop`: a Kalman filter with the envelope's measurement covariance
-``(Lambda^2 / 5) I`` or the sensor's calibrated one (``filter_noise``), a tracking LQR on the estimate, the disturbances of
-:mod:`planner.disturbances`). The true position is ``p_t = pbar_t + dp_t`` with a random
+``(Lambda^2 / 5) I`` or the sensor's calibrated one (``filter_noise``), a tracking LQR on the
+estimate, the disturbances of :mod:`planner.disturbances`). The true position is ``p_t = pbar_t + dp_t`` with a random
 deviation ``dp_t``; the chance constraint is
 
     P( exists t: ||p_t|| < d ) <= delta.
@@ -39,10 +39,11 @@ e_t)``, ``x_{t+1} = A x_t + B (u_t + eta_t)``, ``eta_t`` the execution error plu
     e^-_{t+1} = A e_t - B eta_t,      e_t = (I - L_t C) e^-_t + L_t z_t
 
 with ``dx_0 = e0``, ``e^-_0 = -e0``, ``e0 ~ N(0, P0)``, ``cov(eta_t) = Sigma_u(ubar_t) +
-sigma_a^2 I``, ``cov(z_t)`` that of the sensor error model, the filter's measurement covariance ``R^f_t =
-r_t I`` with ``r_t = max(Lambda(xbar_t), min_Lambda)^2 / 5`` (``filter_noise = "ball"``) or the
-error model's :meth:`planner.sensor_error.RadialError.filter_covariance` at the nominal
-(``"calibrated"``), and the gain ``L_t`` of the filter's own covariance recursion
+sigma_a^2 I``, ``cov(z_t)`` that of the sensor error model, the filter's measurement
+covariance ``R^f_t = r_t I`` with ``r_t = max(Lambda(xbar_t), min_Lambda)^2 / 5``
+(``filter_noise = "ball"``) or the error model's
+:meth:`planner.sensor_error.RadialError.filter_covariance` at the nominal (``"calibrated"``),
+and the gain ``L_t`` of the filter's own covariance recursion
 (:mod:`planner.kalman`, whose predicted covariance is driven by the same ``R^f_t``). The joint
 covariance of ``[dx_t, e_t]`` follows exactly; ``Sigma_t`` is its position block. The LQR gains
 ``K_t`` are those of :mod:`planner.lqr` with the :class:`planner.closed_loop.ClosedLoopConfig`
@@ -293,7 +294,7 @@ def closed_loop_response(
 
     ``X: [T+1, 6]``, ``U: [T, 3]``; the recursions of the module docstring (Kalman estimator)
     with the measurement noise ``cov(eps_t)`` of ``loop.error`` (:mod:`planner.sensor_error`)
-    and the filter's own ``r_t`` for its gains; from node 0 with ``P0``, or from a replan's
+    and the filter's own model ``R^f_t`` for its gains; from node 0 with ``P0``, or from a replan's
     ``start`` (:class:`LoopStart`, module docstring "Replans").
 
     Returns

@@ -1,11 +1,13 @@
 """The Kalman filter's measurement covariance from the sensor's calibrated error model
-(``[evaluate.loop] filter_noise = "calibrated"``): the update, the loop's consistency, the margin."""
+(``[evaluate.loop] filter_noise = "calibrated"``): the update, the loop's consistency, the
+margin, the refusals."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from eatraj.config import to_dict
 from planner import kalman
 from planner.closed_loop import ClosedLoopConfig, Flight, fly
 from planner.cw import ClohessyWiltshire
@@ -115,3 +117,10 @@ def test_a_calibrated_filter_without_an_error_model_and_an_unknown_model_are_ref
         Flight(MODEL, X, U, SENSOR, ClosedLoopConfig(filter_noise="calibrated"), 2, 0, 0, 10.0)
     with pytest.raises(ValueError, match="filter_noise: unknown model 'tiny'"):
         ClosedLoopConfig(filter_noise="tiny")
+    with pytest.raises(ValueError, match="filter_noise = 'calibrated' is the Kalman filter's"):
+        ClosedLoopConfig(estimator="luenberger", filter_noise="calibrated")
+
+
+def test_the_default_filter_noise_is_left_out_of_configs_and_hashes() -> None:
+    assert "filter_noise" not in to_dict(ClosedLoopConfig())
+    assert to_dict(ClosedLoopConfig(filter_noise="calibrated"))["filter_noise"] == "calibrated"

@@ -11,7 +11,7 @@ from perception.head_transfer import transfer_weights
 from perception.network import KeypointNet
 from perception.options import TrainConfig
 from perception.train import train
-from perception.weights import ModelInfo, save_weights
+from perception.weights import ModelInfo, load_weights, save_weights
 from tests.test_perception import _blob_data
 
 
@@ -49,6 +49,11 @@ def test_training_starts_from_a_model_of_fewer_keypoints(tmp_path) -> None:
         data, tmp_path / "run", dataclasses.replace(cfg, max_steps_per_epoch=1), "d"
     )
     assert net.n_keypoints == 3 and len(history) == 1
+    # One Adam step moves a weight by about lr: the shared rows are still the init model's.
+    trained = load_weights(init)[0].head.weight
+    step = 5 * cfg.lr
+    assert torch.allclose(net.head.weight[[2, 0]], trained, atol=step)
+    assert not torch.allclose(net.head.weight[1], trained[0], atol=step)
     bad = tmp_path / "other.safetensors"
     save_weights(bad, KeypointNet(2), ModelInfo("keypoint-cnn-v1", ("a", "q"), (128, 128), {}))
     with pytest.raises(ValueError, match="other keypoints than the dataset"):

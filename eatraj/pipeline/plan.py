@@ -8,7 +8,8 @@ holds the chance margin of :mod:`planner.margin` for the closed loop of ``[evalu
 the rendered sensor's error model :class:`planner.sensor_error.RadialError`, calibrated on the
 measure stage's samples (the accepted errors ``z`` at the grid states, ``Lambda`` of the
 learned envelope there, cells of the grid's range and Sun-angle levels; docs/rendezvous.md
-"Safe keep-out").
+"Safe keep-out"). The model is calibrated also for ``[evaluate.loop] filter_noise =
+"calibrated"``, whose Kalman filter uses it (docs/closed-loop.md).
 
 Writes ``plan/trajectories.parquet`` (:mod:`planner.trajectories`, label column ``lambda_obs``)
 and ``plan/plans.json`` (the planner's summaries with the SCvx histories); its summary holds one
