@@ -184,6 +184,27 @@ def test_replanning_in_the_evaluate_stage(tiny_run: Path, tmp_path: Path) -> Non
             assert m["replan_iterations_max"] >= 1 and 0 < m["replan_adopted_share"] <= 1
 
 
+def test_the_calibrated_filter_noise_in_the_evaluate_stage(tiny_run: Path, tmp_path: Path) -> None:
+    """``filter_noise = "calibrated"``: the plan stage calibrates the sensor's error model (with
+    or without a chance margin), the rendered flights' filter uses it, the envelope's keep the
+    ball (their filter's NEES is that of a ball filter on ball measurements)."""
+    out = tmp_path / "run"
+    shutil.copytree(tiny_run, out)
+    cfg = _config(
+        tmp_path, {"[report]": '[evaluate.loop]\nfilter_noise = "calibrated"\n\n[report]'}
+    )
+    assert main(["pipeline", "--config", str(cfg), "--out", str(out), "--from", "plan"]) == 0
+    plan = json.loads((out / "plan" / "stage.json").read_text())["summary"]
+    assert plan["sensor_error"] is not None and plan["sensor_error"]["lateral_var"] < 0.2
+    ball = json.loads((tiny_run / "evaluate" / "stage.json").read_text())["summary"]["plans"]
+    cal = json.loads((out / "evaluate" / "stage.json").read_text())["summary"]["plans"]
+    for b, c in zip(ball, cal, strict=True):
+        rendered = [p["closed_loop"]["perception"]["nees_mean"] for p in (b, c)]
+        assert rendered[0] != rendered[1]
+        lo, hi = c["closed_loop"]["envelope"]["nees_band_95"]
+        assert lo < c["closed_loop"]["envelope"]["nees_mean"] < hi
+
+
 def test_bad_config_names_the_key(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     cfg = _config(tmp_path, {"[measure]\n": "[measure]\nsamples = 3\n"})
     out = tmp_path / "run"
