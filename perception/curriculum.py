@@ -21,7 +21,6 @@ records carried a checksum counts only when it holds this build's hash or the ph
 
 from __future__ import annotations
 
-import json
 import re
 import sys
 import time
@@ -322,12 +321,20 @@ def build_summary(
     dictionary), the target, the phases, the seconds of each stage this run (``seconds``) and
     in all (``total``), the same summed over every run of the build (``timing``, under
     ``"timing"``), and the eval headline (well and poorly lit, targets, eval set) of
-    ``RUN/eval/summary.json`` when the build evaluates. That file carries no checksum to verify
-    (``perception eval`` writes it through :class:`render.outputs.RunWriter`, which records
-    none); this run's eval stage has just written it."""
+    ``RUN/eval/summary.json`` when the build evaluates, read verified (``perception eval``
+    writes it with its checksum; one of an earlier version, without one, is read as it stands).
+
+    Raises
+    ------
+    ValueError
+        ``RUN/eval/summary.json`` is damaged or a link (one line naming it)."""
     evaluation = None
-    if plan.evaluation is not None and (out / "eval" / "summary.json").is_file():
-        summary = json.loads((out / "eval" / "summary.json").read_text())
+    path = out / "eval" / "summary.json"
+    if plan.evaluation is not None and (path.is_file() or path.is_symlink()):
+        try:
+            summary = read_checked_json(path, accept_unchecked=True)
+        except ValueError as exc:
+            raise ValueError(f"{exc}; run the build again (its eval writes it anew)") from exc
         evaluation = {k: summary.get(k) for k in ("well_lit", "poorly_lit", "targets", "eval_set")}
     return {
         "version": version,

@@ -11,6 +11,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -21,7 +22,15 @@ from safetensors.torch import save_file
 
 from eatraj.pipeline.chain import REPORT_FILES, SUMMARY, check_summary
 from eatraj.stages import MARKER, Stage, read_marker, run_chain
-from perception.curriculum import PhaseRun, _phase_done, _phase_stage, check_run_dir
+from perception.build_timing import BuildTiming
+from perception.curriculum import (
+    Curriculum,
+    PhaseRun,
+    _phase_done,
+    _phase_stage,
+    build_summary,
+    check_run_dir,
+)
 from perception.network import KeypointNet
 from perception.train import CHECKSUM, _load_checkpoint, _save_checkpoint
 from render.checked_records import CHECKSUM as RECORD_CHECKSUM
@@ -463,3 +472,28 @@ def test_an_earlier_builds_run_directory_resumes_and_a_damaged_done_json_is_refu
         f"{first} is damaged (its content does not match its record_sha256); delete it to run "
         "phase a again, or use another --out"
     ), err
+
+
+def test_a_builds_eval_summary_is_read_verified(tmp_path: Path) -> None:
+    plan = Curriculum([], object(), [9101], 0, [])
+    target = SimpleNamespace(name="t", sha256="0", keypoints_chosen=False)
+    path = tmp_path / "eval" / "summary.json"
+    path.parent.mkdir()
+    record = {"well_lit": {"n": 3}, "poorly_lit": None, "targets": {}, "eval_set": {"rows": 3}}
+
+    def evaluation() -> dict | None:
+        return build_summary({}, "v", plan, tmp_path, target, {}, 0.0, BuildTiming())["eval"]
+
+    write_checked_json(path, record)
+    assert evaluation() == record
+    path.write_text(json.dumps(record))  # an earlier version's, without a checksum
+    assert evaluation() == record
+    write_checked_json(path, record)
+    _edit_value(path, {"well_lit": {"n": 4}})
+    before = path.read_bytes()
+    with pytest.raises(ValueError) as caught:
+        evaluation()
+    message = str(caught.value)
+    assert "\n" not in message and message.startswith(f"{path} is damaged")
+    assert message.endswith("run the build again (its eval writes it anew)")
+    assert path.read_bytes() == before

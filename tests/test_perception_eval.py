@@ -29,6 +29,7 @@ from perception.weights import (
     rewrite_provenance,
     save_weights,
 )
+from render.checked_records import read_checked_json
 from render.job import read_rows
 from render.target import load_target
 
@@ -176,7 +177,7 @@ def test_pooled_seeds_with_intervals(tmp_path: Path, capsys) -> None:
     for seed in (9101, 9102):
         rows = read_rows(out / "measurements" / f"seed-{seed}")
         assert len(rows) == 18 and sorted(set(rows["state_index"])) == list(range(6))
-    summary = json.loads((out / "summary.json").read_text())
+    summary = read_checked_json(out / "summary.json")  # written with its checksum
     record = json.loads((out / "record.json").read_text())
     assert summary["eval_set"]["rows"] == 36 and summary["protocol"] == "test"
     assert record["source"]["eval_root_seeds"] == [9101, 9102]

@@ -42,6 +42,7 @@ from perception.eval_protocol import (
 )
 from perception.options import TrainConfig
 from perception.shipped import DEFAULT_MODEL
+from render.checked_records import checked_json
 from render.outputs import RunWriter
 
 
@@ -239,7 +240,7 @@ def eval_handler(args: argparse.Namespace) -> int:
     command = _eval_command(args)
     with RunWriter(args.out) as run:
         errors_figure(rows, (cfg.lit_deg, cfg.dark_deg), run.path("errors.png"))
-        run.write_json("summary.json", summary)
+        run.write_text("summary.json", checked_json(summary))  # read back by perception build
         run.write_json("record.json", eval_record(evaluation, len(rows), command))
     print(eval_line(summary, len(rows), args.out))
     return 0
