@@ -1123,6 +1123,12 @@ TARGET_CASES: list[Case] = [
         P + " --config {d}/c.toml",
         cfg('[evaluate.loop]\nfilter_noise = "tiny"\n'),
     ),
+    Case(
+        "pipeline",
+        "evaluate loop filter_noise calibrated with the Luenberger observer",
+        P + " --config {d}/c.toml",
+        cfg('[evaluate.loop]\nestimator = "luenberger"\nfilter_noise = "calibrated"\n'),
+    ),
 ]
 CASES += TARGET_CASES
 
