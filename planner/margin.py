@@ -210,9 +210,14 @@ def _recursion(
     Lam = np.maximum(loop.sensor.size(X), cfg.min_Lambda)  # [T+1]
     normals = _normals(X)
     R_eps = loop.error.covariance(Lam, normals)  # the sensor's noise, [T+1, 3, 3]
-    # The filter's model: [T+1, 3, 3] (calibrated), or the per-axis variance [T+1] (ball).
+    # The filter's model R^f_t: [T+1, 3, 3]; with the ball also its per-axis variance r: [T+1].
     calibrated = cfg.filter_noise == "calibrated"
-    Rf = loop.error.filter_covariance(Lam, normals) if calibrated else ball_covariance(Lam)
+    r = None if calibrated else ball_covariance(Lam)
+    Rf = (
+        loop.error.filter_covariance(Lam, normals)
+        if calibrated
+        else r[:, None, None] * np.eye(C.shape[0])
+    )
     if start is None:
         P0 = dist.P0_array
         P = P0.copy()  # filter's predicted covariance
@@ -228,7 +233,7 @@ def _recursion(
     F[n:, n:] = A
     for t in range(T + 1):
         if start is None or t > 0:
-            S = C @ P @ C.T + (Rf[t] if calibrated else Rf[t] * np.eye(C.shape[0]))
+            S = C @ P @ C.T + Rf[t]
             L = np.linalg.solve(S, C @ P).T  # [n, p]
             IKC = Id - L @ C
             M[n:, n:] = IKC
@@ -239,7 +244,7 @@ def _recursion(
                 D[n:, 3 * t : 3 * t + 3] += L
             mean = M @ mean
             mean[n:] += L @ (normals[t] * Lam[t])
-            P = IKC @ P @ IKC.T + (L @ Rf[t] @ L.T if calibrated else Rf[t] * (L @ L.T))
+            P = IKC @ P @ IKC.T + (L @ Rf[t] @ L.T if r is None else r[t] * (L @ L.T))
         yield t, J, P, D, mean
         if t == T:
             break

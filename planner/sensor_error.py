@@ -77,9 +77,8 @@ class RadialError:
         variance, ``Lambda^2 ((kappa_r + c_b^2) n n' + kappa_l (I - n n'))`` (a white-noise
         filter cannot follow a slowly varying bias; counting its bound as variance keeps the
         filter from trusting the range more than the sensor allows)."""
-        nn = np.einsum("ti,tj->tij", normals, normals)
-        shape = (self.radial_var + self.bias**2) * nn + self.lateral_var * (np.eye(3) - nn)
-        return np.asarray(Lambda, dtype=float)[:, None, None] ** 2 * shape
+        without_bias = RadialError(0.0, self.radial_var + self.bias**2, self.lateral_var)
+        return without_bias.covariance(Lambda, normals)
 
     def summary(self) -> dict[str, float]:
         """JSON-ready terms."""
@@ -99,7 +98,7 @@ def line_of_sight(P: np.ndarray) -> np.ndarray:
 def radial_components(P: np.ndarray, Z: np.ndarray, Lambda: np.ndarray) -> tuple[np.ndarray, ...]:
     """``u = n' z / Lambda`` and ``w = ||z - (n' z) n||^2 / (2 Lambda^2)``, each ``[N]``, from
     true positions ``P: [N, 3]``, errors ``Z: [N, 3]`` and ``Lambda: [N]`` (> 0)."""
-    n = P / np.linalg.norm(P, axis=1, keepdims=True)
+    n = line_of_sight(P)
     zr = np.einsum("ni,ni->n", n, Z)
     lateral = Z - zr[:, None] * n
     return zr / Lambda, np.einsum("ni,ni->n", lateral, lateral) / (2.0 * Lambda**2)

@@ -16,7 +16,6 @@ any change of a key or value, and text that is not JSON, is caught.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import stat
@@ -24,7 +23,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from render.manifest import atomic_write
+from render.manifest import atomic_write, job_hash
 from render.outputs import dumps_json
 
 CHECKSUM = "record_sha256"
@@ -45,11 +44,6 @@ class UncheckedRecord(ValueError):
         self.record = record
 
 
-def _digest(body: Mapping[str, Any]) -> str:
-    text = json.dumps(body, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
 def checked_json(data: Mapping[str, Any]) -> str:
     """The text of the record ``data`` with its checksum (module docstring).
 
@@ -62,7 +56,7 @@ def checked_json(data: Mapping[str, Any]) -> str:
     if CHECKSUM in data:
         raise ValueError(f"the record to write holds the key {CHECKSUM!r}, its checksum's own")
     body = json.loads(dumps_json(dict(data)))
-    return dumps_json({**body, CHECKSUM: _digest(body)})
+    return dumps_json({**body, CHECKSUM: job_hash(body)})
 
 
 def write_checked_json(path: Path, data: Mapping[str, Any]) -> None:
@@ -132,6 +126,6 @@ def read_checked_json(path: Path, *, accept_unchecked: bool = False) -> dict[str
         raise UncheckedRecord(
             f"{path} carries no {CHECKSUM} (written before records carried a checksum)", data
         )
-    if recorded != _digest(data):
+    if recorded != job_hash(data):
         raise ValueError(f"{path} is damaged (its content does not match its {CHECKSUM})")
     return data

@@ -40,7 +40,7 @@ import platform
 import re
 import shutil
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -65,8 +65,9 @@ def images_name(k: int) -> str:
     return f"shard-{k:05d}.images.npz"
 
 
-def job_hash(header: dict[str, Any]) -> str:
-    """SHA-256 of the canonical JSON of a job header (what defines the data)."""
+def job_hash(header: Mapping[str, Any]) -> str:
+    """SHA-256 of the canonical JSON (sorted keys, no spaces) of a job header (what defines the
+    data) or of any JSON-ready object (a checked record's body, :mod:`render.checked_records`)."""
     text = json.dumps(header, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest()
 
